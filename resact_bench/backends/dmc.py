@@ -1,0 +1,59 @@
+"""DeepMind Control Suite backend: a ``dm_control.suite`` task as a Gymnasium env, through Shimmy.
+
+Table kwargs: ``domain`` and ``task`` (``dm_control.suite.load`` arguments). dm_control's own time limit is turned off
+(``time_limit=inf``): the registry's ``TimeLimit`` ends episodes after ``episode_env_steps`` simulator steps, so the
+table is the one place that says how long an episode is (1000 for every benchmarking task, as in dm_control).
+Seeding: ``reset(seed=s)`` re-seeds the task's ``RandomState`` (Shimmy), which draws the initial state.
+"""
+
+from __future__ import annotations
+
+from resact_bench.rendering import ensure_mujoco_gl
+
+ensure_mujoco_gl()
+
+from dm_control import suite  # noqa: E402
+from shimmy.dm_control_compatibility import DmControlCompatibilityV0  # noqa: E402
+
+from resact_bench.errors import InvalidOverrideError  # noqa: E402
+
+EXTRA = None
+
+__all__ = ["EXTRA", "make_env"]
+
+
+def _check_domain_task(domain: str, task: str) -> None:
+    if (domain, task) not in suite.ALL_TASKS:
+        domains = sorted({d for d, _ in suite.ALL_TASKS})
+        if domain not in domains:
+            raise InvalidOverrideError(f"dm_control has no domain {domain!r}; domains are: {', '.join(domains)}")
+        tasks = sorted(t for d, t in suite.ALL_TASKS if d == domain)
+        raise InvalidOverrideError(f"dm_control domain {domain!r} has no task {task!r}; its tasks are: {', '.join(tasks)}")
+
+
+def _check_camera(physics, camera, domain: str) -> None:
+    ncam = physics.model.ncam
+    names = [physics.model.id2name(i, "camera") for i in range(ncam)]
+    if isinstance(camera, str) and camera in names:
+        return
+    if isinstance(camera, int) and -1 <= camera < ncam:
+        return
+    raise InvalidOverrideError(
+        f"camera {camera!r} does not exist in dm_control domain {domain!r}: use an id in -1..{ncam - 1} "
+        f"(-1 is the free camera) or one of the names {names}"
+    )
+
+
+def make_env(spec) -> DmControlCompatibilityV0:
+    """Build ``spec.kwargs['domain']/['task']`` rendering ``spec.image_size`` squares from ``spec.camera``."""
+    try:
+        domain, task = spec.kwargs["domain"], spec.kwargs["task"]
+    except KeyError as missing:
+        raise InvalidOverrideError(f"task {spec.name}: dmc kwargs need 'domain' and 'task', missing {missing}") from None
+    _check_domain_task(domain, task)
+    env = suite.load(domain, task, task_kwargs={"time_limit": float("inf")})
+    _check_camera(env.physics, spec.camera, domain)
+    size = spec.image_size
+    return DmControlCompatibilityV0(
+        env, render_mode="rgb_array", render_kwargs={"height": size, "width": size, "camera_id": spec.camera}
+    )

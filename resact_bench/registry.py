@@ -1,0 +1,396 @@
+"""The task registry: task tables as data, ``make()`` composing the wrapper stack, Gymnasium registration.
+
+- ``TaskSpec``: everything that defines a task (backend, simulator kwargs, camera, action repeat, image size, frame
+  stack, episode length in environment steps, group, the budgets the paper reports at, the normalising max score).
+- ``load_table(path)``: registers every task of a TOML table (``envs/*.toml`` ship with the package; more can be
+  loaded, or named in ``RESACT_BENCH_TABLES``, a ``os.pathsep``-separated list of files).
+- ``register(name, backend=..., ...)`` / ``register_backend(name, factory)``: add tasks and simulators from Python.
+- ``spec(name)``, ``list_tasks(suite=None, group=None)``, ``list_groups()``, ``make(name, **overrides)``.
+
+Every task is also registered with Gymnasium as ``resact_bench/<suite>-<task>-v0``, so ``gymnasium.make`` works.
+A name may carry the module that registers it, Gymnasium style: ``"my_pkg.tasks:mine/reach"`` imports
+``my_pkg.tasks`` first, so agents run user tasks with ``--env my_pkg.tasks:mine/reach``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import importlib
+import os
+import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import gymnasium as gym
+from gymnasium.wrappers import FrameStackObservation, ReshapeObservation, TimeLimit
+
+from resact_bench.errors import (
+    DuplicateTaskError,
+    InvalidOverrideError,
+    SimulatorNotInstalledError,
+    UnknownTaskError,
+)
+from resact_bench.wrappers import ActionRepeat, EnvStepCounter, NormalizeAction, PixelObservation, PreviousStep
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = [
+    "TaskSpec",
+    "make",
+    "spec",
+    "register",
+    "register_backend",
+    "unregister",
+    "load_table",
+    "list_tasks",
+    "list_groups",
+    "gym_id",
+    "OVERRIDABLE_FIELDS",
+]
+
+GYM_NAMESPACE = "resact_bench"
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+    """One pixel task. Step counts are environment steps: simulator steps, action repeat included."""
+
+    name: str
+    """``<suite>/<task>``, e.g. ``dmc/finger_spin``."""
+    backend: str
+    """Simulator backend: a key of the backend registry (``dmc``, ``highway``, ``metaworld``, ``pybullet``, ...)."""
+    kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    """Backend-specific arguments (dm_control domain and task, a Meta-World env name, ...)."""
+    action_repeat: int = 1
+    """Simulator steps per agent step."""
+    image_size: int = 84
+    """Side of the square rendered frame, in pixels."""
+    frame_stack: int = 3
+    """Frames stacked along the channel axis of the observation."""
+    episode_env_steps: int = 1000
+    """Episode length in simulator steps (the time limit; the episode truncates there)."""
+    camera: int | str = 0
+    """Camera id or name, in the backend's terms."""
+    group: str | None = None
+    """Benchmark group, e.g. ``common6`` or ``hard5``."""
+    budgets: tuple[int, ...] = ()
+    """Environment-step budgets at which the paper reports scores."""
+    max_score: float | None = None
+    """Best possible episode return, for normalised scores (DMC: 1000); None if unbounded."""
+    paper_tables: tuple[str, ...] = ()
+    """The paper tables this task appears in."""
+    description: str = ""
+    """One line for the task table."""
+
+    @property
+    def suite(self) -> str:
+        return self.name.split("/", 1)[0]
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready copy (for run records)."""
+        out = dataclasses.asdict(self)
+        out["kwargs"] = dict(self.kwargs)
+        out["budgets"], out["paper_tables"] = list(self.budgets), list(self.paper_tables)
+        return out
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(TaskSpec)}
+_TABLE_FIELDS = set(_FIELDS) - {"name", "backend"}
+OVERRIDABLE_FIELDS = ("action_repeat", "image_size", "frame_stack", "episode_env_steps", "camera", "kwargs")
+"""TaskSpec fields that ``make(name, **overrides)`` accepts; ``previous_step`` is its one other keyword."""
+
+_POSITIVE_INTS = ("action_repeat", "image_size", "frame_stack", "episode_env_steps")
+
+# Backend name -> module path (imported on first use) or factory. Modules define EXTRA and make_env(spec).
+_BACKENDS: dict[str, str | Callable[[TaskSpec], gym.Env]] = {
+    "dmc": "resact_bench.backends.dmc",
+    "highway": "resact_bench.backends.highway",
+    "metaworld": "resact_bench.backends.metaworld",
+    "pybullet": "resact_bench.backends.pybullet",
+}
+_BACKEND_EXTRAS = {"dmc": None, "highway": "highway", "metaworld": "metaworld", "pybullet": "pybullet"}
+_TASKS: dict[str, TaskSpec] = {}
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Validation
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_field(name: str, value: Any, where: str) -> Any:
+    """Return ``value`` normalised for TaskSpec field ``name``, or raise saying what is allowed."""
+    if name in _POSITIVE_INTS:
+        if not _is_int(value) or value < 1:
+            raise InvalidOverrideError(f"{where}: {name} must be an int >= 1, got {value!r}")
+    elif name == "camera":
+        if not (_is_int(value) or isinstance(value, str)):
+            raise InvalidOverrideError(f"{where}: camera must be an int id or a str name, got {value!r}")
+    elif name == "kwargs":
+        if not isinstance(value, Mapping):
+            raise InvalidOverrideError(f"{where}: kwargs must be a mapping of backend arguments, got {value!r}")
+        value = dict(value)
+    elif name in ("budgets", "paper_tables"):
+        kind = int if name == "budgets" else str
+        if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+            raise InvalidOverrideError(f"{where}: {name} must be a list of {kind.__name__}, got {value!r}")
+        value = tuple(value)
+        if not all(_is_int(v) and v > 0 if kind is int else isinstance(v, str) for v in value):
+            raise InvalidOverrideError(f"{where}: {name} must be a list of {kind.__name__}, got {list(value)!r}")
+    elif name == "max_score":
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise InvalidOverrideError(f"{where}: max_score must be a number or absent, got {value!r}")
+        value = None if value is None else float(value)
+    elif name in ("group",):
+        if value is not None and not isinstance(value, str):
+            raise InvalidOverrideError(f"{where}: group must be a str, got {value!r}")
+    elif name in ("description", "backend", "name"):
+        if not isinstance(value, str):
+            raise InvalidOverrideError(f"{where}: {name} must be a str, got {value!r}")
+    return value
+
+
+def _check_name(name: str) -> None:
+    suite, sep, task = name.partition("/")
+    if not (sep and suite and task) or "/" in task or ":" in name or any(c.isspace() for c in name):
+        raise InvalidOverrideError(f"task name must look like '<suite>/<task>' (e.g. 'dmc/finger_spin'), got {name!r}")
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Registration
+
+
+def gym_id(name: str) -> str:
+    """The Gymnasium id of a task: ``dmc/finger_spin`` -> ``resact_bench/dmc-finger_spin-v0``."""
+    suite, _, task = name.partition("/")
+    return f"{GYM_NAMESPACE}/{suite}-{task}-v0"
+
+
+def register_backend(name: str, factory: str | Callable[[TaskSpec], gym.Env], extra: str | None = None,
+                     override: bool = False) -> None:
+    """Add a simulator backend: ``factory(spec)`` returns a Gymnasium env rendering rgb_array frames.
+
+    ``factory`` may also be a module path whose module defines ``make_env(spec)``. ``extra`` names the pip extra (or
+    package) that installs the simulator, for the error message when its import fails.
+    """
+    if name in _BACKENDS and not override:
+        raise DuplicateTaskError(f"backend {name!r} is already registered; pass override=True to replace it")
+    if not (callable(factory) or isinstance(factory, str)):
+        raise TypeError(f"register_backend: factory must be a callable or a module path, got {factory!r}")
+    _BACKENDS[name] = factory
+    _BACKEND_EXTRAS[name] = extra
+
+
+def register(name: str, *, backend: str, override: bool = False, **fields: Any) -> TaskSpec:
+    """Add a task from Python; ``fields`` are TaskSpec fields. Returns its spec.
+
+    Example:
+        >>> import resact_bench as rb
+        >>> rb.register("mine/walker_stand", backend="dmc", kwargs={"domain": "walker", "task": "stand"},
+        ...             action_repeat=2).name
+        'mine/walker_stand'
+        >>> rb.unregister("mine/walker_stand")
+    """
+    _check_name(name)
+    if backend not in _BACKENDS:
+        raise InvalidOverrideError(
+            f"task {name}: unknown backend {backend!r}; backends are {sorted(_BACKENDS)} "
+            "(add one with resact_bench.register_backend)"
+        )
+    unknown = set(fields) - _TABLE_FIELDS
+    if unknown:
+        raise InvalidOverrideError(
+            f"task {name}: unknown field(s) {sorted(unknown)}; allowed fields are {sorted(_TABLE_FIELDS)}"
+        )
+    if name in _TASKS and not override:
+        raise DuplicateTaskError(f"task {name!r} is already registered; pass override=True to replace it")
+    checked = {key: _check_field(key, value, f"task {name}") for key, value in fields.items()}
+    task = TaskSpec(name=name, backend=backend, **checked)
+    task = dataclasses.replace(task, kwargs=MappingProxyType(dict(task.kwargs)))
+    _TASKS[name] = task
+    gid = gym_id(name)
+    gym.registry.pop(gid, None)
+    gym.register(id=gid, entry_point="resact_bench.registry:make", kwargs={"name": name})
+    return task
+
+
+def unregister(name: str) -> None:
+    """Remove a task (tests and notebooks that register temporary tasks)."""
+    if name not in _TASKS:
+        raise _unknown(name)
+    del _TASKS[name]
+    gym.registry.pop(gym_id(name), None)
+
+
+def load_table(path: str | os.PathLike, override: bool = False) -> list[str]:
+    """Register every task of a TOML task table; return their names. See ``envs/dmc.toml`` for the format."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            table = tomllib.load(f)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"task table {path} does not exist") from None
+    except tomllib.TOMLDecodeError as err:
+        raise InvalidOverrideError(f"task table {path} is not valid TOML: {err}") from None
+    unknown = set(table) - {"suite", "defaults", "tasks"}
+    if unknown or not isinstance(table.get("suite"), dict) or not isinstance(table.get("tasks"), dict):
+        raise InvalidOverrideError(
+            f"task table {path}: needs a [suite] table (name, backend), optional [defaults] and [tasks.<name>] "
+            f"tables; unknown top-level keys: {sorted(unknown)}"
+        )
+    suite = table["suite"]
+    if set(suite) - {"name", "backend", "description"} or "name" not in suite or "backend" not in suite:
+        raise InvalidOverrideError(f"task table {path}: [suite] takes name, backend and description, got {sorted(suite)}")
+    defaults = table.get("defaults", {})
+    names = []
+    for key, entry in table["tasks"].items():
+        fields = {**defaults, **entry}
+        backend = fields.pop("backend", suite["backend"])
+        name = f"{suite['name']}/{key}"
+        try:
+            register(name, backend=backend, override=override, **fields)
+        except InvalidOverrideError as err:
+            raise InvalidOverrideError(f"task table {path}: {err}") from None
+        names.append(name)
+    return names
+
+
+def _load_builtin_tables() -> None:
+    # Editable installs and checkouts read envs/ beside the package; wheels ship it as resact_bench.tables.
+    checkout = Path(__file__).resolve().parent.parent / "envs"
+    if checkout.is_dir():
+        paths = sorted(checkout.glob("*.toml"))
+    else:
+        from importlib.resources import files
+
+        paths = sorted(p for p in files("resact_bench.tables").iterdir() if p.name.endswith(".toml"))
+    for path in paths:
+        load_table(path)
+    for extra in filter(None, os.environ.get("RESACT_BENCH_TABLES", "").split(os.pathsep)):
+        load_table(extra, override=True)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Lookup
+
+
+def _unknown(name: str) -> UnknownTaskError:
+    close = difflib.get_close_matches(name, list(_TASKS), n=5, cutoff=0.6)
+    if not close:  # same task in another suite, or a prefix of one
+        tail = name.rpartition("/")[2]
+        close = [n for n in _TASKS if n.endswith("/" + tail) or n.startswith(name)][:5]
+    hint = f" Did you mean: {', '.join(close)}?" if close else ""
+    return UnknownTaskError(
+        f"unknown task {name!r}.{hint} List all with resact_bench.list_tasks() or `resact-bench tasks`."
+    )
+
+
+def spec(name: str) -> TaskSpec:
+    """The TaskSpec of ``name``; ``"module:suite/task"`` imports ``module`` first (it may register the task)."""
+    if not isinstance(name, str):
+        raise TypeError(f"task name must be a str like 'dmc/finger_spin', got {name!r}")
+    if ":" in name:
+        module, _, name = name.partition(":")
+        try:
+            importlib.import_module(module)
+        except ImportError as err:
+            raise UnknownTaskError(f"could not import module {module!r} named in the task id: {err}") from err
+    try:
+        return _TASKS[name]
+    except KeyError:
+        raise _unknown(name) from None
+
+
+def list_groups(suite: str | None = None) -> list[str]:
+    """The benchmark groups (e.g. ``common6``), optionally of one suite."""
+    return sorted({t.group for t in _TASKS.values() if t.group and (suite is None or t.suite == suite)})
+
+
+def list_tasks(suite: str | None = None, group: str | None = None) -> list[str]:
+    """Registered task names, in table order, optionally filtered by suite and group."""
+    suites = sorted({t.suite for t in _TASKS.values()})
+    if suite is not None and suite not in suites:
+        raise UnknownTaskError(f"unknown suite {suite!r}; suites are: {', '.join(suites)}")
+    if group is not None and group not in list_groups(suite):
+        raise UnknownTaskError(f"unknown group {group!r}; groups are: {', '.join(list_groups(suite))}")
+    return [
+        t.name for t in _TASKS.values() if (suite is None or t.suite == suite) and (group is None or t.group == group)
+    ]
+
+
+def _backend_factory(task: TaskSpec) -> Callable[[TaskSpec], gym.Env]:
+    factory = _BACKENDS[task.backend]
+    if callable(factory):
+        return factory
+    try:
+        module = importlib.import_module(factory)
+    except ImportError as err:
+        extra = _BACKEND_EXTRAS.get(task.backend)
+        install = f'pip install "resact-bench[{extra}]"' if extra else "pip install resact-bench"
+        raise SimulatorNotInstalledError(
+            f"task {task.name} needs the {task.backend} simulator, which could not be imported ({err}). "
+            f"Install it with: {install}"
+        ) from err
+    return module.make_env
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# make
+
+
+def make(name: str, *, previous_step: bool = False, **overrides: Any) -> gym.Env:
+    """Build task ``name`` as a Gymnasium env of stacked uint8 channel-first frames.
+
+    Stack, from the simulator up: backend env -> ``TimeLimit`` (``episode_env_steps``) -> ``EnvStepCounter`` ->
+    ``NormalizeAction`` ([-1, 1]) -> ``ActionRepeat`` -> ``PixelObservation`` -> ``FrameStackObservation`` +
+    ``ReshapeObservation`` (``(3 * frame_stack, H, W)``, padded at reset with the reset frame) -> ``PreviousStep``
+    when ``previous_step=True`` (observation becomes a Dict with ``pixels``, ``prev_pixels``, ``prev_action``).
+
+    ``overrides`` replace TaskSpec fields for this env: ``action_repeat``, ``image_size``, ``frame_stack``,
+    ``episode_env_steps``, ``camera``, ``kwargs`` (merged into the backend kwargs).
+
+    Example:
+        >>> import resact_bench as rb
+        >>> env = rb.make("dmc/cartpole_swingup", image_size=32)
+        >>> env.observation_space.shape, env.action_space
+        ((9, 32, 32), Box(-1.0, 1.0, (1,), float32))
+    """
+    if not isinstance(previous_step, bool):
+        raise InvalidOverrideError(f"make: previous_step must be a bool, got {previous_step!r}")
+    task = spec(name)
+    unknown = set(overrides) - set(OVERRIDABLE_FIELDS)
+    if unknown:
+        raise InvalidOverrideError(
+            f"make({task.name!r}): unknown override(s) {sorted(unknown)}; allowed are {list(OVERRIDABLE_FIELDS)} "
+            "and previous_step"
+        )
+    checked = {key: _check_field(key, value, f"make({task.name!r})") for key, value in overrides.items()}
+    if "kwargs" in checked:
+        checked["kwargs"] = MappingProxyType({**task.kwargs, **checked["kwargs"]})
+    task = dataclasses.replace(task, **checked)
+
+    try:
+        env = _backend_factory(task)(task)
+    except (InvalidOverrideError, SimulatorNotInstalledError):
+        raise
+    except TypeError as err:
+        raise TypeError(f"backend {task.backend!r} failed to build {task.name} with kwargs {dict(task.kwargs)}: {err}") from err
+    env = TimeLimit(env, max_episode_steps=task.episode_env_steps)
+    env = EnvStepCounter(env)
+    env = NormalizeAction(env)
+    env = ActionRepeat(env, task.action_repeat)
+    env = PixelObservation(env, task.image_size, task.image_size)
+    env = FrameStackObservation(env, task.frame_stack, padding_type="reset")
+    env = ReshapeObservation(env, (3 * task.frame_stack, task.image_size, task.image_size))
+    if previous_step:
+        env = PreviousStep(env)
+    env.task_spec = task  # the resolved spec, overrides applied; read by run records
+    return env

@@ -94,7 +94,7 @@ class TaskSpec:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready copy (for run records)."""
-        out = dataclasses.asdict(self)
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out["kwargs"] = dict(self.kwargs)
         out["budgets"], out["paper_tables"] = list(self.budgets), list(self.paper_tables)
         return out

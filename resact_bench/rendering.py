@@ -59,8 +59,8 @@ def ensure_mujoco_gl() -> str:
     if _chosen is not None:
         return _chosen
     requested = os.environ.get("MUJOCO_GL", "").strip().lower()
+    has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     if requested:
-        has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
         if requested == "glfw" and not has_display:
             raise RenderingBackendError(
                 "MUJOCO_GL=glfw needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set. "
@@ -68,8 +68,14 @@ def ensure_mujoco_gl() -> str:
             )
         _chosen = requested
         return _chosen
-    if "mujoco" in sys.modules:
-        _chosen = "glfw"  # what mujoco fell back to when imported with MUJOCO_GL unset
+    if "mujoco" in sys.modules:  # imported with MUJOCO_GL unset: it fell back to GLFW, which needs a display
+        if not has_display:
+            raise RenderingBackendError(
+                "mujoco (or dm_control) was imported before resact_bench could choose a headless OpenGL backend, so it "
+                "uses GLFW, which needs a display. Set MUJOCO_GL=egl (or osmesa) in the environment, or call "
+                "resact_bench.rendering.ensure_mujoco_gl() before importing mujoco or dm_control."
+            )
+        _chosen = "glfw"
         return _chosen
     errors = {}
     for backend in HEADLESS_BACKENDS:

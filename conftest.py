@@ -1,0 +1,11 @@
+"""Doctest collection: skip backend modules whose optional simulator is not installed (pip extras)."""
+
+import importlib.util
+
+_OPTIONAL = {
+    "resact_bench/backends/highway.py": "highway_env",
+    "resact_bench/backends/metaworld.py": "metaworld",
+    "resact_bench/backends/pybullet.py": "pybullet",
+}
+
+collect_ignore = [path for path, module in _OPTIONAL.items() if importlib.util.find_spec(module) is None]

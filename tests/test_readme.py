@@ -1,0 +1,49 @@
+"""The README stays true: its task table is the registry's, and CI runs its install and test commands."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from resact_bench.cli import README_BEGIN, README_END, task_table_markdown
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+
+
+def _bash_blocks(text: str) -> list[str]:
+    return re.findall(r"```bash\n(.*?)```", text, flags=re.S)
+
+
+def test_task_table_is_generated_from_the_registry():
+    block = README.split(README_BEGIN, 1)[1].split(README_END, 1)[0]
+    assert block.strip() == task_table_markdown().strip(), "run `resact-bench tasks --update-readme README.md`"
+
+
+def test_readme_has_exactly_two_setup_commands():
+    setup = README.split("## Set up", 1)[1].split("\n## ", 1)[0]
+    assert len(_bash_blocks(setup)) == 2
+
+
+def test_ci_runs_the_readme_test_command():
+    test_command = _bash_blocks(README.split("## Set up", 1)[1])[1].strip()
+    ci = (ROOT / ".ci" / "run").read_text()
+    ci_block = ci.split("# --- the README's test command", 1)[1].split("# --- end of the README's test command", 1)[0]
+    ci_lines = [line.strip() for line in ci_block.splitlines()[1:] if line.strip()]
+    # the README's one line, minus the apt-get step (CI installs the same packages itself, as root, without sudo)
+    readme_steps = [step.strip() for step in test_command.split("&&")]
+    assert readme_steps[0].startswith("sudo apt-get install -y")
+    ci_steps = [step.strip() for line in ci_lines for step in line.split("&&")]
+    assert ci_steps == readme_steps[1:]
+    packages = readme_steps[0].removeprefix("sudo apt-get install -y").split()
+    assert all(p in ci for p in packages)
+
+
+def test_cli_lists_tasks():
+    out = subprocess.run([sys.executable, "-m", "resact_bench", "tasks", "--group", "hard5"], capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.split() == ["dmc/quadruped_walk", "dmc/pendulum_swingup", "dmc/hopper_hop",
+                                  "dmc/finger_turn_hard", "dmc/walker_run"]
+    bad = subprocess.run([sys.executable, "-m", "resact_bench", "tasks", "--group", "nope"], capture_output=True,
+                         text=True)
+    assert bad.returncode == 2 and "unknown group 'nope'" in bad.stderr

@@ -2,6 +2,7 @@
 
 - ``resact-bench tasks [--suite S] [--group G] [--markdown] [--update-readme README.md]``: the task table.
 - ``resact-bench leaderboard RUN_DIRS... --out FILE.md``: results to markdown tables and plots.
+- ``resact-bench sweep --agents A,B --envs dmc/common6 --seeds 5 [--launcher local|ray|slurm]``: many runs.
 """
 
 from __future__ import annotations
@@ -75,7 +76,13 @@ def _leaderboard(argv: list[str]) -> int:
     return leaderboard_main(argv)
 
 
-COMMANDS = {"tasks": _tasks, "leaderboard": _leaderboard}
+def _sweep(argv: list[str]) -> int:
+    from resact_bench.sweep import main as sweep_main
+
+    return sweep_main(argv)
+
+
+COMMANDS = {"tasks": _tasks, "leaderboard": _leaderboard, "sweep": _sweep}
 
 
 def main(argv: list[str] | None = None) -> int:

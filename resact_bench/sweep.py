@@ -1,0 +1,348 @@
+"""Sweeps: agents x tasks x seeds, each run an agent file in its own process, launched locally, on Ray or on SLURM.
+
+    resact-bench sweep --agents deeprad,deeprad_resact --envs dmc/common6 --seeds 5 [--launcher local|ray|slurm] \\
+        [--jobs 2] [--out-dir runs] [AGENT FLAGS ...]
+
+- ``expand_envs``: task names and groups (``dmc/common6`` -> its six tasks, ``dmc`` -> the whole suite).
+- ``plan_sweep``: one ``PlannedRun`` per (agent, task, seed), with its run directory (``runlog.run_dir_for``), log file
+  and command; a finished run (``summary.json`` says so) is skipped, an unfinished one resumes (``--resume``), so a
+  sweep can be restarted after an outage and picks up where it stopped.
+- ``launch_local`` (subprocesses, ``--jobs`` at once), ``launch_ray`` (one Ray task per run with its CPU/GPU request;
+  fractional GPUs share a device), ``launch_slurm`` (submitit job array; ``--slurm-cluster local|debug`` runs the same
+  path without a cluster).
+- ``main``: the command line. A failing run never stops the sweep; it is reported with its log path, and the exit
+  status is 1 if any run failed.
+
+Agent flags the sweep does not know (``--total-timesteps 100000``) pass through to every run; hyperparameters stay in
+the agents' ``Args`` (CleanRL's ``benchmark/`` convention): a sweep chooses agents, tasks and seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import resact_bench as rb
+from resact_bench.errors import UnknownTaskError
+from resact_bench.runlog import run_dir_for
+
+__all__ = ["PlannedRun", "expand_envs", "parse_seeds", "plan_sweep", "launch_local", "launch_ray", "launch_slurm",
+           "main"]
+
+AGENTS_DIR = Path(__file__).resolve().parent.parent / "agents"
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    """One (agent, task, seed) of a sweep."""
+
+    agent: str
+    task: str
+    seed: int
+    run_dir: Path
+    log_path: Path
+    command: tuple[str, ...]
+    status: str
+    """``new``, ``resume`` (an unfinished run directory exists) or ``finished`` (skipped)."""
+
+    @property
+    def label(self) -> str:
+        return f"{self.agent} {self.task} seed {self.seed}"
+
+
+@dataclass
+class SweepResult:
+    """What happened to each run: return codes by label, and the failures with their log paths."""
+
+    returncodes: dict[str, int] = field(default_factory=dict)
+    failed: list[PlannedRun] = field(default_factory=list)
+
+
+def expand_envs(envs: Sequence[str]) -> list[str]:
+    """Task names, ``suite/group`` names and ``suite`` names -> task names, in order, without repeats."""
+    out: list[str] = []
+    for item in envs:
+        if item in rb.list_tasks():
+            names = [item]
+        elif "/" in item and item.split("/", 1)[1] in rb.list_groups(item.split("/", 1)[0]):
+            suite, group = item.split("/", 1)
+            names = rb.list_tasks(suite=suite, group=group)
+        elif "/" not in item and item in {rb.spec(t).suite for t in rb.list_tasks()}:
+            names = rb.list_tasks(suite=item)
+        else:
+            groups = [f"{rb.spec(t).suite}/{g}" for t in rb.list_tasks() for g in [rb.spec(t).group] if g]
+            try:
+                rb.spec(item)
+            except UnknownTaskError as err:
+                raise UnknownTaskError(f"{err} Groups are: {', '.join(sorted(set(groups)))}.") from None
+            names = [item]  # a "module:suite/task" id that registered itself
+        out.extend(n for n in names if n not in out)
+    return out
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"5"`` -> seeds 1..5 (CleanRL numbers seeds from 1); ``"0,3,7"`` -> those seeds; ``"7,"`` -> seed 7 alone."""
+    try:
+        if "," in text:
+            seeds = [int(s) for s in text.split(",") if s.strip()]
+        else:
+            count = int(text)
+            if count < 1:
+                raise ValueError
+            seeds = list(range(1, count + 1))
+    except ValueError:
+        raise ValueError(f"--seeds takes a count (5 -> seeds 1..5) or a comma list (0,3,7), got {text!r}") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds must name distinct seeds, got {text!r}")
+    return seeds
+
+
+def _status(run_dir: Path) -> str:
+    summary = run_dir / "summary.json"
+    if summary.is_file():
+        try:
+            if json.loads(summary.read_text()).get("finished"):
+                return "finished"
+        except (json.JSONDecodeError, OSError, AttributeError):
+            pass
+    return "resume" if (run_dir / "config.json").is_file() else "new"
+
+
+def plan_sweep(agents: Sequence[str], envs: Sequence[str], seeds: Sequence[int], out_dir: str | os.PathLike,
+               agent_args: Sequence[str] = (), agents_dir: str | os.PathLike = AGENTS_DIR,
+               python: str = sys.executable) -> list[PlannedRun]:
+    """Every (agent, task, seed) with its command; agents are checked to exist before anything runs."""
+    agents_dir = Path(agents_dir)
+    missing = [a for a in agents if not (agents_dir / f"{a}.py").is_file()]
+    if missing:
+        known = sorted(p.stem for p in agents_dir.glob("*.py"))
+        raise ValueError(f"unknown agent(s) {missing}; agents in {agents_dir} are: {', '.join(known)}")
+    out_dir = Path(out_dir).resolve()
+    runs = []
+    for agent in agents:
+        for task in expand_envs(envs):
+            for seed in seeds:
+                run_dir = run_dir_for(out_dir, agent, task, seed)
+                status = _status(run_dir)
+                command = [python, str(agents_dir / f"{agent}.py"), "--env", task, "--seed", str(seed),
+                           "--out-dir", str(out_dir), *agent_args]
+                if status == "resume":
+                    command.append("--resume")
+                runs.append(PlannedRun(agent, task, seed, run_dir, run_dir.parent / f"{run_dir.name}.log",
+                                       tuple(command), status))
+    return runs
+
+
+def run_command(command: Sequence[str], log_path: str | os.PathLike) -> int:
+    """Run one agent process, appending its output to ``log_path``; return its exit code (picklable for Ray/submitit)."""
+    log_path = Path(log_path)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "a") as log:
+        log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} $ {' '.join(command)}\n")
+        log.flush()
+        return subprocess.run(list(command), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL).returncode
+
+
+class _Progress:
+    """Prints one line each time a run starts or ends: done / running / failed / pending."""
+
+    def __init__(self, runs: Sequence[PlannedRun], skipped: int):
+        self.total, self.skipped = len(runs), skipped
+        self.running = self.done = self.failed = 0
+        self._lock = threading.Lock()
+        self._t0 = time.time()
+
+    def _line(self, event: str) -> None:
+        pending = self.total - self.running - self.done - self.failed
+        print(f"[sweep {time.time() - self._t0:7.0f}s] {self.done}/{self.total} done, {self.running} running, "
+              f"{self.failed} failed, {pending} pending ({self.skipped} finished earlier) | {event}", flush=True)
+
+    def started(self, run: PlannedRun) -> None:
+        with self._lock:
+            self.running += 1
+            self._line(f"started {run.label}")
+
+    def ended(self, run: PlannedRun, returncode: int) -> None:
+        with self._lock:
+            self.running -= 1
+            if returncode == 0:
+                self.done += 1
+                self._line(f"finished {run.label}")
+            else:
+                self.failed += 1
+                self._line(f"FAILED {run.label} (exit {returncode}), log: {run.log_path}")
+
+
+def launch_local(runs: Sequence[PlannedRun], jobs: int = 1, progress: _Progress | None = None) -> dict[str, int]:
+    """Run in subprocesses, ``jobs`` at a time."""
+    if jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    progress = progress or _Progress(runs, 0)
+
+    def one(run: PlannedRun) -> int:
+        progress.started(run)
+        code = run_command(run.command, run.log_path)
+        progress.ended(run, code)
+        return code
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        codes = list(pool.map(one, runs))
+    return {run.label: code for run, code in zip(runs, codes)}
+
+
+def launch_ray(runs: Sequence[PlannedRun], address: str | None = None, cpus_per_run: float = 1.0,
+               gpus_per_run: float = 0.0, num_cpus: int | None = None,
+               progress: _Progress | None = None) -> dict[str, int]:
+    """One Ray task per run, each asking for ``cpus_per_run`` CPUs and ``gpus_per_run`` GPUs (0.25: four runs share
+    a GPU). ``address`` joins a running cluster (``auto`` or ``ray://host:10001``); without it a local Ray is started
+    for the sweep with ``num_cpus`` CPUs. Paths must be visible to the workers (a shared filesystem)."""
+    try:
+        import ray
+    except ImportError as err:
+        raise ImportError(f'the ray launcher needs Ray ({err}); install it with: pip install "resact-bench[dist]"') from err
+    progress = progress or _Progress(runs, 0)
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(run_command).options(num_cpus=cpus_per_run, num_gpus=gpus_per_run)
+        refs = {}
+        for run in runs:
+            refs[task.remote(run.command, str(run.log_path))] = run
+            progress.started(run)  # queued with Ray; it schedules them as resources free up
+        codes: dict[str, int] = {}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            run = refs[ready[0]]
+            try:
+                code = ray.get(ready[0])
+            except ray.exceptions.RayError as err:  # the worker died: report it as a failed run
+                print(f"[sweep] Ray error for {run.label}: {err}", file=sys.stderr)
+                code = -1
+            codes[run.label] = code
+            progress.ended(run, code)
+        return codes
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def launch_slurm(runs: Sequence[PlannedRun], folder: str | os.PathLike, partition: str | None = None,
+                 timeout_min: int = 24 * 60, gpus_per_run: int = 0, cpus_per_run: int = 1,
+                 array_parallelism: int = 64, cluster: str | None = None,
+                 progress: _Progress | None = None) -> dict[str, int]:
+    """A submitit job array on SLURM, one job per run. ``cluster="local"`` or ``"debug"`` runs the same path on this
+    machine (submitit's local and in-process executors), for tests and dry runs."""
+    try:
+        import submitit
+    except ImportError as err:
+        raise ImportError(f'the slurm launcher needs submitit ({err}); install it with: pip install "resact-bench[dist]"') from err
+    progress = progress or _Progress(runs, 0)
+    executor = submitit.AutoExecutor(folder=str(folder), cluster=cluster)
+    params = {"timeout_min": timeout_min, "cpus_per_task": cpus_per_run, "slurm_array_parallelism": array_parallelism,
+              "name": "resact-bench"}
+    if gpus_per_run:
+        params["gpus_per_node"] = gpus_per_run
+    if partition:
+        params["slurm_partition"] = partition
+    executor.update_parameters(**params)
+    jobs = executor.map_array(run_command, [list(r.command) for r in runs], [str(r.log_path) for r in runs])
+    for run in runs:
+        progress.started(run)
+    codes: dict[str, int] = {}
+    for run, job in zip(runs, jobs):
+        try:
+            code = job.result()
+        except Exception as err:  # noqa: BLE001 - submitit re-raises whatever killed the job; keep the sweep going
+            print(f"[sweep] job {job.job_id} for {run.label} failed: {err}", file=sys.stderr)
+            code = -1
+        codes[run.label] = code
+        progress.ended(run, code)
+    return codes
+
+
+def run_sweep(runs: Sequence[PlannedRun], launcher: str, launch: Callable[..., dict[str, int]] | None = None,
+              **options) -> SweepResult:
+    """Launch the runs that are not finished; report each failure with its log path."""
+    todo = [r for r in runs if r.status != "finished"]
+    progress = _Progress(todo, len(runs) - len(todo))
+    launch = launch or {"local": launch_local, "ray": launch_ray, "slurm": launch_slurm}[launcher]
+    codes = launch(todo, progress=progress, **options) if todo else {}
+    result = SweepResult(returncodes=codes, failed=[r for r in todo if codes.get(r.label, -1) != 0])
+    return result
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="resact-bench sweep",
+        description="Run agents x tasks x seeds. Flags it does not know pass through to every agent run.")
+    p.add_argument("--agents", required=True, help="comma list of agent files in agents/, e.g. deeprad,deeprad_resact")
+    p.add_argument("--envs", required=True, help="comma list of tasks, groups (dmc/common6) or suites (dmc)")
+    p.add_argument("--seeds", default="5", help="a count (5 -> seeds 1..5) or a comma list (0,3,7); default 5")
+    p.add_argument("--out-dir", default="runs", help="root of the run directories (default runs/)")
+    p.add_argument("--agents-dir", default=str(AGENTS_DIR), help="where the agent files are (default: agents/)")
+    p.add_argument("--launcher", choices=("local", "ray", "slurm"), default="local")
+    p.add_argument("--jobs", type=int, default=1, help="local: runs at once (default 1)")
+    p.add_argument("--address", help="ray: cluster address (auto, ray://host:10001); default: start a local Ray")
+    p.add_argument("--num-cpus", type=int, help="ray: CPUs of the local Ray started for the sweep")
+    p.add_argument("--cpus-per-run", type=float, default=1.0, help="ray/slurm: CPUs each run asks for")
+    p.add_argument("--gpus-per-run", type=float, default=0.0, help="ray: GPUs per run, fractions share a GPU; "
+                                                                     "slurm: whole GPUs per job")
+    p.add_argument("--partition", help="slurm: partition")
+    p.add_argument("--time", type=int, default=24 * 60, help="slurm: time limit per run in minutes (default 1440)")
+    p.add_argument("--array-parallelism", type=int, default=64, help="slurm: jobs of the array running at once")
+    p.add_argument("--slurm-cluster", choices=("slurm", "local", "debug"), default=None,
+                   help="slurm: submitit cluster; local/debug run on this machine (default: detect SLURM)")
+    p.add_argument("--dry-run", action="store_true", help="print the plan and the commands, run nothing")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args, agent_args = _parser().parse_known_args(argv)
+    if agent_args and agent_args[0] == "--":
+        agent_args = agent_args[1:]
+    try:
+        seeds = parse_seeds(args.seeds)
+        runs = plan_sweep(args.agents.split(","), args.envs.split(","), seeds, args.out_dir, agent_args,
+                          agents_dir=args.agents_dir)
+    except (ValueError, UnknownTaskError) as err:
+        print(f"resact-bench sweep: {err}", file=sys.stderr)
+        return 2
+    counts = {s: sum(r.status == s for r in runs) for s in ("new", "resume", "finished")}
+    print(f"[sweep] {len(runs)} runs: {counts['new']} new, {counts['resume']} to resume, {counts['finished']} finished "
+          f"(skipped); launcher {args.launcher}" + (f"; agent flags: {' '.join(agent_args)}" if agent_args else ""))
+    if args.dry_run:
+        for run in runs:
+            print(f"  [{run.status}] {' '.join(run.command)}")
+        return 0
+    options: dict = {}
+    if args.launcher == "local":
+        options = {"jobs": args.jobs}
+    elif args.launcher == "ray":
+        options = {"address": args.address, "cpus_per_run": args.cpus_per_run, "gpus_per_run": args.gpus_per_run,
+                   "num_cpus": args.num_cpus}
+    else:
+        options = {"folder": Path(args.out_dir) / "submitit", "partition": args.partition, "timeout_min": args.time,
+                   "gpus_per_run": int(args.gpus_per_run), "cpus_per_run": int(args.cpus_per_run),
+                   "array_parallelism": args.array_parallelism, "cluster": args.slurm_cluster}
+    result = run_sweep(runs, args.launcher, **options)
+    for run in result.failed:
+        print(f"[sweep] failed: {run.label} (exit {result.returncodes.get(run.label)}), log: {run.log_path}",
+              file=sys.stderr)
+    print(f"[sweep] done: {len(result.returncodes) - len(result.failed)} ok, {len(result.failed)} failed, "
+          f"{counts['finished']} finished earlier. Leaderboard:\n"
+          f"  resact-bench leaderboard {args.out_dir} --out {Path(args.out_dir) / 'leaderboard.md'}")
+    return 1 if result.failed else 0

@@ -1,0 +1,99 @@
+"""Sweeps: planning (groups, seeds, skip/resume), the three launchers, and failures reported with their logs."""
+
+import json
+import re
+import textwrap
+
+import pytest
+
+from resact_bench import sweep
+from resact_bench.runlog import run_dir_for
+
+# A stand-in agent with the agents' command line: it writes the run files the sweep reads, and fails on request.
+FAKE_AGENT = textwrap.dedent("""
+    import argparse, json, sys
+    from pathlib import Path
+    p = argparse.ArgumentParser()
+    p.add_argument("--env"); p.add_argument("--seed", type=int); p.add_argument("--out-dir")
+    p.add_argument("--resume", action="store_true"); p.add_argument("--fail-seed", type=int, default=-1)
+    a = p.parse_args()
+    d = Path(a.out_dir) / "fake" / a.env.replace("/", "__") / f"seed{a.seed}"
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "config.json").write_text("{}")
+    print("resumed" if a.resume else "started", a.env, a.seed)
+    if a.seed == a.fail_seed:
+        sys.exit(3)
+    (d / "summary.json").write_text(json.dumps({"finished": True}))
+""")
+
+
+@pytest.fixture
+def agents_dir(tmp_path):
+    d = tmp_path / "agents"
+    d.mkdir()
+    (d / "fake.py").write_text(FAKE_AGENT)
+    return d
+
+
+def test_groups_and_suites_expand_to_tasks():
+    assert sweep.expand_envs(["dmc/common6"])[:2] == ["dmc/cartpole_swingup", "dmc/reacher_easy"]
+    assert len(sweep.expand_envs(["dmc/common6", "dmc/hard5", "dmc/finger_spin"])) == 11
+    assert len(sweep.expand_envs(["dmc"])) >= 11
+    with pytest.raises(Exception, match=re.escape("Groups are: dmc/common6, dmc/hard5")):
+        sweep.expand_envs(["dmc/common5"])
+
+
+def test_seeds():
+    assert sweep.parse_seeds("3") == [1, 2, 3]
+    assert sweep.parse_seeds("0,4") == [0, 4]
+    assert sweep.parse_seeds("7,") == [7]
+    with pytest.raises(ValueError, match=re.escape("--seeds takes a count (5 -> seeds 1..5) or a comma list")):
+        sweep.parse_seeds("two")
+
+
+def test_unknown_agent_lists_the_known(agents_dir, tmp_path):
+    with pytest.raises(ValueError, match=re.escape("unknown agent(s) ['dreamer']; agents in")):
+        sweep.plan_sweep(["dreamer"], ["dmc/finger_spin"], [1], tmp_path / "runs", agents_dir=agents_dir)
+
+
+def test_failure_is_reported_and_rerun_resumes_only_the_unfinished(agents_dir, tmp_path, capsys):
+    out = tmp_path / "runs"
+    runs = sweep.plan_sweep(["fake"], ["dmc/finger_spin"], [1, 2], out, ["--fail-seed", "2"], agents_dir=agents_dir)
+    assert [r.status for r in runs] == ["new", "new"]
+    assert runs[0].run_dir == run_dir_for(out.resolve(), "fake", "dmc/finger_spin", 1)
+    result = sweep.run_sweep(runs, "local", jobs=2)
+    assert [r.seed for r in result.failed] == [2]
+    printed = capsys.readouterr().out
+    assert re.search(r"FAILED fake dmc/finger_spin seed 2 \(exit 3\), log: .*seed2\.log", printed)
+    assert "started dmc/finger_spin 2" in runs[1].log_path.read_text()
+
+    rerun = sweep.plan_sweep(["fake"], ["dmc/finger_spin"], [1, 2], out, agents_dir=agents_dir)
+    assert [r.status for r in rerun] == ["finished", "resume"] and rerun[1].command[-1] == "--resume"
+    result = sweep.run_sweep(rerun, "local")
+    assert result.failed == [] and list(result.returncodes) == ["fake dmc/finger_spin seed 2"]
+    assert "resumed dmc/finger_spin 2" in rerun[1].log_path.read_text()
+    assert json.loads((rerun[1].run_dir / "summary.json").read_text())["finished"]
+
+
+def test_slurm_launcher_through_submitit_local_executor(agents_dir, tmp_path):
+    runs = sweep.plan_sweep(["fake"], ["dmc/finger_spin"], [1, 2], tmp_path / "runs", ["--fail-seed", "1"],
+                            agents_dir=agents_dir)
+    result = sweep.run_sweep(runs, "slurm", folder=tmp_path / "submitit", cluster="local", timeout_min=5)
+    assert result.returncodes == {"fake dmc/finger_spin seed 1": 3, "fake dmc/finger_spin seed 2": 0}
+
+
+def test_ray_launcher_with_a_local_two_cpu_ray(agents_dir, tmp_path):
+    pytest.importorskip("ray")
+    runs = sweep.plan_sweep(["fake"], ["dmc/cartpole_swingup"], [1, 2], tmp_path / "runs", agents_dir=agents_dir)
+    result = sweep.run_sweep(runs, "ray", num_cpus=2, cpus_per_run=1)
+    assert result.failed == [] and len(result.returncodes) == 2
+    assert all(sweep.plan_sweep(["fake"], ["dmc/cartpole_swingup"], [1, 2], tmp_path / "runs",
+                                agents_dir=agents_dir)[i].status == "finished" for i in (0, 1))
+
+
+def test_cli_dry_run_prints_the_plan(agents_dir, tmp_path, capsys):
+    code = sweep.main(["--agents", "fake", "--envs", "dmc/finger_spin", "--seeds", "2", "--out-dir",
+                       str(tmp_path / "runs"), "--agents-dir", str(agents_dir), "--dry-run", "--total-timesteps", "100"])
+    out = capsys.readouterr().out
+    assert code == 0 and "2 runs: 2 new, 0 to resume, 0 finished" in out and "--total-timesteps 100" in out
+    assert sweep.main(["--agents", "fake", "--envs", "dmc/nope", "--agents-dir", str(agents_dir)]) == 2

@@ -1,0 +1,434 @@
+"""Run records: one directory per (agent, task, seed), in the schema of ``docs/run_records.md`` (version 1).
+
+- ``RunLogger``: creates the run directory; writes ``config.json``, ``provenance.json``, ``evals.jsonl`` (one line per
+  evaluation, appended atomically), ``summary.json`` at the end, and TensorBoard scalars under ``tb/``.
+- ``read_evals``: reads ``evals.jsonl`` back, keeping every valid line and reporting every bad one.
+- ``EvalsProblem``: one bad line (path, line number, what is wrong).
+- ``run_dir_for``: the directory of a run, ``<out_dir>/<agent>/<task with "/" as "__">/seed<seed>``.
+- ``SCHEMA_VERSION``: the ``"schema"`` value of every file written.
+
+Why: the leaderboard is built from these files alone, so they carry everything a result needs (task, agent, seed,
+env steps, wall time, hardware, commit), and a crash or a rerun can never leave a half-written line or overwrite
+results. See ``docs/run_records.md`` for every field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import enum
+import importlib.metadata
+import json
+import math
+import os
+import platform
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from resact_bench.errors import UnknownTaskError
+from resact_bench.registry import spec as _registry_spec
+from resact_bench.torch_utils import resolve_device
+
+__all__ = ["SCHEMA_VERSION", "EvalsProblem", "RunLogger", "read_evals", "run_dir_for"]
+
+SCHEMA_VERSION = 1
+
+
+def _utc_now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _jsonable(obj: Any) -> Any:
+    """A copy of ``obj`` that ``json.dumps(..., allow_nan=False)`` accepts; NaN and infinities become None."""
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    if isinstance(obj, enum.Enum):
+        return _jsonable(obj.value)
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, (bool, int, str)):
+        return obj
+    return str(obj)  # Path, torch.device, ...
+
+
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    """Write to a temporary file, fsync, rename over ``path``: a reader sees the old file or the new, never half."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as f:
+        json.dump(_jsonable(obj), f, indent=2, allow_nan=False)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _as_dict(name: str, obj: Any) -> dict[str, Any]:
+    if hasattr(obj, "to_dict"):
+        return dict(obj.to_dict())
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return dataclasses.asdict(obj)
+    if isinstance(obj, argparse.Namespace):
+        return vars(obj).copy()
+    if isinstance(obj, Mapping):
+        return dict(obj)
+    raise TypeError(f"{name} must be a dataclass instance (or a dict), got {type(obj).__name__}")
+
+
+def _git(directory: Path, *args: str) -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(directory), *args], capture_output=True, text=True, timeout=10, check=False
+        )
+    except (OSError, subprocess.SubprocessError):  # no git, or it hung
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def _package_version() -> str:
+    try:
+        return importlib.metadata.version("resact-bench")
+    except importlib.metadata.PackageNotFoundError:
+        import resact_bench
+
+        return getattr(resact_bench, "__version__", "unknown")
+
+
+def _provenance(device: torch.device, source: Path) -> dict[str, Any]:
+    """Where and with what a run ran; ``source`` is a file or directory inside the git checkout to describe."""
+    directory = source if source.is_dir() else source.parent
+    commit = _git(directory, "rev-parse", "HEAD")
+    status = _git(directory, "status", "--porcelain", "--untracked-files=no") if commit else None
+    return {
+        "schema": SCHEMA_VERSION,
+        "git_commit": commit,
+        "git_dirty": None if status is None else bool(status),
+        "resact_bench_version": _package_version(),
+        "python": platform.python_version(),
+        "torch_version": torch.__version__,
+        "device": str(device),
+        "cpu": _cpu_name(),
+        "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
+        "hostname": socket.gethostname(),
+        "started_at": _utc_now(),
+        "argv": list(sys.argv),
+    }
+
+
+def _task_name(task: str) -> str:
+    """The registry name: ``"my_pkg.tasks:mine/reach"`` -> ``"mine/reach"`` (the module is only an import hint)."""
+    return task.rpartition(":")[2]
+
+
+def run_dir_for(out_dir: str | os.PathLike, agent: str, task: str, seed: int) -> Path:
+    """``<out_dir>/<agent>/<task with "/" replaced by "__">/seed<seed>``, e.g. ``runs/rad/dmc__finger_spin/seed1``."""
+    return Path(out_dir) / agent / _task_name(task).replace("/", "__") / f"seed{seed}"
+
+
+class RunLogger:
+    """Writes one run's records; see ``docs/run_records.md`` for the files and their fields.
+
+    Args:
+        out_dir: Root of all runs (the agents' ``--out-dir``, default ``runs/``).
+        agent: Agent name, e.g. ``"rad_resact"`` (the agent file's stem).
+        task: Task id as given to ``--env``.
+        seed: The run's seed.
+        args: The resolved ``Args`` dataclass; every field goes to ``config.json``.
+        task_spec: The ``TaskSpec`` the run used; by default ``rb.spec(task)`` (None for an unregistered task).
+        device: The torch device the run uses; by default ``resolve_device(args.device)`` (or ``"auto"``).
+        resume: Append to an existing run instead of refusing (for resumed runs: config and provenance files that
+            exist are kept, evaluations are appended, ``wall_time_s`` restarts from 0).
+        source: A file in the git checkout whose commit is recorded; by default the ``__main__`` script
+            (the agent file), else the working directory.
+
+    Raises:
+        FileExistsError: the run directory holds results (a non-empty ``evals.jsonl``, or a finished
+            ``summary.json``) and ``resume`` is False. Nothing is written then.
+
+    Example:
+        >>> import dataclasses, tempfile
+        >>> from resact_bench.evaluate import EvalResult
+        >>> @dataclasses.dataclass
+        ... class Args:
+        ...     seed: int = 1
+        ...     device: str = "cpu"
+        >>> out = tempfile.mkdtemp()
+        >>> with RunLogger(out, "rad", "dmc/cartpole_swingup", 1, Args()) as log:
+        ...     log.scalar("losses/critic", 0.5, env_steps=800)
+        ...     record = log.log_eval(1000, 125, EvalResult([1.0, 3.0], 2.0, 1.0, 0.1, [1000, 1000], {}, 4.2))
+        >>> records, problems = read_evals(log.run_dir)
+        >>> log.run_dir.relative_to(out).as_posix(), records[0]["return_mean"], problems
+        ('rad/dmc__cartpole_swingup/seed1', 2.0, [])
+    """
+
+    def __init__(
+        self,
+        out_dir: str | os.PathLike,
+        agent: str,
+        task: str,
+        seed: int,
+        args: Any,
+        *,
+        task_spec: Any = None,
+        device: str | torch.device | None = None,
+        resume: bool = False,
+        source: str | os.PathLike | None = None,
+    ) -> None:
+        if not isinstance(agent, str) or not agent or "/" in agent or agent in (".", ".."):
+            raise ValueError(f"agent must be a non-empty name without '/', got {agent!r}")
+        if not isinstance(task, str) or not task:
+            raise ValueError(f"task must be a task id like 'dmc/finger_spin', got {task!r}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise TypeError(f"seed must be an int, got {type(seed).__name__} {seed!r}")
+        args_dict = _as_dict("args", args)
+        if task_spec is None:
+            try:
+                task_spec = _registry_spec(task)
+            except UnknownTaskError:
+                task_spec = None  # a task made outside the registry: recorded as null
+        device = resolve_device(device if device is not None else args_dict.get("device", "auto"))
+        if source is None:
+            main_file = getattr(sys.modules.get("__main__"), "__file__", None)
+            source = Path(main_file).resolve() if main_file else Path.cwd()
+
+        self.run_dir = run_dir_for(out_dir, agent, task, int(seed))
+        self._evals_path = self.run_dir / "evals.jsonl"
+        if not resume:
+            self._refuse_existing_results()
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+
+        config = {
+            "schema": SCHEMA_VERSION,
+            "agent": agent,
+            "task": _task_name(task),
+            "seed": int(seed),
+            "args": args_dict,
+            "task_spec": None if task_spec is None else _as_dict("task_spec", task_spec),
+        }
+        for name, content in (("config.json", config), ("provenance.json", _provenance(device, Path(source)))):
+            if not (resume and (self.run_dir / name).exists()):
+                _write_json_atomic(self.run_dir / name, content)
+        if not resume:
+            (self.run_dir / "summary.json").unlink(missing_ok=True)  # an unfinished summary of a run with no evals
+            flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND
+        else:
+            flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND
+        self._evals_fd = os.open(self._evals_path, flags, 0o644)
+
+        from torch.utils.tensorboard import SummaryWriter  # slow import: only when a run starts
+
+        self._writer = SummaryWriter(log_dir=str(self.run_dir / "tb"))
+        rows = "\n".join(f"|{k}|{v}|" for k, v in _jsonable(args_dict).items())
+        self._writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{rows}")  # CleanRL's table
+        self._t0 = time.monotonic()
+        self._env_steps = 0
+        self._closed = False
+
+    def _refuse_existing_results(self) -> None:
+        has_evals = self._evals_path.exists() and self._evals_path.stat().st_size > 0
+        summary_path = self.run_dir / "summary.json"
+        finished = False
+        if summary_path.exists():
+            try:
+                finished = bool(json.loads(summary_path.read_text()).get("finished"))
+            except (OSError, ValueError, AttributeError):
+                finished = True  # unreadable: treat as results, never overwrite
+        if has_evals or finished:
+            state = "a finished run" if finished else "an unfinished run (no summary.json: it crashed or still runs)"
+            raise FileExistsError(
+                f"{self.run_dir} already holds the results of {state}; refusing to overwrite them. "
+                "Use another --out-dir or --seed, move that directory away, or resume the run."
+            )
+
+    @property
+    def wall_time_s(self) -> float:
+        """Seconds since this logger started."""
+        return time.monotonic() - self._t0
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError(f"RunLogger for {self.run_dir} is closed")
+
+    def scalar(self, tag: str, value: float, env_steps: int) -> None:
+        """One TensorBoard scalar at x = ``env_steps`` (e.g. ``"losses/critic"``); tensors and numpy scalars work."""
+        self._check_open()
+        self._writer.add_scalar(tag, float(value), int(env_steps))
+        self._env_steps = max(self._env_steps, int(env_steps))
+
+    def scalars(self, values: Mapping[str, float], env_steps: int) -> None:
+        """Several scalars at the same ``env_steps``, ``{tag: value}``."""
+        for tag, value in values.items():
+            self.scalar(tag, value, env_steps)
+
+    def log_eval(self, env_steps: int, agent_steps: int, result: Any) -> dict[str, Any]:
+        """Append one evaluation (an ``EvalResult``) to ``evals.jsonl`` and TensorBoard; returns the record written.
+
+        The line goes out in one ``os.write`` on a file opened with ``O_APPEND``, then ``fsync``: after a crash the file
+        ends with a whole line or without this one, never with part of it.
+        """
+        self._check_open()
+        record = {
+            "schema": SCHEMA_VERSION,
+            "env_steps": int(env_steps),
+            "agent_steps": int(agent_steps),
+            "wall_time_s": round(self.wall_time_s, 3),
+            "episodes": len(result.returns),
+            "return_mean": float(result.return_mean),
+            "return_std": float(result.return_std),
+            "returns": [float(r) for r in result.returns],
+            "mad_mean": float(result.mad_mean),
+            "metrics": {str(k): float(v) for k, v in result.metrics.items()},
+            "time": _utc_now(),
+        }
+        record = _jsonable(record)  # NaN (e.g. MAD of one-step episodes) -> null
+        data = (json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n").encode()
+        written = os.write(self._evals_fd, data)
+        while written < len(data):  # a regular file takes it all at once; finish the line if the kernel did not
+            written += os.write(self._evals_fd, data[written:])
+        os.fsync(self._evals_fd)
+
+        self.scalars(
+            {
+                "eval/return_mean": result.return_mean,
+                "eval/return_std": result.return_std,
+                "eval/mad_mean": result.mad_mean,
+                **{f"eval/{k}": v for k, v in result.metrics.items()},
+            },
+            env_steps,
+        )
+        self._writer.flush()
+        return record
+
+    def close(self, finished: bool = True, *, env_steps: int | None = None) -> None:
+        """Write ``summary.json`` and close the files; later calls do nothing.
+
+        ``env_steps`` defaults to the largest ``env_steps`` logged; ``finished=False`` marks an interrupted run.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        if env_steps is not None:
+            self._env_steps = int(env_steps)
+        _write_json_atomic(
+            self.run_dir / "summary.json",
+            {
+                "schema": SCHEMA_VERSION,
+                "finished": bool(finished),
+                "env_steps": self._env_steps,
+                "wall_time_s": round(self.wall_time_s, 3),
+            },
+        )
+        self._writer.close()
+        os.close(self._evals_fd)
+
+    def __enter__(self) -> RunLogger:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None:
+        self.close(finished=exc_type is None)
+
+
+class EvalsProblem(NamedTuple):
+    """A line of ``evals.jsonl`` that ``read_evals`` skipped; ``line`` is 1-based, None for the whole file."""
+
+    path: Path
+    line: int | None
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.path}:{self.line}: {self.message}" if self.line is not None else f"{self.path}: {self.message}"
+
+
+_NUMBER = (int, float)
+_FIELDS: dict[str, tuple[type, ...]] = {
+    "env_steps": (int,),
+    "agent_steps": (int,),
+    "wall_time_s": _NUMBER,
+    "episodes": (int,),
+    "return_mean": _NUMBER,
+    "return_std": _NUMBER,
+    "returns": (list,),
+    "mad_mean": (*_NUMBER, type(None)),
+    "metrics": (dict,),
+    "time": (str,),
+}
+
+
+def _check_record(record: Any) -> str | None:
+    """What is wrong with one parsed line, or None."""
+    if not isinstance(record, dict):
+        return f"expected a JSON object, got {type(record).__name__}"
+    if record.get("schema") != SCHEMA_VERSION:
+        return f"schema {record.get('schema')!r}; this reader knows schema {SCHEMA_VERSION}"
+    for key, types in _FIELDS.items():
+        if key not in record:
+            return f"field {key!r} is missing"
+        value = record[key]
+        if isinstance(value, bool) or not isinstance(value, types):
+            expected = " or ".join("null" if t is type(None) else t.__name__ for t in types)
+            return f"field {key!r} must be {expected}, got {type(value).__name__} {value!r}"
+    if not all(isinstance(r, _NUMBER) and not isinstance(r, bool) for r in record["returns"]):
+        return "field 'returns' must be a list of numbers"
+    return None
+
+
+def read_evals(run_dir: str | os.PathLike) -> tuple[list[dict[str, Any]], list[EvalsProblem]]:
+    """The valid records of ``<run_dir>/evals.jsonl`` in file order, and one ``EvalsProblem`` per line skipped.
+
+    A bad line (not UTF-8, not JSON, another schema, a field missing or of the wrong type, a last line cut short by a
+    crash) is reported with its path and line number, and the other lines are kept. A missing file gives no records
+    and one problem with ``line=None``. Print the problems with ``str()``: ``path:line: message``.
+    """
+    path = Path(run_dir) / "evals.jsonl"
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return [], [EvalsProblem(path, None, "no evals.jsonl: the run has not evaluated yet, or this is not a run dir")]
+    records: list[dict[str, Any]] = []
+    problems: list[EvalsProblem] = []
+    lines = data.split(b"\n")
+    complete = data.endswith(b"\n") or not data
+    if complete:
+        lines = lines[:-1]  # the empty string after the final newline
+    for number, raw in enumerate(lines, start=1):
+        last_cut = not complete and number == len(lines)
+        try:
+            record = json.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError as err:
+            problem = f"not UTF-8: {err.reason} (byte {err.start + 1})"
+        except json.JSONDecodeError as err:
+            problem = f"not valid JSON: {err.msg} (column {err.colno})" if raw.strip() else "empty line"
+        else:
+            problem = _check_record(record)
+            if problem is None:
+                records.append(record)
+                continue
+        if last_cut:
+            problem = f"last line cut short, no final newline (the run was interrupted while writing): {problem}"
+        problems.append(EvalsProblem(path, number, problem))
+    return records, problems

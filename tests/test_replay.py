@@ -1,0 +1,338 @@
+"""Tests of the replay buffer: sampled transitions equal the env's stream exactly, at every index the buffer offers."""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from gymnasium.wrappers import FrameStackObservation, ReshapeObservation
+
+from resact_bench import replay
+from resact_bench.replay import Batch, ReplayBuffer
+
+H, W, K, A = 3, 4, 3, 2  # non-square frames catch an H/W swap
+
+
+class CounterFrameEnv(gym.Env):
+    """Frame = the number of frames produced so far (resets included), so every frame of the stream is unique.
+
+    Channel 0 holds ``counter % 256``, channel 1 ``counter // 256``, channel 2 a per-pixel ramp (catches transposes).
+    Episodes follow ``schedule``: a list of ``(length, "terminated" | "truncated")``, cycled.
+    """
+
+    def __init__(self, schedule):
+        self.schedule = schedule
+        self.observation_space = spaces.Box(0, 255, (3, H, W), np.uint8)
+        self.action_space = spaces.Box(-np.inf, np.inf, (A,), np.float32)
+        self.counter = -1
+        self.episode = -1
+
+    def _frame(self) -> np.ndarray:
+        self.counter += 1
+        frame = np.empty((3, H, W), np.uint8)
+        frame[0], frame[1] = self.counter % 256, self.counter // 256
+        frame[2] = np.arange(H * W).reshape(H, W) + 16 * (self.episode % 8)
+        return frame
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.episode += 1
+        self.t = 0
+        self.length, self.end = self.schedule[self.episode % len(self.schedule)]
+        return self._frame(), {}
+
+    def step(self, action):
+        self.t += 1
+        ended = self.t >= self.length
+        terminated, truncated = ended and self.end == "terminated", ended and self.end == "truncated"
+        return self._frame(), float(self.counter) + 0.25, terminated, truncated, {}
+
+
+def stacked(env: gym.Env, k: int = K) -> gym.Env:
+    """The frame stack of ``rb.make``: Gymnasium's, padded with the reset frame, reshaped to (3k, H, W)."""
+    env = FrameStackObservation(env, k, padding_type="reset")
+    return ReshapeObservation(env, (3 * k, H, W))
+
+
+def decode(stack: np.ndarray) -> list[int]:
+    """The frame counters of a (3k, H, W) stack, oldest first."""
+    frames = stack.reshape(-1, 3, H, W)
+    return [int(f[0, 0, 0]) + 256 * int(f[1, 0, 0]) for f in frames]
+
+
+def run(buf: ReplayBuffer, env: gym.Env, agent_steps: int, on_step=None) -> tuple[dict[float, dict], int]:
+    """Step ``env`` with unique actions, feeding ``buf``; return the reference transitions keyed by ``action[0]``,
+    and the number of frames the env produced (= slots written).
+
+    Each reference holds what the env (plus a PreviousStep-like record) gave: o_{t-1} and a_{t-1} are zeros at t = 0.
+    """
+    reference = {}
+    obs, _ = env.reset(seed=0)
+    buf.reset(obs)
+    prev_obs, prev_action = np.zeros_like(obs), np.zeros(A, np.float32)
+    frames_written = 1
+    for i in range(agent_steps):
+        action = np.array([i + 1, -(i % 7)], np.float32) / 8  # exact in float32; action[0] identifies the step
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        buf.add(action, reward, next_obs, terminated, truncated)
+        frames_written += 1
+        reference[float(action[0])] = dict(
+            prev_obs=prev_obs, obs=obs, next_obs=next_obs, prev_action=prev_action, action=action,
+            reward=np.float32(reward), not_done=np.float32(0.0 if terminated else 1.0),
+            frames=set(decode(obs)) | set(decode(next_obs)) | (set(decode(prev_obs)) if prev_action.any() else set()),
+        )
+        if terminated or truncated:
+            obs, _ = env.reset()
+            buf.reset(obs)
+            frames_written += 1
+            prev_obs, prev_action = np.zeros_like(obs), np.zeros(A, np.float32)
+        else:
+            prev_obs, prev_action, obs = obs, action, next_obs
+        if on_step is not None:
+            on_step(reference, frames_written)
+    return reference, frames_written
+
+
+def sampleable(reference: dict, frames_written: int, capacity: int) -> set[float]:
+    """Transitions whose every frame is among the last ``capacity`` frames written (frame counter = write order)."""
+    oldest = frames_written - capacity
+    return {key for key, ref in reference.items() if min(ref["frames"]) >= oldest}
+
+
+def check_batch(batch: Batch, reference: dict) -> list[float]:
+    """Every field of every sample equals the reference transition its action names; returns the keys seen."""
+    keys = batch.action[:, 0].tolist()
+    for field in Batch._fields:
+        got = getattr(batch, field).numpy()
+        want = np.stack([np.reshape(reference[key][field], got.shape[1:]) for key in keys])
+        assert got.dtype == want.dtype, (field, got.dtype, want.dtype)
+        np.testing.assert_array_equal(got, want, err_msg=field)
+    return keys
+
+
+# Episode ends of every kind: terminated after 1 step (o_{t-1} never exists), short truncations, longer episodes.
+SCHEDULE = [(5, "terminated"), (3, "truncated"), (1, "terminated"), (7, "truncated"), (2, "terminated")]
+
+
+def test_every_transition_is_sampled_exactly_without_wraparound():
+    buf = ReplayBuffer(capacity=100, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=1)
+    reference, frames_written = run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=40)
+    assert len(buf) == 40
+    seen = check_batch(buf.sample(2000, "cpu"), reference)
+    assert set(seen) == set(reference)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4])
+@pytest.mark.parametrize("capacity", [6, 13, 29])
+def test_wraparound_samples_only_intact_transitions(k, capacity):
+    buf = ReplayBuffer(capacity=capacity, frame_shape=(3, H, W), frame_stack=k, action_dim=A, seed=2)
+    lengths = []
+
+    def on_step(reference, frames_written):
+        expected = sampleable(reference, frames_written, capacity)
+        lengths.append((len(buf), len(expected)))
+        if expected:  # after every step, through several wrap-arounds: only intact transitions, each exact
+            assert set(check_batch(buf.sample(64, "cpu"), reference)) <= expected
+
+    reference, frames_written = run(buf, stacked(CounterFrameEnv(SCHEDULE), k), 3 * capacity + 5, on_step)
+    # len(buf) is the number of intact transitions after every single step
+    assert all(got == want for got, want in lengths), lengths
+    assert sum(want > 0 for _, want in lengths) > len(lengths) // 2
+    expected = sampleable(reference, frames_written, capacity)
+    if expected:
+        assert set(check_batch(buf.sample(2000, "cpu"), reference)) == expected
+
+
+def test_first_step_of_an_episode_has_zero_previous_fields():
+    buf = ReplayBuffer(capacity=50, frame_shape=(3, H, W), frame_stack=K, action_dim=A)
+    reference, frames_written = run(buf, stacked(CounterFrameEnv([(4, "truncated")])), agent_steps=12)
+    batch = buf.sample(500, "cpu")
+    check_batch(batch, reference)
+    # action[0] * 8 is the agent step 1..12; episodes of 4 steps start at steps 1, 5, 9
+    first = torch.isin(batch.action[:, 0] * 8, torch.tensor([1.0, 5.0, 9.0]))
+    assert first.any() and (~first).any()
+    assert (batch.prev_obs[first] == 0).all() and (batch.prev_action[first] == 0).all()
+    assert (batch.prev_obs[~first].flatten(1).amax(1) > 0).all()  # channel 2's ramp is never all zero
+    assert (batch.prev_action[~first, 0] > 0).all()
+
+
+def test_terminated_stops_bootstrap_truncated_does_not():
+    buf = ReplayBuffer(capacity=50, frame_shape=(3, H, W), frame_stack=K, action_dim=A)
+    run(buf, stacked(CounterFrameEnv([(2, "terminated"), (2, "truncated")])), agent_steps=8)
+    batch = buf.sample(400, "cpu")
+    step = (batch.action[:, 0] * 8).long()  # 1..8; episodes: [1, 2 terminated], [3, 4 truncated], ...
+    expected = torch.where(step % 4 == 2, 0.0, 1.0)
+    assert torch.equal(batch.not_done[:, 0], expected)
+    assert batch.not_done.shape == (400, 1) and batch.reward.shape == (400, 1)
+
+
+def test_tiny_ring_of_one_step_episodes_exercises_the_fallback():
+    """Capacity k + 2 with one-step episodes: half the slots are reset frames, the write head eats the rest."""
+    buf = ReplayBuffer(capacity=K + 2, frame_shape=(3, H, W), frame_stack=K, action_dim=A)
+    reference, frames_written = run(buf, stacked(CounterFrameEnv([(1, "terminated")])), agent_steps=9)
+    expected = sampleable(reference, frames_written, K + 2)
+    assert len(buf) == len(expected) == 2
+    assert set(check_batch(buf.sample(300, "cpu"), reference)) == expected
+
+
+def test_sampling_is_uniform_and_seeded():
+    def filled(seed):
+        buf = ReplayBuffer(capacity=100, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=seed)
+        run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=20)
+        return buf
+
+    a, b, c = filled(0), filled(0), filled(1)
+    batch_a, batch_b, batch_c = a.sample(64, "cpu"), b.sample(64, "cpu"), c.sample(64, "cpu")
+    assert all(torch.equal(x, y) for x, y in zip(batch_a, batch_b))
+    assert not torch.equal(batch_a.action, batch_c.action)
+    counts = Counter(a.sample(20_000, "cpu").action[:, 0].tolist())
+    assert len(counts) == 20
+    assert all(800 <= n <= 1200 for n in counts.values()), counts  # 1000 expected, sd 31
+
+
+def test_batch_layout_and_no_aliasing():
+    buf = ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A)
+    run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=10)
+    batch = buf.sample(5, torch.device("cpu"))
+    assert isinstance(batch, Batch)
+    for field in ("prev_obs", "obs", "next_obs"):
+        assert getattr(batch, field).shape == (5, 3 * K, H, W) and getattr(batch, field).dtype == torch.uint8
+    for field, width in (("prev_action", A), ("action", A), ("reward", 1), ("not_done", 1)):
+        assert getattr(batch, field).shape == (5, width) and getattr(batch, field).dtype == torch.float32
+    tensors = list(batch)
+    for i, x in enumerate(tensors):
+        assert x.is_contiguous()
+        assert not np.may_share_memory(x.numpy(), buf._frames) and not np.may_share_memory(x.numpy(), buf._actions)
+        for y in tensors[i + 1:]:
+            assert not np.may_share_memory(x.numpy(), y.numpy())
+
+
+def test_memory_report(capsys, monkeypatch):
+    buf = ReplayBuffer(capacity=1000, frame_shape=(3, 84, 84), frame_stack=3, action_dim=2)
+    assert buf.bytes_per_transition == 3 * 84 * 84 + 2 * 4 + 4 + 1 + 8  # frame, action, reward, terminated, step
+    assert buf.nbytes == 1000 * buf.bytes_per_transition
+    assert "ReplayBuffer: 1,000 slots x 21,189 B = 21.19 MB" in capsys.readouterr().err
+    monkeypatch.setattr(replay, "_available_ram_bytes", lambda: 10**6)
+    with pytest.warns(UserWarning, match=re.escape("ReplayBuffer needs 21.19 MB when full, but only 1.00 MB of RAM")):
+        ReplayBuffer(capacity=1000, frame_shape=(3, 84, 84), frame_stack=3, action_dim=2)
+
+
+SHAPE_MESSAGE = "frame_shape must be a tuple of 3 positive ints (C, H, W)"
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        (dict(capacity=4), ValueError, "capacity must be an int >= frame_stack + 2 = 5, got 4"),
+        (dict(capacity=10.0), TypeError, "capacity must be an int >= frame_stack + 2 = 5, got float 10.0"),
+        (dict(frame_stack=0), ValueError, "frame_stack must be an int >= 1, got 0"),
+        (dict(action_dim=0), ValueError, "action_dim must be an int >= 1, got 0"),
+        (dict(frame_shape=(3, 84)), ValueError, f"{SHAPE_MESSAGE}, got (3, 84)"),
+        (dict(frame_shape=(3, 0, 4)), ValueError, f"{SHAPE_MESSAGE}, got (3, 0, 4)"),
+        (dict(seed=None), TypeError, "seed must be an int, got NoneType None"),
+    ],
+)
+def test_constructor_errors(kwargs, error, message):
+    args = dict(capacity=10, frame_shape=(3, H, W), frame_stack=3, action_dim=A) | kwargs
+    with pytest.raises(error, match=f"^{re.escape(message)}$"):
+        ReplayBuffer(**args)
+
+
+def test_usage_errors():
+    buf = ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A)
+    env = stacked(CounterFrameEnv([(1, "terminated")]))
+    obs, _ = env.reset(seed=0)
+    action = np.zeros(A, np.float32)
+    with pytest.raises(RuntimeError, match=re.escape("add() needs an open episode: call reset(obs)")):
+        buf.add(action, 0.0, obs, False, False)
+    with pytest.raises(RuntimeError, match=re.escape("sample() needs at least one transition")):
+        buf.sample(4, "cpu")
+    message = f"obs must be a uint8 array of shape (9, {H}, {W}), got uint8 (3, {H}, {W})"
+    with pytest.raises(ValueError, match=re.escape(message)):
+        buf.reset(obs[:3])
+    with pytest.raises(TypeError, match=re.escape("obs must be a numpy uint8 array")):
+        buf.reset(torch.from_numpy(obs))
+    zero_padded = obs.copy()
+    zero_padded[:6] = 0
+    with pytest.raises(ValueError, match=re.escape("obs must be a reset observation: its frame_stack frames must all")):
+        buf.reset(zero_padded)
+    buf.reset(obs)
+    next_obs, reward, terminated, truncated, _ = env.step(action)
+    with pytest.raises(ValueError, match=re.escape(f"action must have shape ({A},), got (3,)")):
+        buf.add(np.zeros(3), reward, next_obs, terminated, truncated)
+    with pytest.raises(ValueError, match=re.escape("next_obs does not follow the previous observation")):
+        buf.add(action, reward, np.roll(next_obs, 3, axis=0), terminated, truncated)
+    buf.add(action, reward, next_obs, terminated, truncated)
+    with pytest.raises(RuntimeError, match=re.escape("add() needs an open episode")):  # terminated: reset() first
+        buf.add(action, reward, next_obs, False, False)
+    with pytest.raises(ValueError, match=re.escape("batch_size must be an int >= 1, got 0")):
+        buf.sample(0, "cpu")
+
+
+# ---- against the real env: o_{t-1}, o_t, o_{t+1}, a_{t-1} as dmc/cartpole_swingup returned them --------------------
+
+
+@pytest.fixture(scope="module")
+def real_env_buffers():
+    """Two buffers (capacity 100, and 12 to wrap around) fed the same 17 steps of dmc/cartpole_swingup."""
+    rb = pytest.importorskip("resact_bench")
+    try:  # 32 px frames, 40 simulator steps = 5 agent steps (action repeat 8) per episode, so boundaries occur
+        env = rb.make("dmc/cartpole_swingup", previous_step=True, image_size=32, episode_env_steps=40)
+    except (rb.errors.SimulatorNotInstalledError, rb.errors.RenderingBackendError) as err:
+        pytest.skip(f"dmc/cartpole_swingup cannot run here: {err}")
+    spec = rb.spec("dmc/cartpole_swingup")
+    action_dim = env.action_space.shape[0]
+    buffers = [ReplayBuffer(capacity, (3, 32, 32), spec.frame_stack, action_dim, seed=0) for capacity in (100, 12)]
+    rng = np.random.default_rng(0)
+    reference, episode_starts = {}, 0
+    obs, _ = env.reset(seed=0)
+    for buf in buffers:
+        buf.reset(obs["pixels"])
+    for _ in range(17):
+        action = rng.uniform(-1, 1, action_dim).astype(np.float32)  # continuous: action[0] names the step
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        for buf in buffers:
+            buf.add(action, reward, next_obs["pixels"], terminated, truncated)
+        reference[float(action[0])] = dict(
+            prev_obs=obs["prev_pixels"], obs=obs["pixels"], next_obs=next_obs["pixels"], prev_action=obs["prev_action"],
+            action=action, reward=np.float32(reward), not_done=np.float32(0.0 if terminated else 1.0),
+        )
+        if terminated or truncated:
+            next_obs, _ = env.reset()
+            for buf in buffers:
+                buf.reset(next_obs["pixels"])
+            episode_starts += 1
+        obs = next_obs
+    env.close()
+    assert episode_starts == 3
+    return buffers, reference
+
+
+def test_real_env_stacks_across_episode_boundaries(real_env_buffers):
+    (buf, _), reference = real_env_buffers
+    assert len(buf) == 17
+    batch = buf.sample(500, "cpu")
+    assert set(check_batch(batch, reference)) == set(reference)
+    assert (batch.prev_obs.flatten(1).amax(1) == 0).any()  # some samples are first steps: zeros, as the env gives
+
+
+def test_real_env_ring_wraparound(real_env_buffers):
+    (_, buf), reference = real_env_buffers  # 17 steps + 4 reset frames = 21 frames into 12 slots
+    order = list(reference)
+    seen = set(check_batch(buf.sample(500, "cpu"), reference))
+    assert len(seen) == len(buf) and seen <= set(order[-11:])  # only recent transitions survive, each exact
+    assert set(order[-5:]) <= seen
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_sample_to_cuda_matches_cpu():
+    bufs = [ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=5) for _ in range(2)]
+    for buf in bufs:
+        run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=12)
+    on_cpu, on_cuda = bufs[0].sample(16, "cpu"), bufs[1].sample(16, "cuda")
+    assert all(x.is_cuda and torch.equal(x.cpu(), y) for x, y in zip(on_cuda, on_cpu))

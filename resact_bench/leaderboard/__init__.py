@@ -1,0 +1,22 @@
+"""The leaderboard: run directories to markdown tables in the ResAct paper's layouts, beside the paper's numbers.
+
+Regenerate the repository's leaderboard with
+
+    resact-bench leaderboard leaderboard/results --out leaderboard/README.md
+
+Modules, in the order data flows through them:
+
+- ``runs``: find run directories, read config/provenance/summary and evals.jsonl (bad lines reported, not fatal).
+- ``paper``: the paper's Tables 1-4 from ``leaderboard/paper/*.csv``.
+- ``aggregate``: task facts from the registry, the score at a budget, budget fallback, mean ± std over seeds.
+- ``stats``: rliable aggregates (IQM, mean, optimality gap, probability of improvement) with bootstrap CIs.
+- ``plots``: learning curves, rliable interval estimates and performance profiles, as PNG.
+- ``markdown``: the document (Table 1, Table 2/3 and Table 4 layouts, aggregates, figures, runs).
+- ``cli``: ``main(argv)`` of ``resact-bench leaderboard``.
+"""
+
+from resact_bench.leaderboard.cli import main
+from resact_bench.leaderboard.paper import PaperTables, load_paper
+from resact_bench.leaderboard.runs import Problem, Run, load_runs, read_evals
+
+__all__ = ["main", "load_runs", "read_evals", "load_paper", "PaperTables", "Problem", "Run"]

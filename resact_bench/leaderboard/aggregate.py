@@ -1,0 +1,197 @@
+"""Scores at a budget, over seeds: the numbers in the leaderboard's cells.
+
+- ``TaskFacts`` / ``task_facts(task, runs)``: group, budgets and max score of a task, from the registry
+  (``resact_bench.spec``), else from the ``task_spec`` a run recorded in its ``config.json``.
+- ``BudgetChoice`` / ``resolve_budget(runs, budget)``: the budget a table is shown at. When some run has not reached
+  ``budget``, the largest budget that *all* its runs reached, so no score carries a budget it was not measured at.
+- ``score_at(run, budget)``: the evaluation record at ``budget`` or, when evaluation steps do not fall on it, the
+  last record before it (never one after it).
+- ``Cell`` / ``make_cell(runs, budget, value)``: one table cell: mean and std over seeds of ``value(record)``.
+- ``format_budget(env_steps)``: ``100000`` -> ``"100K"``.
+- ``provenance_line(runs)``: seeds, hardware and commit of a set of runs, for a table header.
+
+The std over seeds is the population std (numpy's default, ``ddof=0``).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+import resact_bench as rb
+from resact_bench.leaderboard.runs import EvalRecord, Run
+
+__all__ = [
+    "TaskFacts",
+    "task_facts",
+    "BudgetChoice",
+    "resolve_budget",
+    "score_at",
+    "Cell",
+    "make_cell",
+    "format_budget",
+    "format_steps",
+    "provenance_line",
+    "seeds_text",
+]
+
+
+@dataclass(frozen=True)
+class TaskFacts:
+    name: str
+    group: str | None
+    budgets: tuple[int, ...]
+    """Environment-step budgets the task is reported at (empty: none declared)."""
+    max_score: float | None
+    """Best possible return, for normalised scores; None: the task cannot be normalised."""
+    paper_tables: tuple[str, ...]
+    source: str
+    """Where the facts came from: ``"registry"``, ``"config.json of <run dir>"`` or ``"unknown"``."""
+
+    @property
+    def suite(self) -> str:
+        return self.name.split("/", 1)[0]
+
+
+def task_facts(task: str, runs: Iterable[Run] = ()) -> TaskFacts:
+    """The registry's facts about ``task``; for a task the registry does not know, those its runs recorded."""
+    try:
+        spec = rb.spec(task)
+    except rb.errors.UnknownTaskError:
+        spec = None
+    if spec is not None:
+        return TaskFacts(task, spec.group, tuple(spec.budgets), spec.max_score, tuple(spec.paper_tables), "registry")
+    for run in runs:
+        recorded = run.config.get("task_spec")
+        if isinstance(recorded, dict):
+            max_score = recorded.get("max_score")
+            return TaskFacts(
+                task,
+                recorded.get("group") if isinstance(recorded.get("group"), str) else None,
+                tuple(int(b) for b in recorded.get("budgets") or () if isinstance(b, int)),
+                float(max_score) if isinstance(max_score, (int, float)) and not isinstance(max_score, bool) else None,
+                tuple(str(t) for t in recorded.get("paper_tables") or ()),
+                f"config.json of {run.path}",
+            )
+    return TaskFacts(task, None, (), None, (), "unknown")
+
+
+@dataclass(frozen=True)
+class BudgetChoice:
+    requested: int | None
+    """The table's budget in environment steps (None: no budget declared, show the last step all runs reached)."""
+    used: int | None
+    """The budget the scores are taken at (None only when there are no runs and no requested budget)."""
+    limiting: tuple[Run, ...] = ()
+    """When ``used < requested``: the runs that stopped earliest (their last evaluation is at ``used``)."""
+    n_runs: int = 0
+
+    @property
+    def fallback(self) -> bool:
+        return self.n_runs > 0 and self.used != self.requested
+
+
+def resolve_budget(runs: list[Run], requested: int | None) -> BudgetChoice:
+    """``requested`` if every run has an evaluation at or after it, else the largest step all runs reached."""
+    if not runs:
+        return BudgetChoice(requested, requested)
+    reached = min(run.max_env_steps for run in runs)
+    if requested is not None and reached >= requested:
+        return BudgetChoice(requested, requested, (), len(runs))
+    limiting = tuple(run for run in runs if run.max_env_steps == reached)
+    return BudgetChoice(requested, reached, limiting, len(runs))
+
+
+def score_at(run: Run, budget: int) -> EvalRecord | None:
+    """The record at ``budget`` environment steps, else the last one before it (None if every record is later)."""
+    return run.at_budget(budget)
+
+
+@dataclass(frozen=True)
+class Cell:
+    values: tuple[float, ...]
+    seeds: tuple[int, ...]
+    steps: tuple[int, ...]
+    """Environment steps of the evaluation records used, one per seed."""
+    missing: tuple[Run, ...] = ()
+    """Runs with no evaluation at or before the budget (not counted)."""
+
+    @property
+    def n(self) -> int:
+        return len(self.values)
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.values))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.values))  # ddof=0
+
+
+def make_cell(
+    runs: Iterable[Run], budget: int, value: Callable[[EvalRecord], float | None] = lambda r: r.return_mean
+) -> Cell | None:
+    """Mean and std over the runs (seeds) of ``value`` of each run's record at ``budget``; None without values."""
+    values, seeds, steps, missing = [], [], [], []
+    for run in sorted(runs, key=lambda r: r.seed):
+        record = score_at(run, budget)
+        v = value(record) if record is not None else None
+        if v is None:
+            missing.append(run)
+            continue
+        values.append(float(v))
+        seeds.append(run.seed)
+        steps.append(record.env_steps)
+    if not values:
+        return None
+    return Cell(tuple(values), tuple(seeds), tuple(steps), tuple(missing))
+
+
+def format_budget(env_steps: int | None) -> str:
+    """A budget as the paper prints it, exact (never rounded to a budget it is not).
+
+    >>> [format_budget(b) for b in (100_000, 1_000_000, 2_500_000, 60_000, 12_345)]
+    ['100K', '1M', '2.5M', '60K', '12,345']
+    """
+    if env_steps is None:
+        return "?"
+    if env_steps >= 1_000_000 and env_steps % 100_000 == 0:
+        return f"{env_steps / 1_000_000:g}M"
+    if env_steps >= 1000 and env_steps % 100 == 0:
+        return f"{env_steps / 1000:g}K"
+    return f"{env_steps:,}"
+
+
+def format_steps(env_steps: int) -> str:
+    return f"{env_steps:,}"
+
+
+def seeds_text(seeds: Iterable[int]) -> str:
+    seeds = sorted(set(seeds))
+    if not seeds:
+        return "none"
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}–{seeds[-1]}"
+    return ", ".join(str(s) for s in seeds)
+
+
+def _counted(counter: Counter) -> str:
+    if len(counter) == 1:
+        return f"{next(iter(counter))}"
+    return "; ".join(f"{k} ({v} runs)" for k, v in sorted(counter.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
+def provenance_line(runs: list[Run], cells: Iterable[Cell] = ()) -> str:
+    """``seeds 1–5 (5 per cell) · hardware: ... · commit: ...`` for the runs behind a table."""
+    if not runs:
+        return "no runs"
+    counts = sorted({c.n for c in cells}) or [len({r.seed for r in runs})]
+    per_cell = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}–{counts[-1]}"
+    hardware = _counted(Counter(run.hardware for run in runs))
+    commits = _counted(Counter(run.commit for run in runs))
+    return (f"{len(runs)} runs, seeds {seeds_text(r.seed for r in runs)} ({per_cell} per cell) · "
+            f"hardware: {hardware} · commit: {commits}")

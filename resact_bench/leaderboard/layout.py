@@ -1,0 +1,265 @@
+"""Shared pieces of the leaderboard document: labels, options, the context of one rendering, table helpers.
+
+- ``Options``: bootstrap reps and seed, where figures go, the command printed in the header.
+- ``agent_label(agent)`` / ``pair_columns(agents)``: ``deeprad_resact`` -> ``DeepRAD +ResAct``; each baseline
+  followed by its ``_resact`` twin, in the paper's Table 1 order.
+- ``Context``: the runs indexed by (agent, task), the task facts, the paper tables, the figures written.
+- ``Notes``: footnotes of one table (missing cells, cells scored before the budget).
+- ``md_table``, ``fmt_cell``, ``fmt_value``, ``budget_heading``, ``table_cells``, ``note_cells``, ``average_text``.
+- Constants: ``BASELINES``, ``PAPER_GROUPS``, ``DRIVING_METRICS``, ``MISSING`` (``—``), ``BEFORE`` (``†``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from resact_bench.leaderboard.aggregate import (
+    BudgetChoice,
+    Cell,
+    TaskFacts,
+    format_budget,
+    format_steps,
+    make_cell,
+    seeds_text,
+    task_facts,
+)
+from resact_bench.leaderboard.paper import PaperTables
+from resact_bench.leaderboard.runs import Run
+
+__all__ = [
+    "Options", "Context", "Notes", "agent_label", "pair_columns", "md_table", "fmt_cell", "fmt_value",
+    "budget_heading", "table_cells", "note_cells", "average_text", "runs_text", "DEFAULT_COMMAND", "BASELINES",
+    "PAPER_GROUPS", "PAIR_TABLE", "PEER_TABLES", "PEER_AGENTS", "GROUP_TITLES", "DRIVING_METRICS", "DRIVING_BUDGET",
+    "MISSING", "BEFORE",
+]
+
+DEFAULT_COMMAND = "resact-bench leaderboard leaderboard/results --out leaderboard/README.md"
+"""The command that regenerates the repository's ``leaderboard/README.md``."""
+
+BASELINES = ("sac_pixel", "deepmdp", "rad", "deeprad")
+"""Our baseline agents in the paper's Table 1 order; each has an ``<name>_resact`` twin."""
+LABELS = {"sac_pixel": "pixel SAC", "deepmdp": "DeepMDP", "rad": "RAD", "deeprad": "DeepRAD"}
+
+PAPER_GROUPS = {"common6": ("table1", "table2"), "hard5": ("table3",)}
+"""Registry group -> the paper tables that report it (Table 1 is the pair layout of common6, Table 3 of hard5)."""
+PAIR_TABLE = {"common6": "table1", "hard5": "table3"}
+PEER_TABLES = {"common6": ("table2",), "hard5": ("table3",)}
+PEER_AGENTS = {"table2": ("deeprad_resact",), "table3": ("deeprad", "deeprad_resact")}
+GROUP_TITLES = {"common6": "DMControl, 6 common tasks", "hard5": "DMControl, 5 hard tasks"}
+
+DRIVING_METRICS = (
+    ("episode_reward", "Episode reward ↑", 1.0, ""),
+    ("distance_m", "Distance (m) ↑", 1.0, ""),
+    ("crash_intensity", "Crash intensity ↓", 1.0, ""),
+    ("average_steer", "Average steer ↓", 100.0, "%"),
+    ("average_brake", "Average brake ↓", 100.0, "%"),
+)
+"""Table 4's columns: (metric key, header, scale, unit). The keys are those of ``leaderboard/paper/driving.csv`` and
+of the highway backend's ``episode_metrics`` (``resact_bench.backends.metrics.DrivingMetrics``); the backend's steer
+and brake are fractions in [0, 1], printed x100 in % as the paper prints them."""
+DRIVING_BUDGET = 100_000  # Table 4's caption: "at 100k training steps"
+
+MISSING = "—"
+BEFORE = "†"
+
+
+@dataclass
+class Options:
+    reps: int = 50_000
+    """Bootstrap replications for the aggregate CIs (performance profiles and curve bands use at most 2,000)."""
+    seed: int = 0
+    """Seed of the bootstrap's random generator (the same runs give the same document)."""
+    figures_dir: Path | None = None
+    """Where the PNGs go (None: no figures)."""
+    csv_path: Path | None = None
+    """The long table of every evaluation record, linked from the document if given."""
+    command: str = DEFAULT_COMMAND
+    """The command printed in the header as the way to regenerate the document."""
+    inputs: tuple[str, ...] = ()
+    """The paths the runs were looked for under, as given (named when none is found)."""
+
+
+def agent_label(agent: str) -> str:
+    """The paper's name of an agent file.
+
+    >>> agent_label("sac_pixel"), agent_label("deeprad_resact"), agent_label("my_agent")
+    ('pixel SAC', 'DeepRAD +ResAct', 'my_agent')
+    """
+    if agent.endswith("_resact"):
+        base = agent[: -len("_resact")]
+        return f"{LABELS.get(base, base)} +ResAct"
+    return LABELS.get(agent, agent)
+
+
+def pair_columns(agents: Iterable[str]) -> list[str]:
+    """Baselines in the paper's order (then others by name), each followed by its ``_resact`` twin.
+
+    >>> pair_columns(["deeprad_resact", "rad", "mine"])
+    ['rad', 'rad_resact', 'deeprad', 'deeprad_resact', 'mine', 'mine_resact']
+    """
+    agents = set(agents)
+    bases = {a[: -len("_resact")] if a.endswith("_resact") else a for a in agents}
+    ordered = [b for b in BASELINES if b in bases] + sorted(bases - set(BASELINES))
+    out = []
+    for base in ordered:
+        out += [base, f"{base}_resact"]
+    return out
+
+
+def md_table(header: list[str], rows: list[list[str]], right: int = 1) -> list[str]:
+    """A markdown table; the first ``right`` columns are left-aligned, the rest right-aligned."""
+    align = [":---" if i < right else "---:" for i in range(len(header))]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(align) + " |"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+@dataclass
+class Notes:
+    """Footnotes of one table: what is missing, what was scored before the budget."""
+
+    missing: dict[tuple[str, str], list[str]] = field(default_factory=dict)
+    """(what is missing, why) -> tasks."""
+    before: list[str] = field(default_factory=list)
+    other: list[str] = field(default_factory=list)
+
+    def miss(self, what: str, why: str, task: str) -> None:
+        self.missing.setdefault((what, why), []).append(task)
+
+    def lines(self, n_tasks: int) -> list[str]:
+        grouped: dict[tuple[str, tuple[str, ...]], list[str]] = {}  # agents missing the same tasks share a line
+        for (what, why), tasks in self.missing.items():
+            grouped.setdefault((why, tuple(tasks)), []).append(what)
+        out = []
+        for (why, tasks), whats in grouped.items():
+            where = f"all {n_tasks} tasks" if len(tasks) == n_tasks and n_tasks > 1 else ", ".join(tasks)
+            out.append(f"{MISSING} {', '.join(whats)}: {why} ({where}).")
+        if self.before:
+            out.append(f"{BEFORE} scored at the last evaluation before the budget (evaluation steps do not fall on "
+                       f"it): {'; '.join(self.before)}.")
+        out += self.other
+        return ["", *(f"- {line}" for line in out)] if out else []
+
+
+def runs_text(runs: Iterable[Run]) -> str:
+    """``deeprad on dmc/cheetah_run (seeds 1–3)`` per (agent, task), for runs named in a note."""
+    by: dict[tuple[str, str], list[int]] = {}
+    for run in runs:
+        by.setdefault((run.agent, run.task), []).append(run.seed)
+    parts = [f"{a} on {t} (seed{'s' if len(s) > 1 else ''} {seeds_text(s)})" for (a, t), s in sorted(by.items())]
+    return "; ".join(parts[:4]) + (f"; and {len(parts) - 4} more" if len(parts) > 4 else "")
+
+
+class Context:
+    """Everything one rendering needs: runs by (agent, task), task facts, paper tables, options, agent colours."""
+
+    def __init__(self, runs: list[Run], paper: PaperTables | None, out_path: Path, options: Options):
+        self.runs, self.paper, self.options = runs, paper, options
+        self.out_dir = out_path.parent
+        self.by_cell: dict[tuple[str, str], list[Run]] = {}
+        for run in runs:
+            self.by_cell.setdefault((run.agent, run.task), []).append(run)
+        tasks = sorted({r.task for r in runs} | ({s.task for s in paper.scores} if paper else set()))
+        self.facts: dict[str, TaskFacts] = {
+            t: task_facts(t, [r for r in runs if r.task == t]) for t in tasks
+        }
+        agents = pair_columns(list(BASELINES) + [r.agent for r in runs])
+        self.colors = colors_for(agents) if options.figures_dir is not None else {}
+
+    def runs_of(self, agents: Iterable[str], tasks: Iterable[str]) -> list[Run]:
+        agents, tasks = set(agents), set(tasks)
+        return [r for r in self.runs if r.agent in agents and r.task in tasks]
+
+    def label(self, task: str) -> str:
+        return (self.paper.task_label(task) if self.paper else None) or task
+
+    def figure(self, name: str) -> Path:
+        assert self.options.figures_dir is not None
+        return self.options.figures_dir / name
+
+    def link(self, path: Path) -> str:
+        return Path(os.path.relpath(path, self.out_dir)).as_posix()
+
+
+def colors_for(agents: list[str]) -> dict[str, object]:
+    from resact_bench.leaderboard import plots
+
+    return plots.agent_colors(agents)
+
+
+def fmt_cell(cell: Cell | None, n_max: int, budget: int | None) -> str:
+    """``mean ± std`` as integers (the paper's precision), ``(n=k)`` if fewer seeds than the table's most, ``†``."""
+    if cell is None:
+        return MISSING
+    text = f"{cell.mean:.0f}" if cell.n == 1 else f"{cell.mean:.0f} ± {cell.std:.0f}"
+    if cell.n < n_max:
+        text += f" (n={cell.n})"
+    if budget is not None and any(step != budget for step in cell.steps):
+        text += BEFORE
+    return text
+
+
+def fmt_value(x: float) -> str:
+    return f"{x:.0f}" if abs(x) >= 100 else f"{x:.3g}"
+
+
+def before_note(agent: str, task: str, cell: Cell, budget: int) -> str | None:
+    off = [f"seed {s} at {format_steps(st)}" for s, st in zip(cell.seeds, cell.steps) if st != budget]
+    return f"{agent} on {task}: {', '.join(off)}" if off else None
+
+
+def budget_heading(choice: BudgetChoice) -> tuple[str, str, list[str]]:
+    """(heading, short label of our budget, explanation lines)."""
+    used = format_budget(choice.used)
+    if choice.requested is None:
+        return (f"at the last evaluation all runs reached ({used} environment steps)", used,
+                ["No budget is declared for these tasks: shown at the largest step all runs reached."])
+    requested = format_budget(choice.requested)
+    if not choice.fallback:
+        return f"{requested} environment steps", used, []
+    stops = runs_text(choice.limiting)
+    return (
+        f"{requested} environment steps: ours shown at {used} (not all runs reached {requested})",
+        used,
+        [f"**Budget fallback:** not every run has reached {requested} environment steps, so our rows show "
+         f"{used} ({format_steps(choice.used)} environment steps), the largest budget all {choice.n_runs} runs of "
+         f"this table reached (the earliest to stop: {stops}). Paper numbers stay at {requested}."],
+    )
+
+
+def table_cells(ctx: Context, agents: list[str], tasks: list[str], budget: int | None,
+                value=lambda r: r.return_mean) -> dict[tuple[str, str], Cell | None]:
+    """One cell per (agent, task) at ``budget``: None where the agent has no run on the task."""
+    out = {}
+    for agent in agents:
+        for task in tasks:
+            runs = ctx.by_cell.get((agent, task), [])
+            out[agent, task] = make_cell(runs, budget, value) if runs and budget is not None else None
+    return out
+
+
+def note_cells(notes: Notes, cells: dict[tuple[str, str], Cell | None], ctx: Context, budget: int | None,
+               label) -> None:
+    """Footnotes for the cells of one table: missing ones, ones scored before the budget, seeds left out."""
+    for (agent, task), cell in cells.items():
+        if cell is None:
+            had = ctx.by_cell.get((agent, task))
+            notes.miss(f"ours {label(agent)} (`{agent}`)",
+                       "no evaluation at or before the budget" if had else "no runs", task.split("/", 1)[-1])
+        else:
+            if budget is not None and (line := before_note(agent, task, cell, budget)):
+                notes.before.append(line)
+            if cell.missing:
+                notes.other.append(f"{agent} on {task}: seeds {seeds_text(r.seed for r in cell.missing)} have no "
+                                   f"evaluation at or before {format_budget(budget)} (not counted).")
+
+
+def average_text(cells: list[Cell | None]) -> str:
+    if not cells or any(c is None for c in cells):
+        return MISSING
+    return f"{np.mean([c.mean for c in cells]):.1f}"

@@ -1,0 +1,164 @@
+"""The leaderboard as markdown: our runs in the paper's table layouts, beside the paper's own numbers.
+
+- ``Options``: bootstrap reps and seed, where figures go, the command to print in the header.
+- ``render(runs, problems, paper, out_path, options)``: the whole document (and its figures, when asked).
+- ``agent_label(agent)`` / ``pair_columns(agents)``: ``deeprad_resact`` -> ``DeepRAD +ResAct``; each baseline
+  followed by its ``_resact`` twin.
+
+Layouts (one section per task group; group and budgets from the registry):
+
+- Table 1 layout: each baseline beside its +ResAct, one row per task and an Average row, at each budget of the group.
+  Rows are labelled ``ours (budget)`` or ``paper (budget)``: a cell holds one or the other, never both.
+- Table 2 / Table 3 layout: the paper's peer columns (labelled ``paper``) beside our ResAct (and DeepRAD) columns.
+- Table 4 layout: the driving metrics, paper rows (CARLA) above our rows (highway-env), one column per metric.
+- rliable aggregates (IQM, mean, optimality gap, probability of improvement) and figures.
+
+Rules, stated again in the document's header: a score at a budget is the evaluation record at that budget, or the
+last one before it (cells marked ``†``); a table whose runs have not all reached its budget is shown at the largest
+budget all of them reached, and its header says so; a missing cell is ``—`` and listed under the table.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import resact_bench as rb
+from resact_bench.leaderboard.aggregate import format_steps, seeds_text
+from resact_bench.leaderboard.layout import (
+    BEFORE,
+    DEFAULT_COMMAND,
+    DRIVING_METRICS,
+    GROUP_TITLES,
+    MISSING,
+    PAPER_GROUPS,
+    PEER_TABLES,
+    Context,
+    Options,
+    agent_label,
+    md_table,
+    pair_columns,
+)
+from resact_bench.leaderboard.paper import PaperTables
+from resact_bench.leaderboard.runs import Problem, Run
+from resact_bench.leaderboard.sections import aggregate_section, curves_section
+from resact_bench.leaderboard.tables import driving_table, driving_tasks, pair_tables, peer_tables
+
+__all__ = ["Options", "render", "agent_label", "pair_columns", "DEFAULT_COMMAND", "DRIVING_METRICS", "PAPER_GROUPS"]
+
+
+def _groups(ctx: Context) -> list[tuple[str, list[str], list[int | None]]]:
+    """(group, tasks in order, budgets) for every task group with paper data or runs, paper groups first."""
+    driving = set(driving_tasks(ctx))
+    members: dict[str, list[str]] = {}
+    for group, tables in PAPER_GROUPS.items():
+        if ctx.paper is not None:
+            for table in tables:
+                members.setdefault(group, [])
+                members[group] += [t for t in ctx.paper.tasks(table) if t not in members[group]]
+    for task, facts in ctx.facts.items():
+        if task in driving or not any(r.task == task for r in ctx.runs):
+            continue
+        group = facts.group or "ungrouped"
+        if task not in members.setdefault(group, []):
+            members[group].append(task)
+    out = []
+    order = [g for g in PAPER_GROUPS if g in members] + sorted(g for g in members if g not in PAPER_GROUPS)
+    for group in order:
+        tasks = members[group]
+        try:
+            registry_order = rb.list_tasks(group=group)
+        except rb.errors.UnknownTaskError:
+            registry_order = []
+        tasks = sorted(tasks, key=lambda t: (registry_order.index(t) if t in registry_order else len(registry_order),
+                                             t))
+        budgets = sorted({b for t in tasks for b in ctx.facts[t].budgets})
+        if ctx.paper is not None:
+            budgets = sorted(set(budgets) | {b for table in PAPER_GROUPS.get(group, ()) for b in
+                                             ctx.paper.budgets(table)})
+        out.append((group, tasks, budgets or [None]))
+    return out
+
+
+def _runs_section(ctx: Context) -> list[str]:
+    out = ["## Runs", ""]
+    if not ctx.runs:
+        return out + ["No runs yet.", ""]
+    rows = []
+    for (agent, task), runs in sorted(ctx.by_cell.items()):
+        finished = sum(r.finished for r in runs)
+        episodes = sorted({e.episodes for r in runs for e in r.evals if e.episodes is not None})
+        rows.append([
+            f"`{agent}`", f"`{task}`", seeds_text(r.seed for r in runs), f"{sum(len(r.evals) for r in runs)}",
+            ", ".join(str(e) for e in episodes) or "?",
+            ", ".join(format_steps(r.max_env_steps) for r in runs), f"{finished}/{len(runs)}",
+            "; ".join(sorted({r.hardware for r in runs})), ", ".join(sorted({r.commit for r in runs})),
+        ])
+    out += md_table(["Agent", "Task", "Seeds", "Evaluations", "Episodes per evaluation",
+                     "Last evaluation (env steps, per seed)", "Finished", "Hardware", "Commit"], rows, right=9)
+    if ctx.options.csv_path is not None:
+        out += ["", f"Every evaluation record as one long table: [{ctx.link(ctx.options.csv_path)}]"
+                    f"({ctx.link(ctx.options.csv_path)})."]
+    return out + [""]
+
+
+def render(runs: list[Run], problems: list[Problem], paper: PaperTables | None, out_path: str | Path,
+           options: Options | None = None) -> str:
+    """The leaderboard document for ``runs`` (writing its figures into ``options.figures_dir`` when set)."""
+    options = options or Options()
+    ctx = Context(runs, paper, Path(out_path), options)
+    agents = {r.agent for r in runs}
+    tasks = {r.task for r in runs}
+    out = [
+        "# resact-bench leaderboard",
+        "",
+        "<!-- Generated by resact_bench.leaderboard; do not edit by hand: rerun the command below. -->",
+        "",
+        f"Generated from {len(runs)} runs ({len(agents)} agents, {len(tasks)} tasks) by",
+        "",
+        f"    {options.command}",
+        "",
+        "Do not edit this file by hand: rerun the command (it also rewrites the figures it links).",
+        "",
+        "How to read it:",
+        "",
+        "- Budgets are environment steps (simulator steps, action repeat included). A score at a budget is the "
+        "`return_mean` of the run's evaluation record at that step (mean return of the policy mean over the "
+        "evaluation episodes, on a separate, differently seeded env; 10 episodes in the protocol, see the Runs "
+        f"table), or of the last record before it when evaluation steps do not fall on the budget (marked {BEFORE}); "
+        "never a later one.",
+        "- A table whose runs have not all reached its budget is shown at the largest budget all of them reached, and "
+        "its header says so.",
+        "- Cells are mean ± std over seeds (population std, ddof=0; `(n=k)` where a cell has fewer seeds than the "
+        f"table's others). {MISSING} is a missing cell; what is missing is listed under each table.",
+        "- Rows or columns marked **paper** are transcribed from the ResAct paper (Liu, Peng and Tian, *Visual "
+        "Reinforcement Learning with Residual Action*; `leaderboard/paper/`, see its README); those marked **ours** "
+        "come from the runs listed at the end. A cell is never both.",
+        "",
+    ]
+    if paper is None:
+        out += ["**Paper tables not found** (leaderboard/paper/): paper rows are left out.", ""]
+    if problems:
+        out += [f"## Input problems ({len(problems)})", "",
+                "These inputs were skipped, in part or whole; everything else was aggregated.", ""]
+        out += [f"- `{p}`" for p in problems] + [""]
+    if not runs:
+        inputs = ", ".join(f"`{p}`" for p in options.inputs) or "the inputs"
+        out += [f"**No runs found** under {inputs}: the tables below show the paper's numbers and {MISSING} for ours.",
+                ""]
+    for group, group_tasks, budgets in _groups(ctx):
+        if group in GROUP_TITLES:
+            out += [f"## {GROUP_TITLES[group]} (group `{group}`)", ""]
+        else:
+            out += ["## Tasks without a group" if group == "ungrouped" else f"## Group `{group}`", ""]
+        out += pair_tables(ctx, group, group_tasks, budgets)
+        if paper is not None:
+            for table in PEER_TABLES.get(group, ()):
+                out += peer_tables(ctx, table)
+        out += aggregate_section(ctx, group, group_tasks, budgets)
+        out += curves_section(ctx, group, group_tasks)
+    out += driving_table(ctx)
+    driving = driving_tasks(ctx)
+    if any(r.task in driving for r in runs):
+        out += curves_section(ctx, "driving", driving)
+    out += _runs_section(ctx)
+    return "\n".join(out).rstrip() + "\n"

@@ -1,0 +1,204 @@
+"""The statistics and figures of the leaderboard: rliable aggregates per group and budget, learning curves per task.
+
+- ``aggregate_section``: IQM, mean, optimality gap (95% stratified-bootstrap CIs) per agent, probability of
+  improvement of each +ResAct over its baseline, and rliable's interval-estimate and performance-profile figures.
+- ``curves_section``: one learning-curve PNG per task (mean over seeds, 95% bootstrap band, the paper's points).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from resact_bench.leaderboard import stats
+from resact_bench.leaderboard.aggregate import format_budget, make_cell, provenance_line, resolve_budget
+from resact_bench.leaderboard.layout import (
+    GROUP_TITLES,
+    MISSING,
+    PAIR_TABLE,
+    Context,
+    agent_label,
+    budget_heading,
+    md_table,
+    pair_columns,
+)
+from resact_bench.leaderboard.runs import Run
+
+__all__ = ["aggregate_section", "curves_section"]
+
+
+def _ci(e: stats.Estimate, single: bool) -> str:
+    return f"{e.point:.3f}" + (" (no CI: 1 run per task)" if single else f" [{e.low:.3f}, {e.high:.3f}]")
+
+
+def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[int | None]) -> list[str]:
+    """rliable aggregates of one group at each budget (same budget fallback as the tables); empty without runs."""
+    group_runs = [r for r in ctx.runs if r.task in tasks]
+    if not group_runs:
+        return []
+    options = ctx.options
+    out = ["### Aggregates over tasks (rliable)", "",
+           f"Scores normalised by each task's max score (DMC: 1000); point estimates by `rliable.metrics`; 95% "
+           f"stratified-bootstrap confidence intervals ({options.reps:,} replications, seed {options.seed}; runs "
+           "resampled within each task). Optimality gap: lower is better. Probability of improvement: P(X > Y) "
+           "of a run of X over a run of Y on the same task, averaged over tasks.", ""]
+    agents = [a for a in pair_columns({r.agent for r in group_runs}) if any(r.agent == a for r in group_runs)]
+    no_max = [t for t in tasks if ctx.facts[t].max_score is None and any(r.task == t for r in group_runs)]
+    for budget in budgets:
+        choice = resolve_budget(group_runs, budget)
+        heading, used, explain = budget_heading(choice)
+        out += [f"#### {heading}", ""] + ([*explain, ""] if explain else [])
+        out += [f"Ours: {provenance_line(group_runs)}.", ""]
+        matrices: dict[str, tuple[np.ndarray, list[str]]] = {}
+        notes = []
+        for agent in agents:
+            cols, names = [], []
+            for task in tasks:
+                runs = ctx.by_cell.get((agent, task))
+                facts = ctx.facts[task]
+                if not runs or facts.max_score is None:
+                    continue
+                cell = make_cell(runs, choice.used)
+                if cell is not None:
+                    cols.append([v / facts.max_score for v in cell.values])
+                    names.append(task)
+            if cols:
+                matrix, dropped = stats.score_matrix(cols)
+                matrices[agent] = (matrix, names)
+                if dropped:
+                    notes.append(f"{agent}: tasks have different numbers of runs; each task keeps its first "
+                                 f"{matrix.shape[0]} seeds ({dropped} scores left out) so the score matrix is "
+                                 "rectangular.")
+        if not matrices:
+            out += ["No task of this group has both runs and a max score: nothing to aggregate.", ""]
+            continue
+        task_sets = {tuple(n) for _, n in matrices.values()}
+        rows, estimates = [], {}
+        single, few, narrow = [], [], []
+        for i, (agent, (matrix, names)) in enumerate(matrices.items()):
+            est = stats.aggregate(matrix, options.reps if matrix.shape[0] > 1 else 0, options.seed + i)
+            estimates[agent_label(agent)] = est
+            row = [f"{agent_label(agent)} (`{agent}`)", f"{matrix.shape[0]} × {matrix.shape[1]}"]
+            if len(task_sets) > 1:
+                row.append(", ".join(n.split("/", 1)[-1] for n in names))
+            rows.append(row + [_ci(est[m], matrix.shape[0] == 1) for m in stats.METRICS])
+            if matrix.shape[0] == 1:
+                single.append(f"`{agent}`")
+            elif matrix.shape[0] < 3:
+                few.append(f"`{agent}` ({matrix.shape[0]} runs)")
+            if matrix.shape[1] < 3:
+                narrow.append(f"`{agent}` ({matrix.shape[1]} task{'s' if matrix.shape[1] > 1 else ''})")
+        if single:
+            notes.append(f"One run per task for {', '.join(single)}: nothing to resample, so no interval is given.")
+        if few:
+            notes.append(f"Few runs per task for {', '.join(few)}: intervals from so few runs understate the "
+                         "uncertainty.")
+        if narrow:
+            notes.append(f"Few tasks for {', '.join(narrow)}: an aggregate over so few tasks mostly restates the "
+                         "per-task table.")
+        header = ["Agent", "Runs × tasks"] + (["Tasks"] if len(task_sets) > 1 else []) + list(stats.METRICS)
+        out += md_table(header, rows, right=3 if len(task_sets) > 1 else 2)
+        if len(task_sets) > 1:
+            notes.insert(0, "Agents cover different tasks (see Tasks): compare rows only over the same tasks.")
+        if no_max:
+            notes.append(f"Left out (no max_score in the registry or config.json): {', '.join(no_max)}.")
+        out += [""] + [f"- {n}" for n in notes] + ([""] if notes else [])
+        # Probability of improvement of each +ResAct over its baseline, on the tasks both ran.
+        poi_rows = []
+        for base in [a for a in agents if not a.endswith("_resact")]:
+            twin = f"{base}_resact"
+            if base not in matrices or twin not in matrices:
+                continue
+            common = [t for t in matrices[twin][1] if t in matrices[base][1]]
+            if not common:
+                poi_rows.append([f"{agent_label(twin)} > {agent_label(base)}", "0", f"{MISSING} (no common task)"])
+                continue
+            x = matrices[twin][0][:, [matrices[twin][1].index(t) for t in common]]
+            y = matrices[base][0][:, [matrices[base][1].index(t) for t in common]]
+            single = x.shape[0] == 1 and y.shape[0] == 1
+            poi = stats.probability_of_improvement(x, y, 0 if single else options.reps, options.seed)
+            poi_rows.append([f"{agent_label(twin)} > {agent_label(base)}", f"{len(common)}",
+                             f"{x.shape[0]} vs {y.shape[0]}", _ci(poi, single)])
+        if poi_rows:
+            out += md_table(["Probability of improvement", "Tasks", "Runs per task", "P(X > Y)"], poi_rows, right=1)
+            out += [""]
+        else:
+            out += ["Probability of improvement: no agent has both itself and its +ResAct twin in this group.", ""]
+        if options.figures_dir is not None:
+            out += _aggregate_figures(ctx, group, budget, used, matrices, estimates)
+    return out
+
+
+def _aggregate_figures(ctx, group, budget, used, matrices, estimates) -> list[str]:
+    from resact_bench.leaderboard import plots
+
+    tag = f"{group}_{format_budget(budget) if budget is not None else 'last'}"
+    colors = {agent_label(a): ctx.colors.get(a) for a in matrices}
+    title = f"{GROUP_TITLES.get(group, group)}, ours at {used} environment steps"
+    intervals = plots.interval_estimates(ctx.figure(f"rliable_intervals_{tag}.png"), estimates, colors, title)
+    taus = np.linspace(0.0, max(1.0, max(float(m.max()) for m, _ in matrices.values())), 101)
+    profiles = {}
+    for i, (agent, (matrix, _)) in enumerate(matrices.items()):
+        reps = min(ctx.options.reps, 2000) if matrix.shape[0] > 1 else 0
+        profiles[agent_label(agent)] = stats.performance_profile(matrix, taus, reps, ctx.options.seed + i)
+    profile = plots.performance_profiles(ctx.figure(f"rliable_profiles_{tag}.png"), taus, profiles, colors, title)
+    return [f"![rliable interval estimates, {group}, {used}]({ctx.link(intervals)}) "
+            f"![rliable performance profiles, {group}, {used}]({ctx.link(profile)})", ""]
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Learning curves
+
+
+def _curve(runs: list[Run], reps: int, seed: int):
+    by_step: dict[int, list[float]] = {}
+    for run in runs:
+        for record in run.evals:
+            by_step.setdefault(record.env_steps, []).append(record.return_mean)
+    steps = np.array(sorted(by_step))
+    mean, low, high, n = [], [], [], []
+    rng = np.random.default_rng(seed)
+    for step in steps:
+        values = np.array(by_step[step])
+        mean.append(values.mean())
+        n.append(len(values))
+        if len(values) > 1 and reps > 0:
+            boot = values[rng.integers(0, len(values), size=(reps, len(values)))].mean(axis=1)
+            lo, hi = np.percentile(boot, [2.5, 97.5])
+        else:
+            lo = hi = values.mean()
+        low.append(lo)
+        high.append(hi)
+    return steps, np.array(mean), np.array(low), np.array(high), np.array(n)
+
+
+def curves_section(ctx: Context, group: str, tasks: list[str]) -> list[str]:
+    """One learning-curve figure per task with runs, linked; empty without runs or without a figures directory."""
+    from resact_bench.leaderboard import plots
+
+    tasks = [t for t in tasks if any(r.task == t for r in ctx.runs)]
+    if not tasks or ctx.options.figures_dir is None:
+        return []
+    out = ["### Learning curves", "",
+           "Evaluation return against environment steps: mean over seeds at each evaluation step, band = 95% "
+           "bootstrap CI of that mean (none with one seed); diamonds: the paper's mean ± std at its budgets.", ""]
+    table = PAIR_TABLE.get(group)
+    images = []
+    for task in tasks:
+        agents = [a for a in pair_columns({r.agent for r in ctx.runs if r.task == task}) if ctx.by_cell.get((a, task))]
+        curves, points = [], []
+        for i, agent in enumerate(agents):
+            steps, mean, low, high, n = _curve(ctx.by_cell[agent, task], min(ctx.options.reps, 1000),
+                                               ctx.options.seed + i)
+            curves.append(plots.Curve(agent_label(agent), steps, mean, low, high, n, ctx.colors.get(agent)))
+            method = ctx.paper.method_of_agent(table, agent) if ctx.paper and table else None
+            budgets = ctx.paper.budgets(table) if method else []
+            # the paper's points up to the end of our curve (at least its first budget), so short runs stay legible
+            for budget in [b for b in budgets if b <= steps.max()] or budgets[:1]:
+                score = ctx.paper.score(table, method, task, budget)
+                if score:
+                    points.append(plots.PaperPoint(agent_label(agent), budget, score.mean, score.std,
+                                                   ctx.colors.get(agent)))
+        path = plots.learning_curves(ctx.figure(f"curves_{task.replace('/', '__')}.png"), task, curves, points)
+        images.append(f"![learning curves, {task}]({ctx.link(path)})")
+    out += [" ".join(images), ""]
+    return out

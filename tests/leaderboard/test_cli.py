@@ -1,0 +1,74 @@
+"""`resact-bench leaderboard` end to end: the markdown, its PNGs and the long CSV are written; bad input is reported."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from resact_bench.leaderboard.cli import main
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _results(root: Path, write) -> Path:
+    for seed, values in ((1, (100.0, 300.0)), (2, (200.0, 500.0))):
+        write(root, "deeprad", "dmc/finger_spin", seed, [(0, 5.0), (50_000, values[0]), (100_000, values[1])])
+        write(root, "deeprad_resact", "dmc/finger_spin", seed, [(0, 5.0), (50_000, values[1]), (100_000, 900.0)])
+    write(root, "deeprad_resact", "dmc/walker_run", 1, [(0, 5.0), (500_000, 400.0)])
+    return root
+
+
+def test_cli_writes_markdown_figures_and_csv(tmp_path, write, capsys):
+    results = _results(tmp_path / "results", write)
+    evals = results / "deeprad" / "dmc__finger_spin" / "seed2" / "evals.jsonl"
+    with open(evals, "a") as f:
+        f.write("{not json}\n")
+    (results / "stray").mkdir()
+    (results / "stray" / "evals.jsonl").write_text("")
+    out = tmp_path / "board" / "README.md"
+    (tmp_path / "board" / "figures").mkdir(parents=True)
+    (tmp_path / "board" / "figures" / "curves_dmc__gone.png").write_bytes(b"stale")
+    assert main([str(results), "--out", str(out), "--reps", "100"]) == 0
+    captured = capsys.readouterr()
+    assert f"{evals}:4: " in captured.err and f"{results / 'stray'}: not a run directory" in captured.err
+    md = out.read_text()
+    assert f"    resact-bench leaderboard {results} --out {out} --reps 100" in md
+    assert f"`{evals}:4: " in md
+    assert "| Finger, Spin | ours (100K) | — | — | — | — | — | — | 400 ± 100 | 900 ± 0 |" in md
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
+    assert {Path(link).name for link in links} == {
+        "curves_dmc__finger_spin.png", "curves_dmc__walker_run.png",
+        "rliable_intervals_common6_100K.png", "rliable_profiles_common6_100K.png",
+        "rliable_intervals_common6_500K.png", "rliable_profiles_common6_500K.png",
+        "rliable_intervals_hard5_500K.png", "rliable_profiles_hard5_500K.png",
+        "rliable_intervals_hard5_1M.png", "rliable_profiles_hard5_1M.png",
+    }
+    for link in links:
+        assert (out.parent / link).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", link
+    assert not (tmp_path / "board" / "figures" / "curves_dmc__gone.png").exists()
+    csv_lines = (out.parent / "evals.csv").read_text().splitlines()
+    assert len(csv_lines) == 1 + 4 * 3 + 2  # header, 4 finger_spin runs x 3 records, walker_run 2 (bad line out)
+    assert "[evals.csv](evals.csv)" in md
+
+
+def test_cli_strict_and_missing_paths(tmp_path, write, capsys):
+    results = _results(tmp_path / "results", write)
+    (results / "stray").mkdir()
+    (results / "stray" / "evals.jsonl").write_text("")
+    out = tmp_path / "README.md"
+    assert main([str(results), "--out", str(out), "--no-figures", "--no-csv", "--strict", "--reps", "0"]) == 1
+    assert out.is_file() and "![" not in out.read_text()
+    assert main([str(tmp_path / "nope"), "--out", str(tmp_path / "x.md")]) == 1
+    assert "nope: does not exist" in capsys.readouterr().err and not (tmp_path / "x.md").exists()
+
+
+def test_python_dash_m_resact_bench_leaderboard(tmp_path, write):
+    results = _results(tmp_path / "results", write)
+    out = tmp_path / "README.md"
+    proc = subprocess.run([sys.executable, "-m", "resact_bench", "leaderboard", str(results), "--out", str(out),
+                           "--no-figures", "--reps", "50"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert f"wrote {out} (5 runs, 0 input problems" in proc.stdout
+    assert "| Finger, Spin | ours (100K) |" in out.read_text()

@@ -115,6 +115,9 @@ _BACKENDS: dict[str, str | Callable[[TaskSpec], gym.Env]] = {
     "pybullet": "resact_bench.backends.pybullet",
 }
 _BACKEND_EXTRAS = {"dmc": None, "highway": "highway", "metaworld": "metaworld", "pybullet": "pybullet"}
+# Backend name -> wrapper class adding info["episode_metrics"] (placed above the TimeLimit, so it sees truncation).
+# Module backends declare theirs as EPISODE_METRICS.
+_BACKEND_METRICS: dict[str, Callable[[gym.Env], gym.Env] | None] = {}
 _TASKS: dict[str, TaskSpec] = {}
 
 
@@ -175,11 +178,14 @@ def gym_id(name: str) -> str:
 
 
 def register_backend(name: str, factory: str | Callable[[TaskSpec], gym.Env], extra: str | None = None,
-                     override: bool = False) -> None:
+                     override: bool = False, episode_metrics: Callable[[gym.Env], gym.Env] | None = None) -> None:
     """Add a simulator backend: ``factory(spec)`` returns a Gymnasium env rendering rgb_array frames.
 
-    ``factory`` may also be a module path whose module defines ``make_env(spec)``. ``extra`` names the pip extra (or
-    package) that installs the simulator, for the error message when its import fails.
+    ``factory`` may also be a module path whose module defines ``make_env(spec)`` (and optionally
+    ``EPISODE_METRICS``). ``extra`` names the pip extra (or package) that installs the simulator, for the error
+    message when its import fails. ``episode_metrics`` is a wrapper class (e.g. a subclass of
+    ``resact_bench.backends.metrics.EpisodeMetrics``) that ``make()`` places directly above the time limit, so it
+    sees every simulator step and the end of every episode.
     """
     if name in _BACKENDS and not override:
         raise DuplicateTaskError(f"backend {name!r} is already registered; pass override=True to replace it")
@@ -187,6 +193,7 @@ def register_backend(name: str, factory: str | Callable[[TaskSpec], gym.Env], ex
         raise TypeError(f"register_backend: factory must be a callable or a module path, got {factory!r}")
     _BACKENDS[name] = factory
     _BACKEND_EXTRAS[name] = extra
+    _BACKEND_METRICS[name] = episode_metrics
 
 
 def register(name: str, *, backend: str, override: bool = False, **fields: Any) -> TaskSpec:
@@ -326,10 +333,11 @@ def list_tasks(suite: str | None = None, group: str | None = None) -> list[str]:
     ]
 
 
-def _backend_factory(task: TaskSpec) -> Callable[[TaskSpec], gym.Env]:
+def _backend(task: TaskSpec) -> tuple[Callable[[TaskSpec], gym.Env], Callable[[gym.Env], gym.Env] | None]:
+    """The backend's env factory and its episode-metrics wrapper (None if it has none)."""
     factory = _BACKENDS[task.backend]
     if callable(factory):
-        return factory
+        return factory, _BACKEND_METRICS.get(task.backend)
     try:
         module = importlib.import_module(factory)
     except ImportError as err:
@@ -339,7 +347,7 @@ def _backend_factory(task: TaskSpec) -> Callable[[TaskSpec], gym.Env]:
             f"task {task.name} needs the {task.backend} simulator, which could not be imported ({err}). "
             f"Install it with: {install}"
         ) from err
-    return module.make_env
+    return module.make_env, getattr(module, "EPISODE_METRICS", None)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -349,7 +357,8 @@ def _backend_factory(task: TaskSpec) -> Callable[[TaskSpec], gym.Env]:
 def make(name: str, *, previous_step: bool = False, **overrides: Any) -> gym.Env:
     """Build task ``name`` as a Gymnasium env of stacked uint8 channel-first frames.
 
-    Stack, from the simulator up: backend env -> ``TimeLimit`` (``episode_env_steps``) -> ``EnvStepCounter`` ->
+    Stack, from the simulator up: backend env -> ``TimeLimit`` (``episode_env_steps``) -> the backend's episode-metrics
+    wrapper, if it has one (``info["episode_metrics"]`` at the end of each episode) -> ``EnvStepCounter`` ->
     ``NormalizeAction`` ([-1, 1]) -> ``ActionRepeat`` -> ``PixelObservation`` -> ``FrameStackObservation`` +
     ``ReshapeObservation`` (``(3 * frame_stack, H, W)``, padded at reset with the reset frame) -> ``PreviousStep``
     when ``previous_step=True`` (observation becomes a Dict with ``pixels``, ``prev_pixels``, ``prev_action``).
@@ -377,13 +386,14 @@ def make(name: str, *, previous_step: bool = False, **overrides: Any) -> gym.Env
         checked["kwargs"] = MappingProxyType({**task.kwargs, **checked["kwargs"]})
     task = dataclasses.replace(task, **checked)
 
+    factory, episode_metrics = _backend(task)
     try:
-        env = _backend_factory(task)(task)
-    except (InvalidOverrideError, SimulatorNotInstalledError):
-        raise
+        env = factory(task)
     except TypeError as err:
         raise TypeError(f"backend {task.backend!r} failed to build {task.name} with kwargs {dict(task.kwargs)}: {err}") from err
     env = TimeLimit(env, max_episode_steps=task.episode_env_steps)
+    if episode_metrics is not None:
+        env = episode_metrics(env)
     env = EnvStepCounter(env)
     env = NormalizeAction(env)
     env = ActionRepeat(env, task.action_repeat)

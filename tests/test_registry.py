@@ -54,7 +54,7 @@ def test_community_settings(name, repeat, camera):
 def test_unknown_name_suggests_the_closest():
     with pytest.raises(UnknownTaskError, match=re.escape("unknown task 'dmc/finger_spn'. Did you mean: dmc/finger_spin, dmc/finger_turn_hard?")):
         rb.make("dmc/finger_spn")
-    with pytest.raises(UnknownTaskError, match=re.escape("Did you mean: dmc/cheetah_run?")):
+    with pytest.raises(UnknownTaskError, match=re.escape("Did you mean: dmc/cheetah_run")):
         rb.spec("cheetah_run")
     with pytest.raises(UnknownTaskError, match=re.escape("List all with resact_bench.list_tasks()")):
         rb.spec("nothing/like/this")

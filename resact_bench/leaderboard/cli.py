@@ -22,6 +22,7 @@ from pathlib import Path
 __all__ = ["main", "build_parser"]
 
 _FIGURE_PATTERNS = ("curves_*.png", "rliable_*.png")
+_MAX_SEED = 2**31  # np.random.seed takes [0, 2**32); the leaderboard adds a small offset per agent to --seed
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,9 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--csv", type=Path, default=None,
                         help="long table of every evaluation record (default: evals.csv beside --out)")
     parser.add_argument("--no-csv", action="store_true", help="write no CSV")
-    parser.add_argument("--reps", type=int, default=50_000,
-                        help="stratified-bootstrap replications for the rliable CIs (default: 50000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default: 0)")
+    parser.add_argument("--reps", type=int, default=10_000,
+                        help="stratified-bootstrap replications for the rliable CIs (probability of improvement and "
+                             "performance profiles use at most 2000, learning-curve bands 1000; default: 10000)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the bootstrap (numpy's global random state, which rliable draws from; "
+                             "0 <= seed < 2**31; default: 0)")
     parser.add_argument("--paper-dir", type=Path, default=None,
                         help="folder of the paper tables (scores.csv, averages.csv, driving.csv; default: "
                              "leaderboard/paper of the source tree)")
@@ -60,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.reps < 0:
         build_parser().error(f"--reps must be >= 0, got {args.reps}")
+    if not 0 <= args.seed < _MAX_SEED:
+        build_parser().error(f"--seed must be in [0, 2**31), got {args.seed}")
 
     from resact_bench.leaderboard.markdown import Options, render
     from resact_bench.leaderboard.paper import load_paper

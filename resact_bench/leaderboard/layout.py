@@ -70,10 +70,12 @@ BEFORE = "†"
 
 @dataclass
 class Options:
-    reps: int = 50_000
-    """Bootstrap replications for the aggregate CIs (performance profiles and curve bands use at most 2,000)."""
+    reps: int = 10_000
+    """Bootstrap replications for the aggregate CIs (probability of improvement, performance profiles and curve bands
+    use at most ``sections.POI_REPS``, ``PROFILE_REPS``, ``CURVE_REPS``)."""
     seed: int = 0
-    """Seed of the bootstrap's random generator (the same runs give the same document)."""
+    """Seed of numpy's global random state, which rliable's bootstrap draws from (the same runs give the same
+    document)."""
     figures_dir: Path | None = None
     """Where the PNGs go (None: no figures)."""
     csv_path: Path | None = None

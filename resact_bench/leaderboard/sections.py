@@ -3,6 +3,9 @@
 - ``aggregate_section``: IQM, mean, optimality gap (95% stratified-bootstrap CIs) per agent, probability of
   improvement of each +ResAct over its baseline, and rliable's interval-estimate and performance-profile figures.
 - ``curves_section``: one learning-curve PNG per task (mean over seeds, 95% bootstrap band, the paper's points).
+
+Intervals are rliable's (``stats``); ``POI_REPS``, ``PROFILE_REPS`` and ``CURVE_REPS`` cap ``--reps`` where rliable's
+bootstrap is slow.
 """
 
 from __future__ import annotations
@@ -23,7 +26,14 @@ from resact_bench.leaderboard.layout import (
 )
 from resact_bench.leaderboard.runs import Run
 
-__all__ = ["aggregate_section", "curves_section"]
+__all__ = ["aggregate_section", "curves_section", "POI_REPS", "PROFILE_REPS", "CURVE_REPS"]
+
+# Bootstrap replications, at most (``--reps`` below these is used as given). rliable's bootstrap calls the metric once
+# per replication in Python: probability of improvement runs scipy's Mann-Whitney U per task each time (about 1 s per
+# 150 replications on 6 tasks), so it gets the 2,000 of rliable's README, as do the profiles (rliable's default).
+POI_REPS = 2000
+PROFILE_REPS = 2000
+CURVE_REPS = 1000
 
 
 def _ci(e: stats.Estimate, single: bool) -> str:
@@ -38,8 +48,9 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
     options = ctx.options
     out = ["### Aggregates over tasks (rliable)", "",
            f"Scores normalised by each task's max score (DMC: 1000); point estimates by `rliable.metrics`; 95% "
-           f"stratified-bootstrap confidence intervals ({options.reps:,} replications, seed {options.seed}; runs "
-           "resampled within each task). Optimality gap: lower is better. Probability of improvement: P(X > Y) "
+           f"stratified-bootstrap confidence intervals by `rliable.library` ({options.reps:,} replications, "
+           f"{min(options.reps, POI_REPS):,} for probability of improvement; seed {options.seed}; runs resampled "
+           "within each task). Optimality gap: lower is better. Probability of improvement: P(X > Y) "
            "of a run of X over a run of Y on the same task, averaged over tasks.", ""]
     agents = [a for a in pair_columns({r.agent for r in group_runs}) if any(r.agent == a for r in group_runs)]
     no_max = [t for t in tasks if ctx.facts[t].max_score is None and any(r.task == t for r in group_runs)]
@@ -115,7 +126,7 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
             x = matrices[twin][0][:, [matrices[twin][1].index(t) for t in common]]
             y = matrices[base][0][:, [matrices[base][1].index(t) for t in common]]
             single = x.shape[0] == 1 and y.shape[0] == 1
-            poi = stats.probability_of_improvement(x, y, 0 if single else options.reps, options.seed)
+            poi = stats.probability_of_improvement(x, y, 0 if single else min(options.reps, POI_REPS), options.seed)
             poi_rows.append([f"{agent_label(twin)} > {agent_label(base)}", f"{len(common)}",
                              f"{x.shape[0]} vs {y.shape[0]}", _ci(poi, single)])
         if poi_rows:
@@ -138,7 +149,7 @@ def _aggregate_figures(ctx, group, budget, used, matrices, estimates) -> list[st
     taus = np.linspace(0.0, max(1.0, max(float(m.max()) for m, _ in matrices.values())), 101)
     profiles = {}
     for i, (agent, (matrix, _)) in enumerate(matrices.items()):
-        reps = min(ctx.options.reps, 2000) if matrix.shape[0] > 1 else 0
+        reps = min(ctx.options.reps, PROFILE_REPS) if matrix.shape[0] > 1 else 0
         profiles[agent_label(agent)] = stats.performance_profile(matrix, taus, reps, ctx.options.seed + i)
     profile = plots.performance_profiles(ctx.figure(f"rliable_profiles_{tag}.png"), taus, profiles, colors, title)
     return [f"![rliable interval estimates, {group}, {used}]({ctx.link(intervals)}) "
@@ -150,25 +161,26 @@ def _aggregate_figures(ctx, group, budget, used, matrices, estimates) -> list[st
 
 
 def _curve(runs: list[Run], reps: int, seed: int):
-    by_step: dict[int, list[float]] = {}
-    for run in runs:
+    """Mean return over the runs at each evaluation step, its 95% CI (rliable, each step a stratum) and seed count.
+
+    Steps are grouped by which runs evaluated there (one group when every run shares the schedule), so each group is
+    a rectangular (runs x steps) matrix for rliable; a step with a single run has no band.
+    """
+    by_step: dict[int, dict[int, float]] = {}
+    for i, run in enumerate(runs):
         for record in run.evals:
-            by_step.setdefault(record.env_steps, []).append(record.return_mean)
+            by_step.setdefault(record.env_steps, {})[i] = record.return_mean
     steps = np.array(sorted(by_step))
-    mean, low, high, n = [], [], [], []
-    rng = np.random.default_rng(seed)
-    for step in steps:
-        values = np.array(by_step[step])
-        mean.append(values.mean())
-        n.append(len(values))
-        if len(values) > 1 and reps > 0:
-            boot = values[rng.integers(0, len(values), size=(reps, len(values)))].mean(axis=1)
-            lo, hi = np.percentile(boot, [2.5, 97.5])
-        else:
-            lo = hi = values.mean()
-        low.append(lo)
-        high.append(hi)
-    return steps, np.array(mean), np.array(low), np.array(high), np.array(n)
+    by_runs: dict[tuple[int, ...], list[int]] = {}
+    for column, step in enumerate(steps):
+        by_runs.setdefault(tuple(sorted(by_step[step])), []).append(column)
+    mean, low, high = (np.empty(len(steps)) for _ in range(3))
+    n = np.empty(len(steps), dtype=int)
+    for present, columns in by_runs.items():
+        matrix = np.array([[by_step[steps[c]][i] for c in columns] for i in present])
+        mean[columns], low[columns], high[columns] = stats.step_means(matrix, reps if len(present) > 1 else 0, seed)
+        n[columns] = len(present)
+    return steps, mean, low, high, n
 
 
 def curves_section(ctx: Context, group: str, tasks: list[str]) -> list[str]:
@@ -180,14 +192,15 @@ def curves_section(ctx: Context, group: str, tasks: list[str]) -> list[str]:
         return []
     out = ["### Learning curves", "",
            "Evaluation return against environment steps: mean over seeds at each evaluation step, band = 95% "
-           "bootstrap CI of that mean (none with one seed); diamonds: the paper's mean ± std at its budgets.", ""]
+           "bootstrap CI of that mean (`rliable.library`, seeds resampled at each step; none with one seed); "
+           "diamonds: the paper's mean ± std at its budgets.", ""]
     table = PAIR_TABLE.get(group)
     images = []
     for task in tasks:
         agents = [a for a in pair_columns({r.agent for r in ctx.runs if r.task == task}) if ctx.by_cell.get((a, task))]
         curves, points = [], []
         for i, agent in enumerate(agents):
-            steps, mean, low, high, n = _curve(ctx.by_cell[agent, task], min(ctx.options.reps, 1000),
+            steps, mean, low, high, n = _curve(ctx.by_cell[agent, task], min(ctx.options.reps, CURVE_REPS),
                                                ctx.options.seed + i)
             curves.append(plots.Curve(agent_label(agent), steps, mean, low, high, n, ctx.colors.get(agent)))
             method = ctx.paper.method_of_agent(table, agent) if ctx.paper and table else None

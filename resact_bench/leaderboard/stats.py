@@ -1,28 +1,32 @@
-"""Aggregate statistics over tasks (Agarwal et al. 2021, rliable): IQM, mean, optimality gap, probability of
-improvement, performance profiles, each with stratified-bootstrap 95% confidence intervals.
+"""Aggregate statistics over tasks (Agarwal et al. 2021), computed by rliable: IQM, mean, optimality gap,
+probability of improvement, performance profiles and learning-curve bands, each with a stratified-bootstrap 95% CI.
 
-- ``score_matrix(runs_by_task, tasks, budget, max_scores)``: normalised scores as a (runs x tasks) matrix.
+- ``Estimate``: a point estimate and its 95% CI.
+- ``score_matrix(scores_by_task)``: per-task score lists as the (runs x tasks) matrix rliable takes.
 - ``aggregate(matrix, reps, seed)``: ``Estimate`` of IQM, mean and optimality gap.
 - ``probability_of_improvement(x, y, reps, seed)``: ``Estimate`` of P(X > Y) averaged over tasks.
-- ``performance_profile(matrix, taus, reps, seed)``: fraction of runs above each threshold, with CI bands.
+- ``performance_profile(matrix, taus, reps, seed)``: score distribution and its CI band.
+- ``step_means(matrix, reps, seed)``: mean over runs at each evaluation step of a (runs x steps) matrix, with its CI
+  band (each step a stratum, as rliable's sample-efficiency curves).
 
-Point estimates are rliable's own estimators (``rliable.metrics``). The confidence intervals use rliable's
-stratified bootstrap scheme (``rliable.library.StratifiedBootstrap``: runs resampled with replacement within each
-task; for probability of improvement each algorithm resampled independently; percentile intervals), written out
-here in vectorised numpy with a seeded ``numpy.random.Generator``. Two reasons: ``rliable.library`` draws its
-indices from numpy's *global* random state (its ``random_state`` argument does not reach them), so a leaderboard
-regenerated from the same runs would change every time; and it imports ``arch``, and arch 7.2.0 does not import
-with pandas 3.1 (``TypeError`` in ``deprecate_kwarg``). ``tests/leaderboard/test_stats.py`` checks the vectorised
-estimators against ``rliable.metrics`` on bootstrap samples, and against ``rliable.library`` where it imports.
+Point estimates are ``rliable.metrics``; intervals are ``rliable.library``'s (``get_interval_estimates``,
+``create_performance_profile``): runs resampled with replacement within each task, percentile intervals; for
+probability of improvement each algorithm resampled independently (``StratifiedIndependentBootstrap``).
+rliable draws its indices from numpy's *global* random state (``np.random.choice``; its ``random_state`` argument
+does not reach them), so each function seeds that state with ``seed`` and restores it afterwards: the same runs and
+seed give the same document, and the caller's random stream is left as it was. ``reps=0`` gives point estimates
+only (interval = point), as does rliable's own bootstrap on one run per task.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.stats
-from rliable import metrics as rly
+from rliable import library as rly
+from rliable import metrics
 
 __all__ = [
     "Estimate",
@@ -31,7 +35,7 @@ __all__ = [
     "aggregate",
     "probability_of_improvement",
     "performance_profile",
-    "stratified_resample",
+    "step_means",
 ]
 
 METRICS = ("IQM", "Mean", "Optimality gap")
@@ -46,48 +50,33 @@ class Estimate:
     """95% CI bounds (equal to ``point`` when there is a single run per task: no spread to resample)."""
 
 
-def stratified_resample(matrix: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
-    """(reps, runs, tasks): each task's column resampled with replacement over its runs (stratified bootstrap)."""
-    n_runs, n_tasks = matrix.shape
-    idx = rng.integers(0, n_runs, size=(reps, n_runs, n_tasks))
-    return np.take_along_axis(matrix[None, :, :], idx, axis=1)
+@contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """numpy's global random state (the one rliable draws from) seeded with ``seed`` inside the block, then restored."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
 
 
-def _iqm(samples: np.ndarray) -> np.ndarray:
-    return scipy.stats.trim_mean(samples.reshape(samples.shape[0], -1), proportiontocut=0.25, axis=1)
+def _interval_estimates(
+    func: Callable[..., np.ndarray], scores: np.ndarray | tuple[np.ndarray, ...], reps: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Point, lower and upper 95% bound of ``func`` on ``scores`` (a matrix, or a tuple resampled independently)."""
+    if reps <= 0:
+        point = np.atleast_1d(func(*scores) if isinstance(scores, tuple) else func(scores))
+        return point, point, point
+    with _seeded(seed):
+        points, intervals = rly.get_interval_estimates({"x": scores}, func, reps=reps)
+    return np.atleast_1d(points["x"]), intervals["x"][0], intervals["x"][1]
 
 
-def _mean(samples: np.ndarray) -> np.ndarray:
-    return samples.mean(axis=1).mean(axis=1)  # mean of per-task means, as rliable.metrics.aggregate_mean
-
-
-def _optimality_gap(samples: np.ndarray, gamma: float = 1.0) -> np.ndarray:
-    return gamma - np.minimum(samples, gamma).reshape(samples.shape[0], -1).mean(axis=1)
-
-
-def _probability_of_improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """x (reps, nx, tasks), y (reps, ny, tasks) -> (reps,): mean over tasks of P(x > y) + P(x == y) / 2.
-
-    This is the Mann-Whitney U statistic over nx * ny that ``rliable.metrics.probability_of_improvement`` computes.
-    """
-    out = np.empty(x.shape[0])
-    for start in range(0, x.shape[0], 2048):  # bounded memory: (chunk, nx, ny, tasks) comparisons at a time
-        xc, yc = x[start:start + 2048, :, None, :], y[start:start + 2048, None, :, :]
-        greater, ties = (xc > yc).mean(axis=(1, 2)), (xc == yc).mean(axis=(1, 2))
-        out[start:start + 2048] = (greater + 0.5 * ties).mean(axis=1)
-    return out
-
-
-_AGGREGATES = (
-    (rly.aggregate_iqm, _iqm),
-    (rly.aggregate_mean, _mean),
-    (rly.aggregate_optimality_gap, _optimality_gap),
-)
-
-
-def _interval(values: np.ndarray) -> tuple[float, float]:
-    low, high = np.percentile(values, [2.5, 97.5])
-    return float(low), float(high)
+def _aggregates(matrix: np.ndarray) -> np.ndarray:
+    """IQM, mean and optimality gap (gamma = 1) of normalised scores, in the order of ``METRICS``."""
+    return np.array([metrics.aggregate_iqm(matrix), metrics.aggregate_mean(matrix),
+                     metrics.aggregate_optimality_gap(matrix)])
 
 
 def score_matrix(scores_by_task: list[list[float]]) -> tuple[np.ndarray, int]:
@@ -103,35 +92,28 @@ def score_matrix(scores_by_task: list[list[float]]) -> tuple[np.ndarray, int]:
 
 def aggregate(matrix: np.ndarray, reps: int, seed: int = 0) -> dict[str, Estimate]:
     """IQM, mean and optimality gap (normalised scores, gamma = 1) of a (runs x tasks) matrix, with 95% CIs."""
-    rng = np.random.default_rng(seed)
-    samples = stratified_resample(matrix, reps, rng) if reps > 0 else None
-    out = {}
-    for name, (point_fn, boot_fn) in zip(METRICS, _AGGREGATES):
-        point = float(point_fn(matrix))
-        low, high = _interval(boot_fn(samples)) if samples is not None else (point, point)
-        out[name] = Estimate(point, low, high)
-    return out
+    points, lows, highs = _interval_estimates(_aggregates, matrix, reps, seed)
+    return {name: Estimate(float(p), float(lo), float(hi)) for name, p, lo, hi in zip(METRICS, points, lows, highs)}
 
 
 def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int, seed: int = 0) -> Estimate:
     """P(X > Y) averaged over tasks, x (runs_x x tasks) and y (runs_y x tasks) on the same tasks, with a 95% CI."""
-    point = float(rly.probability_of_improvement(x, y))
-    if reps <= 0:
-        return Estimate(point, point, point)
-    rng = np.random.default_rng(seed)
-    xs, ys = stratified_resample(x, reps, rng), stratified_resample(y, reps, rng)
-    return Estimate(point, *_interval(_probability_of_improvement(xs, ys)))
+    point, low, high = _interval_estimates(metrics.probability_of_improvement, (x, y), reps, seed)
+    return Estimate(float(point[0]), float(low[0]), float(high[0]))
 
 
 def performance_profile(
     matrix: np.ndarray, taus: np.ndarray, reps: int, seed: int = 0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Score distribution (fraction of all runs x tasks with normalised score > tau) and its 95% CI band."""
-    profile = (matrix.reshape(-1)[None, :] > taus[:, None]).mean(axis=1)
     if reps <= 0:
+        profile = rly.score_distributions(matrix, taus)
         return profile, profile, profile
-    rng = np.random.default_rng(seed)
-    samples = stratified_resample(matrix, reps, rng).reshape(reps, -1)
-    boot = (samples[:, None, :] > taus[None, :, None]).mean(axis=2)  # (reps, taus)
-    low, high = np.percentile(boot, [2.5, 97.5], axis=0)
-    return profile, low, high
+    with _seeded(seed):
+        profiles, intervals = rly.create_performance_profile({"x": matrix}, taus, reps=reps)
+    return profiles["x"], intervals["x"][0], intervals["x"][1]
+
+
+def step_means(matrix: np.ndarray, reps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over runs at each step of a (runs x steps) matrix, and its 95% CI band (runs resampled at each step)."""
+    return _interval_estimates(lambda scores: scores.mean(axis=0), matrix, reps, seed)

@@ -7,6 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 from resact_bench.leaderboard.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
@@ -51,6 +54,28 @@ def test_cli_writes_markdown_figures_and_csv(tmp_path, write, capsys):
     csv_lines = (out.parent / "evals.csv").read_text().splitlines()
     assert len(csv_lines) == 1 + 4 * 3 + 2  # header, 4 finger_spin runs x 3 records, walker_run 2 (bad line out)
     assert "[evals.csv](evals.csv)" in md
+
+
+def test_cli_output_is_identical_run_to_run(tmp_path, write):
+    results = tmp_path / "results"
+    for agent in ("deeprad", "deeprad_resact"):
+        for seed, value in ((1, 300.0), (2, 500.0)):
+            write(results, agent, "dmc/finger_spin", seed, [(0, 5.0), (50_000, value / 2), (100_000, value)])
+    out = tmp_path / "board" / "README.md"
+    outputs = []
+    for global_seed in (1, 2):  # rliable draws from numpy's global state; the command seeds it from --seed
+        np.random.seed(global_seed)
+        assert main([str(results), "--out", str(out), "--reps", "50", "--seed", "3"]) == 0
+        figures = {p.name: p.read_bytes() for p in sorted((out.parent / "figures").glob("*.png"))}
+        outputs.append((out.read_text(), (out.parent / "evals.csv").read_text(), figures))
+    assert outputs[0] == outputs[1]
+    assert "replications, 50 for probability of improvement; seed 3;" in outputs[0][0]
+
+
+def test_cli_rejects_a_seed_numpy_cannot_take(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main([str(tmp_path), "--out", str(tmp_path / "x.md"), "--seed", "-1"])
+    assert exit_info.value.code == 2 and "--seed must be in [0, 2**31), got -1" in capsys.readouterr().err
 
 
 def test_cli_strict_and_missing_paths(tmp_path, write, capsys):

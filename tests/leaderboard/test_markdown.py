@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
 import pytest
 
 from resact_bench.leaderboard.markdown import Options, render
@@ -15,7 +16,7 @@ COMMON6 = ["dmc/cartpole_swingup", "dmc/reacher_easy", "dmc/cheetah_run", "dmc/w
 PAPER = load_paper()
 
 
-def _render(paths, reps=200):
+def _render(paths, reps=20):
     runs, problems = load_runs(paths)
     return render(runs, problems, PAPER, paths[0] / "README.md", Options(reps=reps, command="CMD", inputs=("x",)))
 
@@ -103,7 +104,7 @@ def test_records_before_the_budget_are_marked(tmp_path, write):
 
 
 def test_aggregates_equal_hand_computed(known):
-    md = _render([known], reps=300)
+    md = _render([known], reps=50)
     section = _section(md, "### Aggregates over tasks (rliable)")
     # deeprad_resact normalised: 0.1 i and 0.1 i + 0.05 for i = 1..6: mean 0.375, IQM 0.375, optimality gap 0.625
     row = next(line for line in section.splitlines() if line.startswith("| DeepRAD +ResAct (`deeprad_resact`)"))
@@ -161,4 +162,7 @@ def test_no_runs_still_shows_the_paper_and_says_so(tmp_path):
 
 
 def test_the_document_is_deterministic(known):
-    assert _render([known], reps=500) == _render([known], reps=500)
+    np.random.seed(1)  # rliable draws from numpy's global state: the document must not depend on the caller's
+    first = _render([known], reps=50)
+    np.random.seed(2)
+    assert _render([known], reps=50) == first

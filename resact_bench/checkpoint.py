@@ -9,34 +9,44 @@
   resumed run meets the same environment states as one never interrupted, with nothing of the simulator to save.
 - ``check_finite(losses, env_steps, run_dir)``: raises ``NonFiniteLossError`` naming the loss, the step and the last
   good checkpoint, which stays usable (it is only ever replaced by a complete newer one).
+- ``episode_seed(seed, episode)``: the reset seed of a training episode, from the run's seed and the episode's index.
+- ``Counters``, ``training_state(...)`` / ``restore_training_state(...)``: what an agent's checkpoint holds besides
+  its algorithm's own networks: the loop's counters, every RNG, the replay buffer's and the run log's state.
+- ``resume_checkpoint(run_dir)``: for ``--resume``, the checkpoint to continue from, or None to start afresh.
 
 The replay buffer is not in ``checkpoint.pt``: it lives memory-mapped in the run directory (``ReplayBuffer(...,
 storage_dir=...)``), and the checkpoint holds only its counters (``buffer.state_dict()``), so a checkpoint costs
-kilobytes and milliseconds whatever the buffer's size.
+kilobytes and milliseconds whatever the buffer's size (``docs/run_records.md``, "Checkpoint and resume").
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import random
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 
 from resact_bench.errors import ResactBenchError
 
-__all__ = ["CHECKPOINT_NAME", "CheckpointSchedule", "NonFiniteLossError", "check_finite", "load_checkpoint",
-           "rng_state", "save_checkpoint", "set_rng_state"]
+__all__ = ["CHECKPOINT_NAME", "CheckpointSchedule", "Counters", "NonFiniteLossError", "ResumeError", "check_finite",
+           "episode_seed", "load_checkpoint", "restore_training_state", "resume_checkpoint", "rng_state",
+           "save_checkpoint", "set_rng_state", "training_state"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 
 
 class NonFiniteLossError(ResactBenchError, FloatingPointError):
     """A training loss became NaN or infinite."""
+
+
+class ResumeError(ResactBenchError, FileExistsError):
+    """``--resume`` found a run directory that cannot be continued (results but no checkpoint, or a finished run)."""
 
 
 def rng_state() -> dict[str, Any]:
@@ -122,3 +132,107 @@ def check_finite(losses: Mapping[str, Any], env_steps: int, run_dir: str | os.Pa
         f"training stopped: loss {names} at env step {env_steps}.{where} Lower the learning rates or check the "
         "rewards and observations for NaN."
     )
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The ``env.reset(seed=...)`` of training episode ``episode`` (0, 1, ...) of a run seeded ``seed``.
+
+    Derived from both through NumPy's ``SeedSequence``, never from the env's running RNG, so that a resumed run meets
+    the episodes an uninterrupted one meets with nothing of the simulator saved; and unlike ``seed + episode``, runs
+    of neighbouring seeds share no episode (the evaluation env's ``seed + 10_000 + i`` are unrelated draws too).
+
+    Example:
+        >>> episode_seed(1, 0) == episode_seed(1, 0) != episode_seed(1, 1)
+        True
+    """
+    for name, value in (("seed", seed), ("episode", episode)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+    return int(np.random.SeedSequence([int(seed), int(episode)]).generate_state(1)[0])
+
+
+class Counters(NamedTuple):
+    """An agent loop's counters, saved in its checkpoint (also as top-level keys of ``checkpoint.pt``)."""
+
+    env_steps: int
+    """Environment steps done (simulator steps, action repeat included)."""
+    agent_steps: int
+    """Agent steps (policy decisions) done."""
+    episodes: int
+    """Training episodes finished; the next one is reset with ``episode_seed(seed, episodes)``."""
+    updates: int
+    """Gradient updates done."""
+    next_eval: int
+    """Environment steps at which the next evaluation is due."""
+
+
+def _states(objects: Mapping[str, Any]) -> dict[str, Any]:
+    return {name: obj.state_dict() if hasattr(obj, "state_dict") else obj.detach().clone()
+            for name, obj in objects.items()}
+
+
+def training_state(counters: Counters, learner: Mapping[str, Any], *, replay_buffer: Any, log: Any,
+                   action_space: Any) -> dict[str, Any]:
+    """Everything a checkpoint holds, for ``save_checkpoint``; take it between two episodes (``CheckpointSchedule``).
+
+    Args:
+        counters: The loop's counters.
+        learner: The algorithm's state by name: modules and optimisers (their ``state_dict()``) and bare tensors
+            such as ``log_alpha`` (copied).
+        replay_buffer: A ``ReplayBuffer``, best with ``storage_dir`` (then only its counters are saved).
+        log: The run's ``RunLogger``.
+        action_space: The training env's action space, whose RNG draws the random actions before learning starts.
+
+    Besides those: ``rng_state()`` (Python, NumPy, torch CPU and CUDA: the policy's samples, the augmentations).
+    """
+    return {
+        **counters._asdict(),
+        "learner": _states(learner),
+        "rng": rng_state(),
+        "action_space_rng": action_space.np_random.bit_generator.state,
+        "replay_buffer": replay_buffer.state_dict(),  # last: it starts the buffer's undo log for this checkpoint
+        "log": log.state_dict(),
+    }
+
+
+def restore_training_state(checkpoint: Mapping[str, Any], learner: Mapping[str, Any], *, replay_buffer: Any,
+                           action_space: Any) -> Counters:
+    """Put ``learner``, the replay buffer and every RNG back as ``training_state`` found them; return the counters.
+
+    Call it after building the networks, optimisers and buffer as a fresh run does (their construction draws from
+    the RNGs, which this then resets). The run log is restored by ``RunLogger(..., resume_state=checkpoint["log"])``.
+    """
+    missing = sorted(set(learner) - set(checkpoint["learner"]))
+    if missing:
+        raise KeyError(f"the checkpoint holds no state for {', '.join(missing)}: it is of another agent")
+    for name, obj in learner.items():
+        if hasattr(obj, "load_state_dict"):
+            obj.load_state_dict(checkpoint["learner"][name])
+        else:
+            with torch.no_grad():
+                obj.copy_(checkpoint["learner"][name])
+    replay_buffer.load_state_dict(checkpoint["replay_buffer"])
+    action_space.np_random.bit_generator.state = checkpoint["action_space_rng"]
+    set_rng_state(checkpoint["rng"])
+    return Counters(*(int(checkpoint[name]) for name in Counters._fields))
+
+
+def resume_checkpoint(run_dir: str | os.PathLike) -> dict[str, Any] | None:
+    """For ``--resume``: the checkpoint of ``run_dir``; None if the directory holds no results yet (start afresh).
+
+    Raises:
+        ResumeError: the run finished (nothing to resume), or it has evaluations but no checkpoint (it was killed
+            before its first one: its results cannot be continued, and starting afresh would overwrite them).
+    """
+    run_dir = Path(run_dir)
+    summary = run_dir / "summary.json"
+    if summary.is_file() and json.loads(summary.read_text()).get("finished"):
+        raise ResumeError(f"{run_dir} holds a finished run: there is nothing to resume")
+    checkpoint = load_checkpoint(run_dir)
+    evals = run_dir / "evals.jsonl"
+    if checkpoint is None and evals.is_file() and evals.stat().st_size > 0:
+        raise ResumeError(
+            f"--resume: {run_dir} holds evaluations but no {CHECKPOINT_NAME} (the run stopped before its first "
+            "checkpoint, see --checkpoint-every), so it cannot be continued. Move the directory away to run it again."
+        )
+    return checkpoint

@@ -6,14 +6,20 @@
 
 Why: a transition with three stacked observations at 84x84, ``k = 3`` costs 190 KB when stored whole; one frame costs
 21 KB, and the previous observation ResAct needs comes for free (see ``SIMULATOR-NOTES.md``, "Replay memory").
+With ``storage_dir`` the ring lives memory-mapped on disk, so a checkpoint (``state_dict()``) holds only counters and
+never copies the frames; ``docs/run_records.md`` ("Checkpoint and resume") says what that costs.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import sys
+import uuid
 import warnings
-from typing import NamedTuple
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -47,6 +53,18 @@ def _check_int(name: str, value: object, minimum: int, minimum_text: str = "") -
     if value < minimum:
         raise ValueError(f"{name} must be {expected}, got {value!r}")
     return int(value)
+
+
+_ARRAY_NAMES = ("frames", "actions", "rewards", "terminated", "step")
+
+
+def _write_text_durably(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
 
 
 def _fmt_bytes(n: float) -> str:
@@ -114,6 +132,20 @@ class ReplayBuffer:
         frame_stack: ``k``, the frames per observation; observations have ``C * k`` channels, oldest frame first.
         action_dim: ``A``, the length of an action.
         seed: Seed of the sampling generator.
+        storage_dir: If given, every array lives memory-mapped in ``<storage_dir>/<name>.npy`` (e.g.
+            ``run_dir/replay/``), created if absent and reopened if there (a resumed run finds its ring); the pages are
+            on disk, not in RAM. ``state_dict()`` then holds only counters; see "Checkpoints" below.
+
+    Checkpoints: ``state_dict()`` returns the counters, the episode bookkeeping and the sampling generator's state
+    (plus a copy of the arrays when there is no ``storage_dir``); ``load_state_dict()`` puts the buffer back to that
+    moment. With ``storage_dir``, what a killed run wrote after the checkpoint stays in the files: slots the resumed
+    run has not reached yet are never read before it rewrites them (it rewrites them identically on CPU), but once the
+    ring has wrapped every write destroys an old slot that the resumed run would still sample. So from each
+    ``state_dict()`` on, a write that overwrites a slot older than that checkpoint first appends the slot's old
+    content to an undo log, ``<storage_dir>/undo-<next slot>.bin`` (one slot's bytes each, at most once per slot),
+    and ``load_state_dict()`` writes those slots back. ``state_dict()`` flushes the ring to disk; the log itself is
+    never fsynced (that would cost a disk flush per step): it and the ring survive the death of the process
+    (SIGKILL, an OOM kill, a preemption) in the page cache, but a machine crash can lose the last writes of both.
 
     Example:
         >>> import numpy as np
@@ -136,6 +168,7 @@ class ReplayBuffer:
         frame_stack: int,
         action_dim: int,
         seed: int = 0,
+        storage_dir: str | os.PathLike | None = None,
     ) -> None:
         self.frame_stack = _check_int("frame_stack", frame_stack, 1)
         min_capacity = self.frame_stack + 2  # one full window: o_{t-1} .. o_{t+1}
@@ -152,13 +185,27 @@ class ReplayBuffer:
             raise TypeError(f"seed must be an int, got {type(seed).__name__} {seed!r}")
 
         self.obs_shape = (self.frame_shape[0] * self.frame_stack, *self.frame_shape[1:])
-        # np.zeros maps pages lazily: the RAM is only used as slots are written, hence the warning below.
-        self._frames = np.zeros((self.capacity, *self.frame_shape), dtype=np.uint8)
-        self._actions = np.zeros((self.capacity, self.action_dim), dtype=np.float32)
-        self._rewards = np.zeros(self.capacity, dtype=np.float32)
-        self._terminated = np.zeros(self.capacity, dtype=bool)
-        self._step = np.zeros(self.capacity, dtype=np.int64)  # agent step within the episode, 0 = reset frame
+        self.storage_dir = None if storage_dir is None else Path(storage_dir)
+        layout = {  # name -> (shape, dtype) of each array; step: agent step within the episode, 0 = reset frame
+            "frames": ((self.capacity, *self.frame_shape), np.uint8),
+            "actions": ((self.capacity, self.action_dim), np.float32),
+            "rewards": ((self.capacity,), np.float32),
+            "terminated": ((self.capacity,), np.bool_),
+            "step": ((self.capacity,), np.int64),
+        }
+        if self.storage_dir is None:
+            # np.zeros maps pages lazily: the RAM is only used as slots are written, hence the warning below.
+            arrays = {name: np.zeros(shape, dtype) for name, (shape, dtype) in layout.items()}
+        else:
+            arrays = self._open_storage(layout)
+        self._frames, self._actions, self._rewards = arrays["frames"], arrays["actions"], arrays["rewards"]
+        self._terminated, self._step = arrays["terminated"], arrays["step"]
         self._rng = np.random.default_rng(int(seed))
+        # Undo log of the last checkpoint (storage_dir only): its first slot index, and the open file; None: no log.
+        self._undo_since: int | None = None
+        self._undo_fd: int | None = None
+        self._stale_undo: Path | None = None  # the previous checkpoint's log, deleted at the next write
+        self._undo_record = np.zeros(1, self._undo_dtype)
 
         self._next_g = 0  # global index of the next slot to write
         self._num_anchors_live = 0  # live slots with step >= 1
@@ -174,15 +221,64 @@ class ReplayBuffer:
     @property
     def nbytes(self) -> int:
         """Bytes allocated by the ring (pages are touched as the ring fills)."""
-        return sum(a.nbytes for a in (self._frames, self._actions, self._rewards, self._terminated, self._step))
+        return sum(a.nbytes for a in self._arrays)
+
+    @property
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        return self._frames, self._actions, self._rewards, self._terminated, self._step
+
+    @property
+    def _undo_dtype(self) -> np.dtype:
+        """One undo-log record: a slot's index and everything stored in it."""
+        return np.dtype([
+            ("slot", np.int64), ("frame", np.uint8, self.frame_shape), ("action", np.float32, (self.action_dim,)),
+            ("reward", np.float32), ("terminated", np.bool_), ("step", np.int64),
+        ])
+
+    def _open_storage(self, layout: Mapping[str, tuple[tuple[int, ...], Any]]) -> dict[str, np.ndarray]:
+        """Memory-map every array in ``storage_dir``: reopen files of the right shape, create the others."""
+        self.storage_dir.mkdir(parents=True, exist_ok=True)
+        id_path = self.storage_dir / "storage_id"
+        arrays, created, self._mmaps = {}, False, []
+        for name, (shape, dtype) in layout.items():
+            path = self.storage_dir / f"{name}.npy"
+            mapped = None
+            if path.is_file():
+                try:
+                    mapped = np.lib.format.open_memmap(path, mode="r+")
+                except (ValueError, OSError):  # not a .npy file (cut short, or something else): made anew below
+                    mapped = None
+                if mapped is not None and (mapped.shape != shape or mapped.dtype != np.dtype(dtype)):
+                    mapped = None  # another buffer's: a fresh run reuses the directory
+            if mapped is None:
+                mapped = np.lib.format.open_memmap(path, mode="w+", dtype=dtype, shape=shape)  # sparse: no disk yet
+                created = True
+            self._mmaps.append(mapped)
+            arrays[name] = np.asarray(mapped)  # a plain ndarray view of the mapping
+        if created or not id_path.is_file():
+            # Names these files, so that load_state_dict() can tell a checkpoint's ring from one made since.
+            _write_text_durably(id_path, uuid.uuid4().hex)
+        self._storage_id = id_path.read_text().strip()
+        return arrays
 
     def _report_memory(self) -> None:
         c, h, w = self.frame_shape
+        where = "" if self.storage_dir is None else f", memory-mapped in {self.storage_dir}"
         print(
             f"ReplayBuffer: {self.capacity:,} slots x {self.bytes_per_transition:,} B = {_fmt_bytes(self.nbytes)} "
-            f"(one {c}x{h}x{w} uint8 frame per slot; stacks of {self.frame_stack} rebuilt by index)",
+            f"(one {c}x{h}x{w} uint8 frame per slot; stacks of {self.frame_stack} rebuilt by index{where})",
             file=sys.stderr,
         )
+        if self.storage_dir is not None:
+            free = shutil.disk_usage(self.storage_dir).free
+            if self.nbytes > free:
+                warnings.warn(
+                    f"ReplayBuffer needs {_fmt_bytes(self.nbytes)} of disk in {self.storage_dir} when full, but only "
+                    f"{_fmt_bytes(free)} are free: the run will fail once the buffer fills. Free some space, or "
+                    f"lower capacity ({self.capacity:,}) or the image size ({h}x{w}).",
+                    stacklevel=3,
+                )
+            return
         available = _available_ram_bytes()
         if available is not None and self.nbytes > available:
             warnings.warn(
@@ -203,6 +299,12 @@ class ReplayBuffer:
 
     def _write(self, frame: np.ndarray, action: np.ndarray | None, reward: float, terminated: bool, step: int) -> None:
         i = self._next_g % self.capacity
+        if self._undo_fd is not None:
+            if self._stale_undo is not None:  # the checkpoint of the last state_dict() was saved: its predecessor's
+                self._stale_undo.unlink(missing_ok=True)  # log is of no more use
+                self._stale_undo = None
+            if 0 <= self._next_g - self.capacity < self._undo_since:
+                self._log_undo(i)  # the slot holds data of before the last checkpoint: keep it for load_state_dict()
         if self._next_g >= self.capacity and self._step[i] >= 1:  # overwriting an anchor
             self._num_anchors_live -= 1
         self._frames[i] = frame
@@ -266,6 +368,118 @@ class ReplayBuffer:
         self._write(next_obs[-c:], action, float(reward), bool(terminated), step)
         self._last_obs = next_obs.copy()
         self._episode_open = not (terminated or truncated)
+
+    # ---- checkpoints ---------------------------------------------------------------------------------------------
+
+    def _undo_path(self, since: int) -> Path:
+        return self.storage_dir / f"undo-{since}.bin"
+
+    def _log_undo(self, i: int) -> None:
+        """Append slot ``i``'s content to the undo log, before it is overwritten (the page cache keeps the order)."""
+        record = self._undo_record
+        record["slot"], record["frame"], record["action"] = i, self._frames[i], self._actions[i]
+        record["reward"], record["terminated"], record["step"] = self._rewards[i], self._terminated[i], self._step[i]
+        data = record.tobytes()
+        written = os.write(self._undo_fd, data)
+        while written < len(data):
+            written += os.write(self._undo_fd, data[written:])
+
+    def _start_undo_log(self, since: int, keep_previous: bool = False) -> None:
+        """Log overwrites of slots older than global slot ``since`` from now on, in a new, empty log.
+
+        ``keep_previous``: keep the log in use until now, until the next write (see ``state_dict()``)."""
+        if self._undo_fd is not None:
+            os.close(self._undo_fd)
+        previous = self._undo_path(self._undo_since) if keep_previous and self._undo_since is not None else None
+        for old in self.storage_dir.glob("undo-*.bin"):
+            if old != previous:
+                old.unlink()
+        flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND
+        self._undo_fd = os.open(self._undo_path(since), flags, 0o644)
+        self._undo_since = since
+        self._stale_undo = previous if previous != self._undo_path(since) else None
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue later from this moment, for ``load_state_dict()``.
+
+        With ``storage_dir``: the counters, the episode bookkeeping and the sampling generator's state (kilobytes);
+        the arrays are flushed to their files, and an undo log starts (class docstring). Save the state before the
+        next ``add()`` or ``reset()``: that write deletes the previous checkpoint's log. Without ``storage_dir``: also
+        a copy of every array.
+        """
+        state: dict[str, Any] = {
+            "capacity": self.capacity, "frame_shape": self.frame_shape, "frame_stack": self.frame_stack,
+            "action_dim": self.action_dim, "next_g": self._next_g, "num_anchors_live": self._num_anchors_live,
+            "episode_open": self._episode_open, "last_obs": None if self._last_obs is None else self._last_obs.copy(),
+            "rng": self._rng.bit_generator.state,
+        }
+        if self.storage_dir is None:
+            state["arrays"] = {name: a.copy() for name, a in zip(_ARRAY_NAMES, self._arrays)}
+            return state
+        state["storage_id"] = self._storage_id
+        for mapped in self._mmaps:
+            mapped.flush()  # the ring as of this state is on disk, not only in the page cache
+        # The previous checkpoint's log is the one to undo with until the checkpoint holding this state is saved: it
+        # goes at the next write, which comes after the caller has saved this state.
+        self._start_undo_log(self._next_g, keep_previous=True)
+        return state
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Return to the moment ``state_dict()`` returned ``state`` (in this process or a later one).
+
+        Raises:
+            ValueError: ``state`` is of a buffer of another geometry, or its arrays are elsewhere: a buffer with
+                ``storage_dir`` needs the same files (the storage id tells), whose undo log must still be there.
+        """
+        geometry = ("capacity", "frame_shape", "frame_stack", "action_dim")
+        mine = (self.capacity, self.frame_shape, self.frame_stack, self.action_dim)
+        theirs = tuple(tuple(state[k]) if k == "frame_shape" else state[k] for k in geometry)
+        if theirs != mine:
+            raise ValueError(
+                f"state is of a ReplayBuffer with {dict(zip(geometry, theirs))}, "
+                f"this one has {dict(zip(geometry, mine))}"
+            )
+        since = int(state["next_g"])
+        if self.storage_dir is None:
+            if "arrays" not in state:
+                raise ValueError(
+                    "state holds no arrays: it is of a buffer with storage_dir; build this one with the same "
+                    "storage_dir"
+                )
+            for array, name in zip(self._arrays, _ARRAY_NAMES):
+                array[...] = state["arrays"][name]
+        else:
+            if state.get("storage_id") != self._storage_id:
+                raise ValueError(
+                    f"the replay storage in {self.storage_dir} is not the one this state was saved with (its files "
+                    "were made anew or replaced since): the checkpoint cannot be resumed with it"
+                )
+            undo = self._undo_path(since)
+            if not undo.is_file():
+                raise ValueError(f"{undo} is missing: the replay buffer cannot be put back to this state")
+            size = undo.stat().st_size
+            records = np.fromfile(undo, dtype=self._undo_dtype, count=size // self._undo_dtype.itemsize)
+            slots = records["slot"]  # a record cut short by a kill is dropped: its slot was not overwritten yet
+            self._frames[slots], self._actions[slots], self._rewards[slots] = (
+                records["frame"], records["action"], records["reward"])
+            self._terminated[slots], self._step[slots] = records["terminated"], records["step"]
+            self._start_undo_log(since)  # what was undone is logged again if overwritten again
+        self._next_g = since
+        self._num_anchors_live = int(state["num_anchors_live"])
+        self._episode_open = bool(state["episode_open"])
+        self._last_obs = None if state["last_obs"] is None else np.array(state["last_obs"], dtype=np.uint8)
+        self._rng.bit_generator.state = state["rng"]
+
+    def delete_storage(self) -> None:
+        """Remove ``storage_dir`` and its files (once the run that needed them is over); the buffer is unusable then."""
+        if self.storage_dir is None:
+            return
+        if self._undo_fd is not None:
+            os.close(self._undo_fd)
+            self._undo_fd = self._undo_since = self._stale_undo = None
+        self._frames = self._actions = self._rewards = self._terminated = self._step = None  # unmap
+        self._mmaps = []
+        shutil.rmtree(self.storage_dir, ignore_errors=True)
 
     # ---- reading -------------------------------------------------------------------------------------------------
 

@@ -161,14 +161,19 @@ class RunLogger:
         args: The resolved ``Args`` dataclass; every field goes to ``config.json``.
         task_spec: The ``TaskSpec`` the run used; by default ``rb.spec(task)`` (None for an unregistered task).
         device: The torch device the run uses; by default ``resolve_device(args.device)`` (or ``"auto"``).
-        resume: Append to an existing run instead of refusing (for resumed runs: config and provenance files that
-            exist are kept, evaluations are appended, ``wall_time_s`` restarts from 0).
+        resume: Append to an existing run instead of refusing (config and provenance files that exist are kept,
+            evaluations are appended, ``wall_time_s`` restarts from 0).
+        resume_state: Continue from a checkpoint: the ``state_dict()`` this logger's predecessor returned when the
+            checkpoint was taken (implies ``resume``). ``evals.jsonl`` is cut back to the evaluations written by then
+            (atomically rewritten without the later ones, which the resumed run computes again), ``wall_time_s``
+            continues from the checkpoint's, and TensorBoard hides the events logged after it.
         source: A file in the git checkout whose commit is recorded; by default the ``__main__`` script
             (the agent file), else the working directory.
 
     Raises:
         FileExistsError: the run directory holds results (a non-empty ``evals.jsonl``, or a finished
             ``summary.json``) and ``resume`` is False. Nothing is written then.
+        ValueError: ``resume_state`` counts more evaluations than ``evals.jsonl`` holds (the file is not this run's).
 
     Example:
         >>> import dataclasses, tempfile
@@ -197,6 +202,7 @@ class RunLogger:
         task_spec: Any = None,
         device: str | torch.device | None = None,
         resume: bool = False,
+        resume_state: Mapping[str, Any] | None = None,
         source: str | os.PathLike | None = None,
     ) -> None:
         if not isinstance(agent, str) or not agent or "/" in agent or agent in (".", ".."):
@@ -218,9 +224,14 @@ class RunLogger:
 
         self.run_dir = run_dir_for(out_dir, agent, task, int(seed))
         self._evals_path = self.run_dir / "evals.jsonl"
+        resume = resume or resume_state is not None
         if not resume:
             self._refuse_existing_results()
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        if resume_state is not None:
+            self._evals_logged = self._cut_evals_back(int(resume_state["evals"]))
+        else:
+            self._evals_logged = len(read_evals(self.run_dir)[0]) if resume else 0
 
         config = {
             "schema": SCHEMA_VERSION,
@@ -242,11 +253,13 @@ class RunLogger:
 
         from torch.utils.tensorboard import SummaryWriter  # slow import: only when a run starts
 
-        self._writer = SummaryWriter(log_dir=str(self.run_dir / "tb"))
+        # A resumed run: TensorBoard hides the events of earlier files at steps past the checkpoint's (purge_step).
+        purge_step = None if resume_state is None else int(resume_state["env_steps"]) + 1
+        self._writer = SummaryWriter(log_dir=str(self.run_dir / "tb"), purge_step=purge_step)
         rows = "\n".join(f"|{k}|{v}|" for k, v in _jsonable(args_dict).items())
         self._writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{rows}")  # CleanRL's table
-        self._t0 = time.monotonic()
-        self._env_steps = 0
+        self._t0 = time.monotonic() - (0.0 if resume_state is None else float(resume_state["wall_time_s"]))
+        self._env_steps = 0 if resume_state is None else int(resume_state["env_steps"])
         self._closed = False
 
     def _refuse_existing_results(self) -> None:
@@ -262,13 +275,55 @@ class RunLogger:
             state = "a finished run" if finished else "an unfinished run (no summary.json: it crashed or still runs)"
             raise FileExistsError(
                 f"{self.run_dir} already holds the results of {state}; refusing to overwrite them. "
-                "Use another --out-dir or --seed, move that directory away, or resume the run."
+                "Use another --out-dir or --seed, move that directory away, or resume the run (an agent's --resume "
+                "continues it from its checkpoint.pt)."
             )
+
+    def _cut_evals_back(self, keep: int) -> int:
+        """Keep the first ``keep`` records of ``evals.jsonl`` (the lines ``read_evals`` accepts, byte for byte) and
+        drop every later line, rewriting the file atomically; return ``keep``."""
+        try:
+            data = self._evals_path.read_bytes()
+        except FileNotFoundError:
+            data = b""
+        lines = data.split(b"\n")[:-1]  # whole lines only: a last line without its newline was cut short
+        kept: list[bytes] = []
+        for line in lines:
+            if len(kept) == keep:
+                break
+            try:
+                if _check_record(json.loads(line.decode("utf-8"))) is None:
+                    kept.append(line + b"\n")
+            except (UnicodeDecodeError, json.JSONDecodeError):
+                pass  # a line read_evals skips too
+        if len(kept) < keep:
+            raise ValueError(
+                f"{self._evals_path} holds {len(kept)} valid evaluations, but the checkpoint was taken after "
+                f"{keep}: this evals.jsonl is not the one of the checkpoint's run"
+            )
+        if b"".join(kept) != data:
+            tmp = self._evals_path.with_name(f".{self._evals_path.name}.tmp")
+            with open(tmp, "wb") as f:
+                f.write(b"".join(kept))
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self._evals_path)
+            directory = os.open(self.run_dir, os.O_RDONLY)
+            try:
+                os.fsync(directory)  # the rename is durable before anything is appended
+            finally:
+                os.close(directory)
+        return keep
 
     @property
     def wall_time_s(self) -> float:
-        """Seconds since this logger started."""
+        """Seconds since this logger started; a resumed run adds its checkpoint's ``wall_time_s``."""
         return time.monotonic() - self._t0
+
+    def state_dict(self) -> dict[str, Any]:
+        """What a checkpoint needs to resume this log (``RunLogger(..., resume_state=...)``): the evaluations written
+        so far, ``wall_time_s`` and the largest ``env_steps`` logged."""
+        return {"evals": self._evals_logged, "wall_time_s": self.wall_time_s, "env_steps": self._env_steps}
 
     def _check_open(self) -> None:
         if self._closed:
@@ -311,6 +366,7 @@ class RunLogger:
         while written < len(data):  # a regular file takes it all at once; finish the line if the kernel did not
             written += os.write(self._evals_fd, data[written:])
         os.fsync(self._evals_fd)
+        self._evals_logged += 1
 
         self.scalars(
             {

@@ -1,20 +1,28 @@
 """Checkpoints: atomic replacement, RNG round trip, the episode-boundary schedule, and the stop on NaN losses."""
 
+import json
 import random
 import re
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
 from resact_bench.checkpoint import (
     CheckpointSchedule,
+    Counters,
     NonFiniteLossError,
+    ResumeError,
     check_finite,
+    episode_seed,
     load_checkpoint,
+    restore_training_state,
+    resume_checkpoint,
     rng_state,
     save_checkpoint,
     set_rng_state,
+    training_state,
 )
 
 
@@ -58,3 +66,72 @@ def test_non_finite_loss_names_the_loss_and_the_last_good_checkpoint(tmp_path):
             f"training stopped: loss actor_loss=inf at env step 120. The last good checkpoint is "
             f"{tmp_path / 'checkpoint.pt'} (env step 80)")):
         check_finite({"qf_loss": 0.5, "actor_loss": float("inf")}, 120, tmp_path)
+
+
+def test_episode_seeds_come_from_the_run_seed_and_the_episode_index():
+    seeds = [episode_seed(1, episode) for episode in range(100)]
+    assert len(set(seeds)) == 100 and seeds == [episode_seed(1, episode) for episode in range(100)]
+    assert not set(seeds) & {episode_seed(2, episode) for episode in range(100)}  # neighbouring seeds share none
+    assert all(0 <= s < 2**32 for s in seeds)
+    with pytest.raises(ValueError, match=re.escape("seed must be an int >= 0, got -1")):
+        episode_seed(-1, 0)
+
+
+class FakeLog:
+    def state_dict(self):
+        return {"evals": 3, "wall_time_s": 12.5, "env_steps": 96}
+
+
+def test_training_state_round_trip(tmp_path):
+    from resact_bench.replay import ReplayBuffer
+
+    def build():
+        torch.manual_seed(0)
+        net = torch.nn.Linear(3, 2)
+        log_alpha = torch.zeros((), requires_grad=True)
+        optimizer = torch.optim.Adam([*net.parameters(), log_alpha], lr=0.1)
+        buffer = ReplayBuffer(8, (3, 2, 2), 1, 1, seed=0, storage_dir=tmp_path / "replay")
+        space = gym.spaces.Box(-1, 1, (1,), np.float32)
+        space.seed(0)
+        return {"net": net, "log_alpha": log_alpha, "optimizer": optimizer}, buffer, space
+
+    learner, buffer, space = build()
+    loss = learner["net"](torch.ones(1, 3)).sum() + learner["log_alpha"]
+    loss.backward()
+    learner["optimizer"].step()
+    buffer.reset(np.zeros((3, 2, 2), np.uint8))
+    buffer.add(np.zeros(1), 1.0, np.ones((3, 2, 2), np.uint8), terminated=True, truncated=False)
+    space.sample()
+    counters = Counters(env_steps=96, agent_steps=12, episodes=6, updates=10, next_eval=128)
+    state = training_state(counters, learner, replay_buffer=buffer, log=FakeLog(), action_space=space)
+    save_checkpoint(tmp_path, state)
+    after = (random.random(), np.random.rand(), torch.rand(1), space.sample(), buffer.sample(4).action)
+
+    learner2, buffer2, space2 = build()  # a new process builds everything afresh, then restores
+    checkpoint = load_checkpoint(tmp_path)
+    assert checkpoint["env_steps"] == 96 and checkpoint["log"] == FakeLog().state_dict()
+    assert restore_training_state(checkpoint, learner2, replay_buffer=buffer2, action_space=space2) == counters
+    for name in ("weight", "bias"):
+        assert torch.equal(getattr(learner2["net"], name), getattr(learner["net"], name))
+    assert learner2["log_alpha"].item() == learner["log_alpha"].item() != 0.0
+    assert learner2["optimizer"].state_dict()["state"][0]["step"] == 1
+    again = (random.random(), np.random.rand(), torch.rand(1), space2.sample(), buffer2.sample(4).action)
+    assert again[:2] == after[:2] and torch.equal(again[2], after[2]) and np.array_equal(again[3], after[3])
+    assert torch.equal(again[4], after[4])
+    with pytest.raises(KeyError, match=re.escape("the checkpoint holds no state for critic: it is of another agent")):
+        restore_training_state(checkpoint, {**learner2, "critic": learner2["net"]}, replay_buffer=buffer2,
+                               action_space=space2)
+
+
+def test_resume_checkpoint_starts_afresh_only_without_results(tmp_path):
+    assert resume_checkpoint(tmp_path / "never_ran") is None
+    (tmp_path / "evals.jsonl").write_text("")
+    assert resume_checkpoint(tmp_path) is None  # a run that died before its first evaluation: nothing to lose
+    (tmp_path / "evals.jsonl").write_text('{"schema": 1}\n')
+    with pytest.raises(ResumeError, match=re.escape(f"--resume: {tmp_path} holds evaluations but no checkpoint.pt")):
+        resume_checkpoint(tmp_path)
+    save_checkpoint(tmp_path, {"env_steps": 10})
+    assert resume_checkpoint(tmp_path)["env_steps"] == 10
+    (tmp_path / "summary.json").write_text(json.dumps({"finished": True}))
+    with pytest.raises(ResumeError, match=re.escape("holds a finished run: there is nothing to resume")):
+        resume_checkpoint(tmp_path)

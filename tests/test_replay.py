@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import re
 from collections import Counter
 
@@ -336,3 +337,159 @@ def test_sample_to_cuda_matches_cpu():
         run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=12)
     on_cpu, on_cuda = bufs[0].sample(16, "cpu"), bufs[1].sample(16, "cuda")
     assert all(x.is_cuda and torch.equal(x.cpu(), y) for x, y in zip(on_cuda, on_cpu))
+
+
+# ---- memory-mapped storage and checkpoints ----------------------------------------------------------------------
+
+
+def events(schedule, agent_steps: int, k: int = K) -> list[tuple]:
+    """The calls a training loop makes on the buffer for a stream of ``CounterFrameEnv``: ("reset", obs) or
+    ("add", action, reward, next_obs, terminated, truncated), every frame unique."""
+    env = stacked(CounterFrameEnv(schedule), k)
+    obs, _ = env.reset(seed=0)
+    calls = [("reset", obs)]
+    for i in range(agent_steps):
+        action = np.array([i + 1, -(i % 7)], np.float32) / 8
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        calls.append(("add", action, reward, next_obs, terminated, truncated))
+        if terminated or truncated:
+            obs, _ = env.reset()
+            calls.append(("reset", obs))
+    return calls
+
+
+def feed(buf: ReplayBuffer, calls: list[tuple], batch_size: int = 16) -> list[Batch | None]:
+    """Make the calls in order, sampling a batch after each add() as an agent's update does; return the batches."""
+    batches = []
+    for call in calls:
+        if call[0] == "reset":
+            buf.reset(call[1])
+            continue
+        buf.add(*call[1:])
+        batches.append(buf.sample(batch_size, "cpu") if len(buf) else None)
+    return batches
+
+
+def same_batches(a: list, b: list) -> bool:
+    return len(a) == len(b) and all(
+        (x is None and y is None) or (x is not None and y is not None and all(map(torch.equal, x, y)))
+        for x, y in zip(a, b)
+    )
+
+
+def test_storage_dir_memory_maps_every_array_and_reopens_it(tmp_path, capsys):
+    buf = ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=1, storage_dir=tmp_path)
+    assert f"memory-mapped in {tmp_path}" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "actions.npy", "frames.npy", "rewards.npy", "step.npy", "storage_id", "terminated.npy"]
+    reference, _ = run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=20)
+    check_batch(buf.sample(200, "cpu"), reference)  # sampling from the mapping: every field exact
+    frames = np.load(tmp_path / "frames.npy", mmap_mode="r")
+    np.testing.assert_array_equal(frames, buf._frames)  # the file holds the ring itself
+
+    # a buffer of the same geometry reopens the files (their content is kept); another geometry makes new ones
+    again = ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path)
+    np.testing.assert_array_equal(again._frames, buf._frames)
+    other = ReplayBuffer(capacity=31, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path)
+    assert other._frames.shape[0] == 31 and not other._frames.any()
+    other.delete_storage()
+    assert not tmp_path.exists()
+
+
+@pytest.mark.parametrize("storage", [False, True], ids=["in-memory", "memory-mapped"])
+def test_state_dict_round_trip_continues_the_same_stream(tmp_path, storage):
+    calls = events(SCHEDULE, 30)
+    cut = 17  # in the middle of an episode: the open episode's last observation is part of the state
+    make = lambda d: ReplayBuffer(  # noqa: E731
+        capacity=100, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=4, storage_dir=d)
+    uninterrupted = feed(make(None), calls)
+    first = make(tmp_path / "replay" if storage else None)
+    before = feed(first, calls[:cut])
+    state = pickle.loads(pickle.dumps(first.state_dict()))  # as torch.save / torch.load would
+    assert ("arrays" in state) != storage and state["episode_open"]
+    resumed = make(tmp_path / "replay" if storage else None)
+    resumed.load_state_dict(state)
+    assert len(resumed) == len(first)
+    assert same_batches(before + feed(resumed, calls[cut:]), uninterrupted)
+
+
+@pytest.mark.parametrize("kill_after", [3, 11, 40])  # part of the ring, most of it, more than all of it
+def test_resume_after_a_kill_when_the_ring_has_wrapped(tmp_path, kill_after):
+    """The killed run overwrote slots that the resumed run still samples: the undo log puts them back, so the resumed
+    run samples exactly what a run never interrupted samples, step after step."""
+    capacity = 13
+    calls = events(SCHEDULE, 70)
+    make = lambda d=None, seed=3: ReplayBuffer(  # noqa: E731
+        capacity=capacity, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=seed, storage_dir=d)
+    uninterrupted = feed(make(), calls)
+    cut = 30  # 30 calls in: the ring has wrapped twice
+    killed = make(tmp_path)
+    before = feed(killed, calls[:cut])
+    state = pickle.loads(pickle.dumps(killed.state_dict()))
+    feed(killed, calls[cut:cut + kill_after])  # the run goes on, then dies: its writes stay in the files
+    del killed
+    assert (tmp_path / f"undo-{state['next_g']}.bin").stat().st_size > 0
+
+    resumed = make(tmp_path)
+    resumed.load_state_dict(state)
+    assert same_batches(before + feed(resumed, calls[cut:]), uninterrupted)
+
+    if kill_after < 11:  # the few slots overwritten are at the ring's tail, seldom read: no control then
+        return
+    # without the undo log the resumed run would sample the killed run's later frames in place of the old ones
+    naive = make(tmp_path / "naive")
+    feed(naive, calls[:cut])
+    naive_state = naive.state_dict()
+    feed(naive, calls[cut:cut + kill_after])
+    (tmp_path / "naive" / f"undo-{naive_state['next_g']}.bin").write_bytes(b"")
+    broken = make(tmp_path / "naive")
+    broken.load_state_dict(naive_state)
+    assert not same_batches(before + feed(broken, calls[cut:]), uninterrupted)
+
+
+def test_a_second_kill_before_the_next_checkpoint_resumes_again(tmp_path):
+    calls = events(SCHEDULE, 60)
+    make = lambda: ReplayBuffer(  # noqa: E731
+        capacity=11, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=8, storage_dir=tmp_path)
+    uninterrupted = feed(ReplayBuffer(capacity=11, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=8), calls)
+    buf = make()
+    before = feed(buf, calls[:25])
+    state = pickle.loads(pickle.dumps(buf.state_dict()))
+    feed(buf, calls[25:40])
+    for until in (33, len(calls)):  # resumed, killed again, resumed again from the same checkpoint
+        buf = make()
+        buf.load_state_dict(state)
+        after = feed(buf, calls[25:until])
+    assert same_batches(before + after, uninterrupted)
+
+
+def test_one_undo_log_is_kept_but_two_until_the_checkpoint_is_saved(tmp_path):
+    buf = ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path)
+    calls = events(SCHEDULE, 30)
+    logs = lambda: sorted(p.name for p in tmp_path.glob("undo-*.bin"))  # noqa: E731
+    feed(buf, calls[:8])
+    first = buf.state_dict()["next_g"]
+    feed(buf, calls[8:20])
+    second = buf.state_dict()["next_g"]
+    # until the state is saved, a kill leaves the previous checkpoint, which needs its log
+    assert logs() == sorted([f"undo-{first}.bin", f"undo-{second}.bin"])
+    feed(buf, calls[20:21])  # the caller saved the state before writing again: the previous log goes
+    assert logs() == [f"undo-{second}.bin"]
+
+
+def test_load_state_dict_errors(tmp_path):
+    buf = ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path / "a")
+    feed(buf, events(SCHEDULE, 6))
+    state = buf.state_dict()
+    with pytest.raises(ValueError, match=re.escape("state is of a ReplayBuffer with {'capacity': 10,")):
+        ReplayBuffer(capacity=12, frame_shape=(3, H, W), frame_stack=K, action_dim=A).load_state_dict(state)
+    with pytest.raises(ValueError, match=re.escape("state holds no arrays: it is of a buffer with storage_dir")):
+        ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A).load_state_dict(state)
+    elsewhere = ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A,
+                             storage_dir=tmp_path / "b")
+    with pytest.raises(ValueError, match=re.escape("is not the one this state was saved with")):
+        elsewhere.load_state_dict(state)
+    (tmp_path / "a" / f"undo-{state['next_g']}.bin").unlink()
+    again = ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path / "a")
+    with pytest.raises(ValueError, match=re.escape(f"undo-{state['next_g']}.bin is missing")):
+        again.load_state_dict(state)

@@ -155,6 +155,49 @@ def test_resume_appends(tmp_path):
     assert json.loads((log.run_dir / "summary.json").read_text())["finished"] is True
 
 
+def test_resume_state_cuts_the_log_back_to_the_checkpoint(tmp_path, monkeypatch):
+    """A resumed run recomputes the evaluations after its checkpoint: they are dropped, none twice, none missing."""
+    clock = [100.0]
+    monkeypatch.setattr(runlog.time, "monotonic", lambda: clock[0])
+    log = make_logger(tmp_path)
+    for steps in (0, 1000):
+        clock[0] += 5.0
+        log.log_eval(steps, steps // 8, RESULT)
+    log.scalar("charts/episodic_return", 1.0, env_steps=1600)
+    state = log.state_dict()  # a checkpoint at env step 1600, after two evaluations and 10 s
+    assert state == {"evals": 2, "wall_time_s": 10.0, "env_steps": 1600}
+    clock[0] += 5.0
+    log.log_eval(2000, 250, RESULT)  # after the checkpoint; then the run is killed (no summary)
+    kept = (log.run_dir / "evals.jsonl").read_bytes().splitlines(keepends=True)[:2]
+
+    clock[0] = 7.0  # another process: another clock
+    with make_logger(tmp_path, resume_state=state) as resumed:
+        assert (log.run_dir / "evals.jsonl").read_bytes().splitlines(keepends=True) == kept  # byte for byte
+        assert resumed.wall_time_s == 10.0  # continues from the checkpoint's
+        clock[0] += 3.0
+        record = resumed.log_eval(2000, 250, RESULT)
+        assert resumed.state_dict()["evals"] == 3
+    assert record["wall_time_s"] == 13.0
+    records, problems = read_evals(log.run_dir)
+    assert [r["env_steps"] for r in records] == [0, 1000, 2000] and problems == []
+    summary = json.loads((log.run_dir / "summary.json").read_text())
+    assert summary["finished"] is True and summary["env_steps"] == 2000 and summary["wall_time_s"] == 13.0
+
+
+def test_resume_state_skips_bad_lines_and_refuses_a_shorter_log(tmp_path):
+    log = make_logger(tmp_path)
+    log.log_eval(0, 0, RESULT)
+    log.close(finished=False)
+    path = log.run_dir / "evals.jsonl"
+    good = path.read_bytes()
+    path.write_bytes(good + b"not json\n" + good.replace(b'"env_steps":0', b'"env_steps":8') + good[:20])
+    make_logger(tmp_path, resume_state={"evals": 2, "wall_time_s": 1.0, "env_steps": 8}).close(finished=False)
+    assert [r["env_steps"] for r in read_evals(log.run_dir)[0]] == [0, 8]
+    assert b"not json" not in path.read_bytes() and path.read_bytes().endswith(b"\n")  # only whole valid lines
+    with pytest.raises(ValueError, match=re.escape("holds 2 valid evaluations, but the checkpoint was taken after 3")):
+        make_logger(tmp_path, resume_state={"evals": 3, "wall_time_s": 1.0, "env_steps": 8})
+
+
 def test_close_and_context_manager(tmp_path):
     with pytest.raises(KeyError):
         with make_logger(tmp_path) as log:

@@ -1,0 +1,81 @@
+"""Tests of the agents' Args: each _resact file only adds fields to its parent's; every field documents itself."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+from pathlib import Path
+
+import pytest
+import tyro
+
+AGENTS_DIR = Path(__file__).resolve().parents[2] / "agents"
+BASELINES = ("sac_pixel", "rad", "deepmdp", "deeprad")
+AGENTS = tuple(name for base in BASELINES for name in (base, f"{base}_resact"))
+STEP_FIELDS = ("total_timesteps", "eval_every", "learning_starts")  # in environment steps, and their help says so
+
+
+def fields(module):
+    return {f.name: f for f in dataclasses.fields(module.Args)}
+
+
+def default(field):
+    return field.default_factory() if field.default_factory is not dataclasses.MISSING else field.default
+
+
+@pytest.mark.parametrize("base", BASELINES)
+def test_resact_args_add_fields_and_change_no_shared_default(agent, base):
+    parent, child = fields(agent(base)), fields(agent(f"{base}_resact"))
+    assert list(child)[: len(parent)] == list(parent)  # same fields, same order, the new ones at the end
+    for name, field in parent.items():
+        if name == "exp_name":  # derived from the file name, so that a copy names itself (CleanRL)
+            assert (default(field), default(child[name])) == (base, f"{base}_resact")
+            continue
+        assert default(child[name]) == default(field), name
+        assert child[name].type == field.type, name
+    added = {name: default(child[name]) for name in child.keys() - parent.keys()}
+    assert added == {"ral": True, "odl": True}
+
+
+@pytest.mark.parametrize("base", BASELINES)
+def test_ablation_flags(agent, base):
+    args_type = agent(f"{base}_resact").Args
+    assert (tyro.cli(args_type, args=[]).ral, tyro.cli(args_type, args=[]).odl) == (True, True)
+    args = tyro.cli(args_type, args=["--no-ral", "--no-odl"])
+    assert (args.ral, args.odl) == (False, False)
+    args = tyro.cli(args_type, args=["--no-odl"])
+    assert (args.ral, args.odl) == (True, False)
+
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_every_field_has_a_one_line_help_string(name):
+    """CleanRL's convention, which tyro turns into --help: a string literal right under each field."""
+    tree = ast.parse((AGENTS_DIR / f"{name}.py").read_text())
+    args_class = next(node for node in tree.body if isinstance(node, ast.ClassDef) and node.name == "Args")
+    body = args_class.body
+    helps = {}
+    for node, after in zip(body, body[1:] + [None]):
+        if isinstance(node, ast.AnnAssign):
+            assert isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant), node.target.id
+            assert isinstance(after.value.value, str) and "\n" not in after.value.value, node.target.id
+            helps[node.target.id] = after.value.value
+    for field in STEP_FIELDS:
+        assert "environment steps" in helps[field] and "action repeat included" in helps[field], field
+
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_defaults_are_the_official_settings(agent, name):
+    args = agent(name).Args()
+    official = dict(
+        batch_size=128, eval_episodes=10, device="auto", out_dir="runs", actor_lr=2e-4, critic_lr=2e-4, alpha_lr=1e-4,
+        alpha_beta=0.5, init_temperature=0.1, buffer_size=100_000, feature_dim=64, hidden_dim=1024,
+        learning_starts=10_000, critic_tau=0.01, encoder_tau=0.05, policy_frequency=2, target_network_frequency=2,
+        gamma=0.99,
+    )
+    assert {key: getattr(args, key) for key in official} == official
+    if "rad" in name:  # RAD's translate: render 108, translate the central 100 into a 108 canvas
+        assert (args.image_size, args.crop_size, args.translate_size) == (108, 100, 108)
+    else:
+        assert args.image_size is None  # the task table's (84 for DMC)
+    if name.startswith("deep"):
+        assert (args.encoder_lr, args.decoder_lr) == (2e-4, 1e-3)

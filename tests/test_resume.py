@@ -1,0 +1,226 @@
+"""Checkpoint and resume of the agents (issue 6), on CPU: a run killed with SIGKILL after a checkpoint and resumed
+with ``--resume`` writes the evaluation records of the same run never interrupted, none twice and none missing; a
+loss that turns NaN stops a run with a clear message and leaves a checkpoint that loads.
+
+Tiny runs as in ``tests/agents/``: ``dmc/cartpole_swingup`` cut to 16-env-step episodes (2 agent steps at action
+repeat 8), 32 px frames (RAD's translate: 36 px, its central 32), small networks, one torch thread per run (the same
+seed then gives the same numbers). The replay ring holds 12 slots, 4 episodes: the first checkpoint, at env step 96
+(episode 6), comes after it has wrapped, so the killed run overwrites slots that the resumed run still samples.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from resact_bench.checkpoint import load_checkpoint
+from resact_bench.runlog import read_evals, run_dir_for
+
+REPO = Path(__file__).resolve().parent.parent
+TASK, SEED = "dmc/cartpole_swingup", 3
+TOTAL, EVAL_EVERY, CHECKPOINT_EVERY = 320, 32, 96  # env steps: 20 episodes, 11 evaluations, checkpoints at 96, 192, 288
+AGENTS = ("sac_pixel_resact", "deeprad")  # deeprad: RAD's augmentation draws from torch's RNG, DeepMDP's optimizers
+
+
+def flags(agent: str, out_dir: Path, *extra: str) -> list[str]:
+    sizes = ["--image-size", "36", "--crop-size", "32", "--translate-size", "36"] if "rad" in agent else [
+        "--image-size", "32"]
+    return [
+        "--env", TASK, "--seed", str(SEED), "--total-timesteps", str(TOTAL), "--learning-starts", "16",
+        "--eval-every", str(EVAL_EVERY), "--eval-episodes", "1", "--episode-env-steps", "16", "--batch-size", "8",
+        "--buffer-size", "12", "--hidden-dim", "32", "--feature-dim", "16", "--checkpoint-every", str(CHECKPOINT_EVERY),
+        "--device", "cpu", "--out-dir", str(out_dir), *sizes, *extra,
+    ]
+
+
+def agent_env(pythonpath: Path | None = None) -> dict[str, str]:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # one thread: bit-identical reruns on CPU
+    if pythonpath is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(pythonpath), str(REPO), os.environ.get("PYTHONPATH", "")])
+    return env
+
+
+def start(agent: str, args: list[str], **kwargs) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(REPO / "agents" / f"{agent}.py"), *args], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kwargs)
+
+
+def run(agent: str, args: list[str], **kwargs) -> tuple[int, str]:
+    proc = start(agent, args, env=agent_env(), **kwargs)
+    output, _ = proc.communicate(timeout=300)
+    return proc.returncode, output
+
+
+def numbers(run_dir: Path) -> list[dict]:
+    """The evaluation records, all fields but the clock's."""
+    records, problems = read_evals(run_dir)
+    assert problems == [], problems
+    return [{k: v for k, v in r.items() if k not in ("time", "wall_time_s")} for r in records]
+
+
+def kill_after_a_checkpoint(agent: str, out_dir: Path) -> dict:
+    """Start a run, SIGKILL it once it has checkpointed and then written an evaluation past the checkpoint (one the
+    resumed run must drop and compute again); return what was on disk at the kill."""
+    run_dir = run_dir_for(out_dir, agent, TASK, SEED)
+    proc = start(agent, flags(agent, out_dir), env=agent_env())
+    try:
+        checkpoint_steps = None
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            if checkpoint_steps is None and (run_dir / "checkpoint.pt").exists():
+                checkpoint_steps = load_checkpoint(run_dir)["env_steps"]
+            if checkpoint_steps is not None:
+                records, _ = read_evals(run_dir)
+                if records and records[-1]["env_steps"] > checkpoint_steps:
+                    break
+            time.sleep(0.01)
+        assert proc.poll() is None, "the run ended before it could be killed:\n" + proc.communicate()[0][-3000:]
+        proc.send_signal(signal.SIGKILL)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL, output[-3000:]
+    records, _ = read_evals(run_dir)
+    return {"checkpoint": load_checkpoint(run_dir), "records": records}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, dict]:
+    """Per agent: a run never interrupted, and a run killed after a checkpoint and resumed; two processes at a time."""
+
+    def uninterrupted(agent):
+        out_dir = tmp_path_factory.mktemp(f"{agent}-uninterrupted")
+        code, output = run(agent, flags(agent, out_dir))
+        return {"code": code, "output": output, "run_dir": run_dir_for(out_dir, agent, TASK, SEED)}
+
+    def killed_and_resumed(agent):
+        out_dir = tmp_path_factory.mktemp(f"{agent}-killed")
+        at_kill = kill_after_a_checkpoint(agent, out_dir)
+        code, output = run(agent, flags(agent, out_dir, "--resume"))
+        return {"code": code, "output": output, "run_dir": run_dir_for(out_dir, agent, TASK, SEED), **at_kill}
+
+    started = time.monotonic()
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        futures = {(agent, kind): pool.submit(fn, agent) for agent in AGENTS
+                   for kind, fn in (("uninterrupted", uninterrupted), ("resumed", killed_and_resumed))}
+        done = {key: future.result() for key, future in futures.items()}
+    print(f"resume runs: {time.monotonic() - started:.0f} s")
+    return {agent: {kind: done[agent, kind] for kind in ("uninterrupted", "resumed")} for agent in AGENTS}
+
+
+@pytest.mark.parametrize("agent", AGENTS)
+def test_killed_and_resumed_run_equals_the_uninterrupted_run(runs, agent):
+    plain, resumed = runs[agent]["uninterrupted"], runs[agent]["resumed"]
+    assert plain["code"] == 0, plain["output"][-3000:]
+    assert resumed["code"] == 0, resumed["output"][-3000:]
+    checkpoint = resumed["checkpoint"]
+    assert checkpoint["env_steps"] >= CHECKPOINT_EVERY and checkpoint["replay_buffer"]["next_g"] > 12  # ring wrapped
+    expected = numbers(plain["run_dir"])
+    assert [r["env_steps"] for r in expected] == list(range(0, TOTAL + 1, EVAL_EVERY))
+    assert len({json.dumps(r["returns"]) for r in expected}) > 1  # the evaluations differ: training happened
+    assert numbers(resumed["run_dir"]) == expected  # bit-identical returns, MAD, counters
+    summary = json.loads((resumed["run_dir"] / "summary.json").read_text())
+    assert summary["finished"] is True and summary["env_steps"] == TOTAL
+    assert not (resumed["run_dir"] / "replay").exists()  # a finished run's replay ring is deleted
+
+
+@pytest.mark.parametrize("agent", AGENTS)
+def test_the_evaluation_log_has_no_duplicates_after_resume(runs, agent):
+    resumed = runs[agent]["resumed"]
+    assert resumed["code"] == 0, resumed["output"][-3000:]
+    cut = resumed["checkpoint"]["log"]["evals"]
+    # the killed run had written evaluations past its checkpoint; the resumed run dropped and recomputed them
+    assert len(resumed["records"]) > cut
+    records, problems = read_evals(resumed["run_dir"])
+    steps = [r["env_steps"] for r in records]
+    assert problems == [] and steps == sorted(set(steps)) == list(range(0, TOTAL + 1, EVAL_EVERY))
+    assert records[:cut] == resumed["records"][:cut]  # the lines before the checkpoint are kept byte for byte
+    # wall time continues from the checkpoint's: never backwards
+    walls = [r["wall_time_s"] for r in records]
+    assert walls == sorted(walls) and walls[cut] >= resumed["checkpoint"]["log"]["wall_time_s"]
+
+
+def test_a_run_directory_with_results_is_never_overwritten(runs, tmp_path):
+    run_dir = runs["sac_pixel_resact"]["uninterrupted"]["run_dir"]
+    before = (run_dir / "evals.jsonl").read_bytes()
+    out_dir = run_dir.parents[2]
+    code, output = run("sac_pixel_resact", flags("sac_pixel_resact", out_dir))  # no --resume: refused
+    assert code != 0 and "already holds the results of a finished run; refusing to overwrite them" in output
+    code, output = run("sac_pixel_resact", flags("sac_pixel_resact", out_dir, "--resume"))
+    assert code != 0 and "ResumeError" in output and "holds a finished run: there is nothing to resume" in output
+    assert (run_dir / "evals.jsonl").read_bytes() == before
+
+
+# A user's task whose reward turns NaN after a number of simulator steps of its env (the training env's; the
+# evaluation env's few short episodes never get there): registered from Python, run with --env module:task.
+NAN_MODULE = '''
+import gymnasium as gym
+import numpy as np
+
+import resact_bench as rb
+
+
+class NanAfter(gym.Env):
+    """A dot on a line; reward -|x|, NaN after `nan_after` steps of this env."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, spec):
+        self.size, self.nan_after, self.steps = spec.image_size, spec.kwargs["nan_after"], 0
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.render_mode = "rgb_array"
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = float(self.np_random.uniform(-1, 1))
+        return np.array([self.x], np.float32), {}
+
+    def step(self, action):
+        self.steps += 1
+        self.x = float(np.clip(self.x + 0.2 * float(action[0]), -1, 1))
+        reward = float("nan") if self.steps > self.nan_after else -abs(self.x)
+        return np.array([self.x], np.float32), reward, False, False, {}
+
+    def render(self):
+        frame = np.zeros((self.size, self.size, 3), np.uint8)
+        frame[:, int((self.x + 1) / 2 * (self.size - 1))] = 255
+        return frame
+
+
+rb.register_backend("nan_after", NanAfter, override=True)
+rb.register("mine/nan_after", backend="nan_after", kwargs={"nan_after": 40}, action_repeat=2, episode_env_steps=8,
+            budgets=[200], override=True)
+'''
+
+
+def test_a_nan_loss_stops_the_run_and_the_last_checkpoint_still_loads(tmp_path):
+    (tmp_path / "nan_task.py").write_text(textwrap.dedent(NAN_MODULE))
+    out_dir = tmp_path / "runs"
+    args = ["--env", "nan_task:mine/nan_after", "--seed", "1", "--total-timesteps", "200", "--learning-starts", "8",
+            "--eval-every", "200", "--eval-episodes", "1", "--batch-size", "8", "--buffer-size", "50",
+            "--hidden-dim", "32", "--feature-dim", "16", "--image-size", "16", "--checkpoint-every", "16",
+            "--device", "cpu", "--out-dir", str(out_dir)]
+    proc = start("sac_pixel", args, env=agent_env(pythonpath=tmp_path))
+    output, _ = proc.communicate(timeout=300)
+    run_dir = run_dir_for(out_dir, "sac_pixel", "mine/nan_after", 1)
+    assert proc.returncode != 0, output[-3000:]
+    assert "resact_bench.checkpoint.NonFiniteLossError: training stopped: loss losses/qf_loss=nan at env step" in output
+    checkpoint = load_checkpoint(run_dir)  # the last good checkpoint: untouched, and complete
+    assert f"The last good checkpoint is {run_dir / 'checkpoint.pt'} (env step {checkpoint['env_steps']})" in output
+    assert checkpoint["env_steps"] >= 16
+    weights = checkpoint["learner"]["critic"]
+    assert all(math.isfinite(float(w.abs().sum())) for w in weights.values())
+    assert not (run_dir / "summary.json").exists()  # not finished: --resume continues from that checkpoint
+    assert (run_dir / "replay" / f"undo-{checkpoint['replay_buffer']['next_g']}.bin").is_file()

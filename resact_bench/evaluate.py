@@ -1,6 +1,7 @@
 """Policy evaluation on a separate environment, with the paper's Mean Action Distance.
 
 - ``evaluate``: run full episodes of a deterministic policy, seeding episode ``i`` with ``seed + i``.
+- ``evaluate_vector``: the same episodes, run several at a time on a vector env with the policy called on a batch.
 - ``EvalResult``: returns, their mean and standard deviation, MAD, episode lengths, task metrics, wall time.
 - ``mean_action_distance``: mean Euclidean distance between adjacent actions of one episode.
 
@@ -14,12 +15,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
 
-__all__ = ["EvalResult", "evaluate", "mean_action_distance"]
+__all__ = ["EvalResult", "evaluate", "evaluate_vector", "mean_action_distance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,12 +86,7 @@ def evaluate(policy: Callable[[Any], np.ndarray], env: Any, episodes: int, seed:
         An ``EvalResult``. ``episode_env_steps`` comes from ``info["episode_env_steps"]`` at the last step; an env that
         does not report it (not made by ``rb.make``) gets its count of ``step()`` calls instead.
     """
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)):
-        raise TypeError(f"episodes must be an int >= 1, got {type(episodes).__name__} {episodes!r}")
-    if episodes < 1:
-        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int, got {type(seed).__name__} {seed!r}")
+    _check_episodes_seed(episodes, seed)
 
     start = time.perf_counter()
     returns, mads, lengths = [], [], []
@@ -108,7 +106,19 @@ def evaluate(policy: Callable[[Any], np.ndarray], env: Any, episodes: int, seed:
         lengths.append(int(info.get("episode_env_steps", agent_steps)))
         for key, value in info.get("episode_metrics", {}).items():
             metric_values.setdefault(key, []).append(float(value))
+    return _result(returns, mads, lengths, metric_values, start)
 
+
+def _check_episodes_seed(episodes: Any, seed: Any) -> None:
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)):
+        raise TypeError(f"episodes must be an int >= 1, got {type(episodes).__name__} {episodes!r}")
+    if episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__} {seed!r}")
+
+
+def _result(returns, mads, lengths, metric_values, start) -> EvalResult:
     finite_mads = [m for m in mads if not math.isnan(m)]
     return EvalResult(
         returns=returns,
@@ -119,3 +129,137 @@ def evaluate(policy: Callable[[Any], np.ndarray], env: Any, episodes: int, seed:
         metrics={key: float(np.mean(values)) for key, values in metric_values.items()},
         wall_time_s=time.perf_counter() - start,
     )
+
+
+def _sub_info(infos: dict[str, Any], j: int) -> dict[str, Any]:
+    """Sub-env ``j``'s entries of a vector env's info (Gymnasium's layout: ``infos[key][j]`` where
+    ``infos["_" + key][j]`` is true; nested dicts likewise)."""
+    out = {}
+    for key, value in infos.items():
+        if key.startswith("_"):
+            continue
+        mask = infos.get("_" + key)
+        if mask is not None and not mask[j]:
+            continue
+        out[key] = _sub_info(value, j) if isinstance(value, dict) else value[j]
+    return out
+
+
+def evaluate_vector(
+    policy: Callable[[Any], Any],
+    envs: VectorEnv | Sequence[Callable[[], gym.Env]],
+    episodes: int,
+    seed: int,
+) -> EvalResult:
+    """``evaluate``'s episodes, several at a time: each step calls ``policy`` once on the batch of observations.
+
+    Episode ``i`` is reset with ``seed + i``, as in ``evaluate``, whichever sub-env runs it (episode ``j < num_envs``
+    on sub-env ``j``, then each next episode on the first sub-env to finish), and the result lists are in episode
+    order. So the result equals ``evaluate(policy_for_one_obs, env, episodes, seed)`` episode for episode (wall time
+    aside) when (a) ``reset(seed=s)`` fully determines an episode, whatever ran on that env before (true of the
+    ``rb.make`` backends), and (b) the policy's action for an observation does not depend on the rest of the batch.
+    (b) holds for row-wise code; a torch network's batched kernels may round differently from batch 1 (last bits), and a
+    chaotic simulator can grow that into a different episode: compare such runs statistically, not exactly.
+
+    Args:
+        policy: Maps a batch of observations (an array with the ``num_envs`` sub-envs along axis 0, or a dict of such
+            arrays for ``previous_step`` envs) to a batch of actions, shape ``(num_envs, *action_shape)`` (an array or a
+            CPU tensor). Rows of sub-envs with no episode left are stepped but not recorded.
+        envs: A ``gymnasium.vector.VectorEnv`` made with ``autoreset_mode=AutoresetMode.DISABLED`` (Sync or Async;
+            kept open, so it can be reused across evaluations), or a sequence of env factories, from which a
+            ``SyncVectorEnv`` is built and closed here. ``num_envs`` must not exceed ``episodes``.
+        episodes: Number of episodes, at least 1.
+        seed: Seed of the first episode's reset.
+
+    Returns:
+        An ``EvalResult``, as ``evaluate`` returns it.
+
+    Speed: the policy runs once per step on ``num_envs`` observations instead of ``num_envs`` times on one (a big win
+    on a GPU); an ``AsyncVectorEnv`` also steps (renders) the sub-envs in parallel processes. Sub-envs whose episodes
+    are over keep stepping until the last episode ends (a vector env steps all of them), so choose ``num_envs``
+    dividing ``episodes`` for tasks of fixed episode length.
+
+    Example:
+        >>> import gymnasium as gym, numpy as np
+        >>> fns = [lambda: gym.wrappers.TimeLimit(gym.make("Pendulum-v1"), 20)] * 2
+        >>> result = evaluate_vector(lambda obs: -obs[:, 2:3], fns, episodes=4, seed=7)
+        >>> one = evaluate(lambda obs: -obs[2:3], fns[0](), episodes=4, seed=7)
+        >>> result.returns == one.returns, result.episode_env_steps
+        (True, [20, 20, 20, 20])
+    """
+    _check_episodes_seed(episodes, seed)
+    episodes, seed = int(episodes), int(seed)
+    if isinstance(envs, VectorEnv):
+        vec, owned = envs, False
+        mode = vec.metadata.get("autoreset_mode")
+        if mode not in (AutoresetMode.DISABLED, AutoresetMode.DISABLED.value):
+            raise ValueError(
+                "evaluate_vector: the vector env must be made with autoreset_mode=gymnasium.vector.AutoresetMode."
+                f"DISABLED, so that each episode can be reset with its own seed; got autoreset_mode={mode!r}"
+            )
+    elif isinstance(envs, Sequence) and any(isinstance(f, gym.Env) for f in envs):
+        raise TypeError("evaluate_vector: pass env factories (e.g. lambda: rb.make(...)), not env instances")
+    elif isinstance(envs, Sequence) and not isinstance(envs, (str, bytes)) and envs and all(callable(f) for f in envs):
+        vec, owned = SyncVectorEnv(list(envs), autoreset_mode=AutoresetMode.DISABLED), True
+    else:
+        raise TypeError(
+            "evaluate_vector: envs must be a gymnasium.vector.VectorEnv (autoreset_mode DISABLED) or a non-empty "
+            f"sequence of env factories, got {type(envs).__name__}"
+        )
+    try:
+        return _evaluate_vector(policy, vec, episodes, seed)
+    finally:
+        if owned:
+            vec.close()
+
+
+def _evaluate_vector(policy: Callable[[Any], Any], vec: VectorEnv, episodes: int, seed: int) -> EvalResult:
+    n = vec.num_envs
+    if n > episodes:
+        raise ValueError(f"evaluate_vector: num_envs ({n}) must not exceed episodes ({episodes})")
+    action_shape = (n, *vec.single_action_space.shape)
+
+    start = time.perf_counter()
+    returns, mads, lengths = [0.0] * episodes, [math.nan] * episodes, [0] * episodes
+    metrics_of: list[dict[str, float]] = [{} for _ in range(episodes)]
+    episode_of = list(range(n))  # the episode each sub-env runs; -1: none left for it
+    actions: list[list[np.ndarray]] = [[] for _ in range(n)]
+    agent_steps, running = [0] * n, [0.0] * n
+    next_episode = n
+    obs, _ = vec.reset(seed=[seed + j for j in range(n)])
+    while any(e >= 0 for e in episode_of):
+        batch = np.asarray(policy(obs))
+        if batch.shape != action_shape:
+            raise ValueError(
+                f"evaluate_vector: policy returned actions of shape {batch.shape}, expected {action_shape}"
+            )
+        obs, rewards, terminated, truncated, infos = vec.step(batch)
+        reset_seeds: list[int | None] = [None] * n
+        reset_mask = np.zeros(n, dtype=bool)
+        for j in range(n):
+            if episode_of[j] >= 0:
+                actions[j].append(np.asarray(batch[j], dtype=np.float64).reshape(-1))
+                running[j] += float(rewards[j])
+                agent_steps[j] += 1
+            if not (terminated[j] or truncated[j]):
+                continue
+            reset_mask[j] = True  # in DISABLED mode a finished sub-env must be reset before its next step
+            if episode_of[j] >= 0:
+                i, info = episode_of[j], _sub_info(infos, j)
+                returns[i], mads[i] = running[j], mean_action_distance(np.stack(actions[j]))
+                lengths[i] = int(info.get("episode_env_steps", agent_steps[j]))
+                metrics_of[i] = {key: float(value) for key, value in info.get("episode_metrics", {}).items()}
+                actions[j], running[j], agent_steps[j] = [], 0.0, 0
+                if next_episode < episodes:
+                    episode_of[j], reset_seeds[j] = next_episode, seed + next_episode
+                    next_episode += 1
+                else:
+                    episode_of[j] = -1  # stepped on, unrecorded, until the others finish
+        if reset_mask.any() and any(e >= 0 for e in episode_of):
+            obs, _ = vec.reset(seed=reset_seeds, options={"reset_mask": reset_mask})
+
+    metric_values: dict[str, list[float]] = {}
+    for metrics in metrics_of:  # episode order, as evaluate averages them
+        for key, value in metrics.items():
+            metric_values.setdefault(key, []).append(value)
+    return _result(returns, mads, lengths, metric_values, start)

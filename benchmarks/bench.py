@@ -1,0 +1,705 @@
+"""resact-bench performance benchmark: every figure measured in the same run beside its reference.
+
+    python benchmarks/bench.py                                   # all sections -> benchmarks/results/<host>.json
+    python benchmarks/bench.py --sections replay,augment --quick  # a smoke run (tests use it)
+
+Sections (benchmarks/README.md says what each figure is and which reference it is compared with):
+
+- ``replay``: bytes per transition, and for 100k / 1M transitions, of ``resact_bench.replay.ReplayBuffer`` against a
+  buffer laid out as the official ResAct code lays it out (computed from the layout), at 84 and 108 px.
+- ``augment``: images/s of our batched ``random_crop`` / ``random_translate`` against RAD's per-sample numpy loop
+  (written below, marked REFERENCE), at batch 128 and 512.
+- ``env``: ms per agent step (physics + render, action repeat included) of one task per installed suite, at the task
+  table's image size and default visuals, on the rendering backend in use; with the physics / render split.
+- ``overlap``: env stepping on a ``BackgroundStepper`` thread during a torch update against the same two run one after
+  the other; and a GIL probe (does a Python thread keep running while MuJoCo renders?).
+
+Timing: each figure is the best of ``--repeats`` blocks, a block being the mean over several calls (``timeit``'s
+convention); the median block is recorded too. Figures compared with each other have their blocks interleaved, so a
+drifting load hits them alike. The machine may be shared: the load average is recorded with each section, and
+``cores_used`` (process CPU time / wall time) with each timing. Nothing here asserts a target: the table reports
+ratios, and the issue's targets are judged from them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib.metadata
+import json
+import math
+import multiprocessing as mp
+import os
+import platform
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+SCHEMA = 1
+SECTIONS = ("replay", "augment", "env", "overlap")
+
+# One task per suite: the DMC task of the official settings, the CARLA stand-in, the first of the others' tables.
+ENV_TASKS = ("dmc/cheetah_run", "highway/carla_highway", "metaworld/reach", "pybullet/half_cheetah_run")
+OVERLAP_TASK = "dmc/cheetah_run"
+# What draws the frames, per backend (MuJoCo's GL backend is filled in at run time).
+RENDERERS = {"dmc": "MuJoCo {gl}", "metaworld": "MuJoCo {gl}", "highway": "pygame offscreen",
+             "pybullet": "pybullet TinyRenderer"}
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Timing
+
+
+def measure(fn: Callable[[], Any], repeats: int, number: int | None = None, target_s: float = 0.2) -> dict[str, Any]:
+    """Best and median over ``repeats`` blocks of the mean seconds per call of ``fn`` (one warm-up call first).
+
+    ``number`` calls per block; None: enough calls for a block to last about ``target_s`` (from the warm-up's time).
+    ``cores_used``: this process's CPU time (all its threads: torch's, llvmpipe's) over wall time, in the best block.
+    """
+    start = time.perf_counter()
+    fn()
+    first = time.perf_counter() - start
+    if number is None:
+        number = max(1, min(10_000, math.ceil(target_s / max(first, 1e-9))))
+    blocks, cpu = [], []
+    for _ in range(repeats):
+        start, start_cpu = time.perf_counter(), time.process_time()
+        for _ in range(number):
+            fn()
+        blocks.append((time.perf_counter() - start) / number)
+        cpu.append((time.process_time() - start_cpu) / number)
+    best = int(np.argmin(blocks))
+    return {"best_s": blocks[best], "median_s": float(np.median(blocks)), "repeats": repeats, "number": number,
+            "cores_used": cpu[best] / blocks[best]}  # process CPU time (all threads) / wall time, in the best block
+
+
+def measure_interleaved(fns: dict[str, Callable[[], Any]], repeats: int, number: int | None = None,
+                        target_s: float = 0.2) -> dict[str, dict[str, Any]]:
+    """``measure`` for several functions compared with each other, their blocks taken in turn (a, b, c, a, b, c ...):
+    on a shared machine the load drifts, and interleaving spreads the drift over all of them alike."""
+    numbers = {}
+    for name, fn in fns.items():  # warm-up, and the calls per block
+        start = time.perf_counter()
+        fn()
+        first = time.perf_counter() - start
+        numbers[name] = number or max(1, min(10_000, math.ceil(target_s / max(first, 1e-9))))
+    blocks = {name: [] for name in fns}
+    cpu = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            for _ in range(numbers[name]):
+                fn()
+            blocks[name].append((time.perf_counter() - start) / numbers[name])
+            cpu[name].append((time.process_time() - start_cpu) / numbers[name])
+    out = {}
+    for name in fns:
+        best = int(np.argmin(blocks[name]))
+        out[name] = {"best_s": blocks[name][best], "median_s": float(np.median(blocks[name])), "repeats": repeats,
+                     "number": numbers[name], "cores_used": cpu[name][best] / blocks[name][best]}
+    return out
+
+
+def thread_counts(args: argparse.Namespace) -> list[int]:
+    """torch intra-op thread counts to measure: the current count, and 1 beside it (not in --quick)."""
+    current = torch.get_num_threads()
+    return [current] if args.quick else sorted({current, 1}, reverse=True)
+
+
+class torch_threads:
+    """``with torch_threads(n):`` run with ``n`` intra-op threads, then restore the count."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+
+    def __enter__(self) -> None:
+        self.before = torch.get_num_threads()
+        torch.set_num_threads(self.n)
+
+    def __exit__(self, *exc: object) -> None:
+        torch.set_num_threads(self.before)
+
+
+def loadavg() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:  # pragma: no cover
+        return None
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Machine
+
+
+def _git(*args: str) -> str | None:
+    try:
+        out = subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True, timeout=10, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def _version(package: str) -> str | None:
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def machine() -> dict[str, Any]:
+    """What the figures were measured on."""
+    from resact_bench.fastpath import available_cores, bf16_support, cpu_model, thread_settings
+
+    bf16, bf16_reason = bf16_support("cpu")
+    commit = _git("rev-parse", "HEAD")
+    status = _git("status", "--porcelain", "--untracked-files=no") if commit else None
+    gpus = [torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count())] if torch.cuda.is_available() \
+        else []
+    return {
+        "hostname": socket.gethostname(),
+        "cpu": cpu_model(),
+        "logical_cores": os.cpu_count(),
+        "available_cores": available_cores(),
+        "torch_version": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "torch_interop_threads": torch.get_num_interop_threads(),
+        "thread_env": thread_settings()["env"],
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "mkldnn": torch.backends.mkldnn.is_available(),
+        "bf16": bf16,
+        "bf16_reason": bf16_reason,
+        "gpu": gpus or None,
+        "mujoco_gl": os.environ.get("MUJOCO_GL"),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "packages": {p: _version(p) for p in ("numpy", "gymnasium", "mujoco", "dm-control", "highway-env",
+                                              "metaworld", "pybullet", "resact-bench")},
+        "git_commit": commit,
+        "git_dirty": None if status is None else bool(status),
+        "loadavg_at_start": loadavg(),
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# replay
+
+
+def official_bytes_per_transition(image_size: int, frame_stack: int, action_dim: int) -> tuple[int, dict[str, int]]:
+    """Bytes per transition of the official ResAct buffer (github.com/LiuZhenxian123/ResAct, utils.ReplayBuffer), from
+    its layout: four uint8 frame stacks (obses, prev_obses, next_obses and the never-sampled k_obses) of
+    ``3k x H x W`` at the rendered size (108 px in its cheetah run), float32 actions and previous actions, and float32
+    rewards, curr_rewards and not_dones. (The scalars are our reading of its fields; they are < 0.02% of the total.)"""
+    stack = 3 * frame_stack * image_size * image_size
+    fields = {"obses": stack, "prev_obses": stack, "next_obses": stack, "k_obses": stack,
+              "actions": 4 * action_dim, "prev_actions": 4 * action_dim, "rewards": 4, "curr_rewards": 4,
+              "not_dones": 4}
+    return sum(fields.values()), fields
+
+
+def bench_replay(args: argparse.Namespace) -> dict[str, Any]:
+    import resact_bench as rb
+    from resact_bench.replay import ReplayBuffer
+
+    task = rb.spec(OVERLAP_TASK)
+    action_dim = 6  # cheetah
+    agent_steps_per_episode = task.episode_env_steps // task.action_repeat  # 250: one reset slot each
+    rows = []
+    for size in (84, 108):
+        buf = ReplayBuffer(task.frame_stack + 2, (3, size, size), task.frame_stack, action_dim)
+        ours = buf.bytes_per_transition
+        assert buf.nbytes == ours * buf.capacity  # the ring is exactly slots x bytes per slot
+        official, fields = official_bytes_per_transition(size, task.frame_stack, action_dim)
+        frame = 3 * size * size
+        row = {"image_size": size, "frame_stack": task.frame_stack, "action_dim": action_dim,
+               "ours_bytes_per_transition": ours, "official_bytes_per_transition": official,
+               "ratio": official / ours, "frame_bytes": frame, "ours_over_one_frame_bytes": ours - frame,
+               "frame_only_ratio": (official - sum(v for k, v in fields.items() if not k.endswith("obses"))) / frame,
+               "official_fields": fields}
+        for n, label in ((100_000, "100k"), (1_000_000, "1M")):
+            slots = n + math.ceil(n / agent_steps_per_episode)  # + one reset frame per episode
+            row[f"ours_bytes_{label}"] = slots * ours
+            row[f"official_bytes_{label}"] = n * official
+        rows.append(row)
+    return {
+        "reference": "official ResAct replay layout, computed from its fields (4 full frame stacks per transition)",
+        "notes": "ours: one uint8 frame + action, reward, terminated, step per slot "
+                 f"(ReplayBuffer.bytes_per_transition); "
+                 f"the N-transition figures add one reset slot per episode ({agent_steps_per_episode} agent steps "
+                 f"for {OVERLAP_TASK})",
+        "rows": rows,
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# augment
+
+# REFERENCE: RAD's augmentations as RAD runs them (github.com/MishaLaskin/rad, data_augs.py `random_crop` and
+# `random_translate`): numpy, one Python iteration per sample, offsets drawn with numpy. Written here in our words,
+# same algorithm; it is the baseline, not ours.
+
+
+def reference_rad_crop(imgs: np.ndarray, out: int, rng: np.random.Generator) -> np.ndarray:
+    """REFERENCE: a random ``out x out`` window per sample, copied in a per-sample loop (RAD's crop)."""
+    n, c, h, w = imgs.shape
+    tops, lefts = rng.integers(0, h - out + 1, n), rng.integers(0, w - out + 1, n)
+    result = np.empty((n, c, out, out), dtype=imgs.dtype)
+    for i in range(n):
+        result[i] = imgs[i, :, tops[i]:tops[i] + out, lefts[i]:lefts[i] + out]
+    return result
+
+
+def reference_rad_translate(imgs: np.ndarray, size: int, rng: np.random.Generator) -> np.ndarray:
+    """REFERENCE: each sample pasted at a random offset of a zero ``size x size`` canvas, per-sample loop (RAD's
+    translate)."""
+    n, c, h, w = imgs.shape
+    tops, lefts = rng.integers(0, size - h + 1, n), rng.integers(0, size - w + 1, n)
+    result = np.zeros((n, c, size, size), dtype=imgs.dtype)
+    for i in range(n):
+        result[i, :, tops[i]:tops[i] + h, lefts[i]:lefts[i] + w] = imgs[i]
+    return result
+
+
+def bench_augment(args: argparse.Namespace) -> dict[str, Any]:
+    from resact_bench.augment import random_crop, random_translate
+
+    rng = np.random.default_rng(0)
+    gen = torch.Generator().manual_seed(0)
+    source = 100  # RAD renders 100 px: crop to 84 (RAD "crop"), translate into 108 (ResAct's cheetah setting)
+    ops = {
+        "crop 100->84": (lambda x: random_crop(x, out_size=84, generator=gen),
+                         lambda x: reference_rad_crop(x, 84, rng)),
+        "translate 100->108": (lambda x: random_translate(x, out_size=108, generator=gen),
+                               lambda x: reference_rad_translate(x, 108, rng)),
+    }
+    images = {batch: rng.integers(0, 256, (batch, 9, source, source), dtype=np.uint8) for batch in (128, 512)}
+    rows = []
+    for threads in thread_counts(args):
+        with torch_threads(threads):
+            for op, (ours, reference) in ops.items():
+                for batch, array in images.items():
+                    tensor = torch.from_numpy(array)
+                    timings = measure_interleaved(
+                        {"ours": lambda: ours(tensor), "reference": lambda: reference(array), "memcpy": array.copy},
+                        args.repeats, target_s=args.target_s)
+                    t_ours, t_ref, t_copy = timings["ours"], timings["reference"], timings["memcpy"]
+                    rows.append({"op": op, "batch": batch, "channels": 9, "torch_threads": threads,
+                                 "ours_images_per_s": batch / t_ours["best_s"],
+                                 "reference_images_per_s": batch / t_ref["best_s"],
+                                 "ratio": t_ref["best_s"] / t_ours["best_s"],
+                                 "memcpy_images_per_s": batch / t_copy["best_s"],
+                                 "ours_ms_per_batch": 1e3 * t_ours["best_s"],
+                                 "reference_ms_per_batch": 1e3 * t_ref["best_s"],
+                                 "ours_timing": t_ours, "reference_timing": t_ref, "memcpy_timing": t_copy})
+    return {
+        "reference": "RAD's per-sample numpy loop (data_augs.random_crop / random_translate), uint8 (B, 9, 100, 100)",
+        "notes": "ours: resact_bench.augment on a uint8 CPU tensor, one offset per sample, one gather for the batch; "
+                 "the reference is single-threaded numpy whatever the torch threads; memcpy = numpy copy of the "
+                 "input batch (a bandwidth bound for both)",
+        "rows": rows,
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# env
+
+
+def _pixel_wrapper(env):
+    from resact_bench.wrappers import PixelObservation
+
+    while not isinstance(env, PixelObservation):
+        env = env.env
+    return env
+
+
+def bench_env(args: argparse.Namespace) -> dict[str, Any]:
+    import resact_bench as rb
+    from resact_bench.errors import SimulatorNotInstalledError
+    from resact_bench.rendering import ensure_mujoco_gl
+
+    gl = ensure_mujoco_gl()
+    rows = []
+    for name in args.tasks:
+        try:
+            env = rb.make(name)
+        except SimulatorNotInstalledError as err:
+            rows.append({"task": name, "skipped": str(err)})
+            continue
+        task = env.task_spec
+        rng = np.random.default_rng(0)
+        shape = env.action_space.shape
+
+        def act():
+            return rng.uniform(-1, 1, shape).astype(np.float32)
+
+        env.reset(seed=0)
+
+        def agent_step():
+            _, _, terminated, truncated, _ = env.step(act())
+            if terminated or truncated:
+                env.reset()  # a few ms once an episode; rare within a measurement
+
+        full = measure(agent_step, args.repeats, number=args.env_steps)
+        pixels = _pixel_wrapper(env)
+
+        def physics_only():  # ActionRepeat and below: the simulator steps, no render
+            _, _, terminated, truncated, _ = pixels.env.step(act())
+            if terminated or truncated:
+                env.reset()
+
+        physics = measure(physics_only, args.repeats, number=args.env_steps)
+        render = measure(pixels.env.render, args.repeats, number=args.env_steps)
+        env.close()
+        rows.append({"task": name, "backend": task.backend, "image_size": task.image_size,
+                     "action_repeat": task.action_repeat, "rendering": RENDERERS.get(task.backend, "?").format(gl=gl),
+                     "ms_per_agent_step": 1e3 * full["best_s"], "ms_per_agent_step_median": 1e3 * full["median_s"],
+                     "physics_ms": 1e3 * physics["best_s"], "render_ms": 1e3 * render["best_s"],
+                     "agent_steps_per_s": 1 / full["best_s"],
+                     "env_steps_per_s": task.action_repeat / full["best_s"],
+                     "timing": full})
+    return {
+        "reference": "none: absolute cost of one agent step (the env half of the end-to-end budget)",
+        "notes": f"MUJOCO_GL={gl}; default visuals; random actions; physics = the action-repeated simulator steps "
+                 "without rendering, render = one frame",
+        "rows": rows,
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# overlap
+
+
+def _critic_update(batch: int, image_size: int = 84, frame_stack: int = 3, action_dim: int = 6) -> Callable[[], None]:
+    """A learner stand-in: the critic half of a pixel-SAC update (RAD encoder: 4 conv 3x3/32, stride 2 then 1, FC 50 +
+    LayerNorm; twin Q MLPs of 1024; MSE to a fixed target; Adam), on a fixed uint8 batch. The agents' own updates are
+    the learner section's (issue 7, phase 2)."""
+    torch.manual_seed(0)
+    c = 3 * frame_stack
+    convs = [torch.nn.Conv2d(c, 32, 3, stride=2)] + [torch.nn.Conv2d(32, 32, 3) for _ in range(3)]
+    layers: list[torch.nn.Module] = []
+    for conv in convs:
+        layers += [conv, torch.nn.ReLU()]
+    encoder = torch.nn.Sequential(*layers, torch.nn.Flatten())
+    with torch.no_grad():
+        flat = encoder(torch.zeros(1, c, image_size, image_size)).shape[1]
+    encoder = torch.nn.Sequential(encoder, torch.nn.Linear(flat, 50), torch.nn.LayerNorm(50))
+
+    def q():
+        return torch.nn.Sequential(torch.nn.Linear(50 + action_dim, 1024), torch.nn.ReLU(),
+                                   torch.nn.Linear(1024, 1024), torch.nn.ReLU(), torch.nn.Linear(1024, 1))
+
+    q1, q2 = q(), q()
+    params = [*encoder.parameters(), *q1.parameters(), *q2.parameters()]
+    optimizer = torch.optim.Adam(params, lr=2e-4)
+    obs = torch.randint(0, 256, (batch, c, image_size, image_size), dtype=torch.uint8)
+    action, target = torch.rand(batch, action_dim) * 2 - 1, torch.randn(batch, 1)
+
+    def update():
+        z = encoder(obs.float() / 255.0)
+        za = torch.cat([z, action], dim=1)
+        loss = torch.nn.functional.mse_loss(q1(za), target) + torch.nn.functional.mse_loss(q2(za), target)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    return update
+
+
+def _python_rate(seconds: float) -> float:
+    """Iterations per second of a pure-Python loop in this thread (it needs the GIL for every iteration)."""
+    n, end = 0, time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        n += 1
+    return n / seconds
+
+
+def _render_loop(task: str, ready, stop, out) -> None:
+    """Render frames of ``task`` until ``stop``; put the frame count in ``out``. Runs in a thread or a process."""
+    import resact_bench as rb
+
+    env = rb.make(task)
+    env.reset(seed=0)
+    render = _pixel_wrapper(env).env.render
+    render()
+    ready.set()
+    n = 0
+    while not stop.is_set():
+        render()
+        n += 1
+    env.close()  # on the thread that rendered: dm_control's EGL context is bound to it
+    out.put(n)
+
+
+def _gil_probe(task: str, seconds: float) -> dict[str, Any]:
+    """Python-loop rate alone, beside a render thread, beside a render process (CPU contention without the GIL)."""
+    import queue
+
+    alone = _python_rate(seconds)
+    result = {"python_rate_alone": alone}
+    for kind in ("thread", "process"):
+        if kind == "thread":
+            ready, stop, out = threading.Event(), threading.Event(), queue.Queue()
+            worker = threading.Thread(target=_render_loop, args=(task, ready, stop, out))
+        else:
+            ctx = mp.get_context("spawn")
+            ready, stop, out = ctx.Event(), ctx.Event(), ctx.Queue()
+            worker = ctx.Process(target=_render_loop, args=(task, ready, stop, out))
+        worker.start()
+        if not ready.wait(timeout=120):
+            stop.set()
+            worker.join(timeout=10)
+            raise RuntimeError(f"GIL probe: the render {kind} did not start within 120 s")
+        start = time.perf_counter()
+        rate = _python_rate(seconds)
+        elapsed = time.perf_counter() - start
+        stop.set()
+        frames = out.get(timeout=60)
+        worker.join(timeout=60)
+        result[f"python_rate_with_render_{kind}"] = rate
+        result[f"renders_per_s_{kind}"] = frames / elapsed  # frames rendered during (about) the measurement
+    thread, process = result["python_rate_with_render_thread"], result["python_rate_with_render_process"]
+    result["thread_over_process"] = thread / process
+    result["verdict"] = (
+        "render releases the GIL: a Python thread runs as fast beside a render thread as beside a render process "
+        "(the slowdown is CPU contention)" if thread >= 0.8 * process else
+        "render holds the GIL for part of its time: a Python thread runs slower beside a render thread than beside a "
+        "render process"
+    )
+    return result
+
+
+def bench_overlap(args: argparse.Namespace) -> dict[str, Any]:
+    import resact_bench as rb
+    from resact_bench.overlap import BackgroundStepper
+    from resact_bench.rendering import ensure_mujoco_gl
+
+    gl = ensure_mujoco_gl()
+    batches = (8,) if args.quick else (8, 128)
+    rows = []
+    with BackgroundStepper(lambda: rb.make(OVERLAP_TASK), name="bench-env") as stepper:
+        rng = np.random.default_rng(0)
+        shape = stepper.action_space.shape
+        stepper.reset(seed=0)
+
+        def step_async():
+            stepper.step_async(rng.uniform(-1, 1, shape).astype(np.float32))
+
+        def step_wait():
+            _, _, terminated, truncated, _ = stepper.step_wait()
+            if terminated or truncated:
+                stepper.reset()
+
+        def env_only():
+            step_async()
+            step_wait()
+
+        env_s = measure(env_only, args.repeats, number=args.overlap_iters)["best_s"]
+        # Learners: a sleep as long as the env step (no CPU, no GIL: checks the mechanism), then the torch stand-in.
+        learners = [("sleep (no CPU)", None, lambda: (lambda: time.sleep(env_s)))]
+        learners += [(f"critic update B={b}", threads, lambda b=b: _critic_update(b))
+                     for threads in thread_counts(args) for b in batches]
+        for name, threads, build in learners:
+            with torch_threads(threads or torch.get_num_threads()):
+                update = build()
+                number = args.overlap_iters if "B=128" not in name else max(2, args.overlap_iters // 5)
+
+                def sequential():
+                    env_only()
+                    update()
+
+                def overlapped():
+                    step_async()
+                    update()  # the env step runs on the stepper's thread meanwhile
+                    step_wait()
+
+                timings = measure_interleaved(
+                    {"env": env_only, "learner": update, "sequential": sequential, "overlapped": overlapped},
+                    args.repeats, number=number)
+            t_env, t_learner, t_seq, t_ov = (timings[k] for k in ("env", "learner", "sequential", "overlapped"))
+            env_s, learner_s = t_env["best_s"], t_learner["best_s"]
+            rows.append({
+                "task": OVERLAP_TASK, "learner": name, "torch_threads": threads,
+                "env_ms": 1e3 * env_s, "learner_ms": 1e3 * learner_s,
+                "sequential_ms": 1e3 * t_seq["best_s"], "overlapped_ms": 1e3 * t_ov["best_s"],
+                "sum_ms": 1e3 * (env_s + learner_s), "max_ms": 1e3 * max(env_s, learner_s),
+                "speedup": t_seq["best_s"] / t_ov["best_s"],
+                "ideal_speedup": t_seq["best_s"] / max(env_s, learner_s),
+                "overlapped_over_max": t_ov["best_s"] / max(env_s, learner_s),
+                "cores_used_sequential": t_seq["cores_used"], "cores_used_overlapped": t_ov["cores_used"],
+                "timings": {"env": t_env, "learner": t_learner, "sequential": t_seq, "overlapped": t_ov},
+            })
+    probe = None if args.quick else _gil_probe(OVERLAP_TASK, args.probe_s)
+    return {
+        "reference": "the same env step and torch update run one after the other (sequential)",
+        "notes": f"MUJOCO_GL={gl}; learner = a sleep as long as the env step (checks the mechanism), or the critic "
+                 "half of a pixel-SAC update (stand-in, see _critic_update); overlapped = step_async, update, "
+                 "step_wait on resact_bench.overlap.BackgroundStepper; ideal = sequential / max(env, learner)",
+        "rows": rows,
+        "gil_probe": probe,
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Output
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return str(value)
+    if isinstance(value, int):
+        if value >= 10_000_000:
+            return f"{value / 1e9:.2f} GB" if value >= 1e9 else f"{value / 1e6:.1f} MB"
+        return f"{value:,}"
+    if isinstance(value, float):
+        if value >= 1000:
+            return f"{value:,.0f}"
+        if value >= 100:
+            return f"{value:.1f}"
+        return f"{value:.2f}" if value >= 10 else f"{value:.3g}"
+    return str(value)
+
+
+def format_table(name: str, section: dict[str, Any]) -> str:
+    columns = COLUMNS[name]
+    lines = [f"## {name}", f"reference: {section['reference']}", f"notes: {section['notes']}", ""]
+    header = [label for _, label in columns]
+    body = []
+    for row in section["rows"]:
+        if "skipped" in row:
+            body.append([row.get("task", "?"), f"skipped: {row['skipped'][:90]}"] + [""] * (len(columns) - 2))
+        else:
+            body.append([_cell(row.get(key)) for key, _ in columns])
+    widths = [max(len(h), *(len(r[i]) for r in body)) if body else len(h) for i, h in enumerate(header)]
+    lines.append("| " + " | ".join(h.ljust(w) for h, w in zip(header, widths)) + " |")
+    lines.append("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    lines += ["| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |" for r in body]
+    probe = section.get("gil_probe")
+    if probe:
+        lines += ["", f"GIL probe ({OVERLAP_TASK} render): Python loop {probe['python_rate_alone']:.3g}/s alone, "
+                      f"{probe['python_rate_with_render_thread']:.3g}/s beside a render thread "
+                      f"({probe['renders_per_s_thread']:.1f} frames/s), "
+                      f"{probe['python_rate_with_render_process']:.3g}/s beside a render process "
+                      f"({probe['renders_per_s_process']:.1f} frames/s): thread/process = "
+                      f"{probe['thread_over_process']:.2f}. {probe['verdict']}."]
+    return "\n".join(lines)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    return obj
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sections", default=",".join(SECTIONS),
+                        help=f"comma-separated sections to run, of {', '.join(SECTIONS)} (default: all)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="JSON file to write (default: benchmarks/results/<hostname>.json; '-' for none)")
+    parser.add_argument("--quick", action="store_true",
+                        help="a smoke run: 2 repeats, short blocks, 2 env steps, batch 8 overlap only, no GIL probe")
+    parser.add_argument("--repeats", type=int, default=None, help="blocks per figure, best taken (default 5; quick 2)")
+    parser.add_argument("--tasks", default=",".join(ENV_TASKS), help="tasks of the env section")
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    parser.add_argument("--show", type=Path, default=None, metavar="JSON",
+                        help="print the tables of a results file written before, and exit (measures nothing)")
+    args = parser.parse_args(argv)
+    sections = [s.strip() for s in args.sections.split(",") if s.strip()]
+    unknown = [s for s in sections if s not in SECTIONS]
+    if unknown or not sections:
+        parser.error(f"--sections: unknown {unknown}; choose from {', '.join(SECTIONS)}")
+    args.sections = sections
+    args.tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    args.repeats = args.repeats or (2 if args.quick else 5)
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
+    args.target_s = 0.01 if args.quick else 0.2  # seconds per timing block (augment)
+    args.env_steps = 2 if args.quick else 10  # agent steps per timing block (env)
+    args.overlap_iters = 2 if args.quick else 10  # iterations per timing block (overlap, small batch)
+    args.probe_s = 3.0
+    if args.out is None:
+        args.out = REPO / "benchmarks" / "results" / f"{socket.gethostname()}.json"
+    return args
+
+
+# The table of each section: (row key, column label).
+COLUMNS = {
+    "replay": [("image_size", "px"), ("ours_bytes_per_transition", "ours B/tr"),
+               ("official_bytes_per_transition", "official B/tr"), ("ratio", "ratio"),
+               ("frame_only_ratio", "frames only"), ("ours_bytes_100k", "ours 100k"),
+               ("official_bytes_100k", "official 100k"), ("ours_bytes_1M", "ours 1M"),
+               ("official_bytes_1M", "official 1M")],
+    "augment": [("torch_threads", "threads"), ("op", "op"), ("batch", "batch"), ("ours_images_per_s", "ours img/s"),
+                ("reference_images_per_s", "RAD loop img/s"), ("ratio", "ratio"),
+                ("memcpy_images_per_s", "memcpy img/s")],
+    "env": [("task", "task"), ("image_size", "px"), ("action_repeat", "repeat"), ("rendering", "renderer"),
+            ("ms_per_agent_step", "ms/agent step"), ("ms_per_agent_step_median", "median"),
+            ("physics_ms", "physics ms"), ("render_ms", "render ms")],
+    "overlap": [("learner", "learner"), ("torch_threads", "threads"), ("env_ms", "env ms"),
+                ("learner_ms", "learner ms"), ("sequential_ms", "sequential ms"), ("overlapped_ms", "overlapped ms"),
+                ("speedup", "speedup"), ("ideal_speedup", "ideal"), ("overlapped_over_max", "overlapped/max"),
+                ("cores_used_sequential", "cores seq"), ("cores_used_overlapped", "cores overl.")],
+}
+
+
+RUNNERS = {"replay": bench_replay, "augment": bench_augment, "env": bench_env, "overlap": bench_overlap}
+
+
+def show(path: Path) -> None:
+    result = json.loads(path.read_text())
+    m = result["machine"]
+    print(f"{path}: {' '.join(result['command'])} at {result['started_at']} on {m['cpu']} "
+          f"({m['available_cores']} cores, torch {m['torch_version']}, {m['torch_threads']} threads, "
+          f"OMP_WAIT_POLICY={m['thread_env']['OMP_WAIT_POLICY']}, load average at start {m['loadavg_at_start']})\n")
+    for name, section in result["sections"].items():
+        print(format_table(name, section) + "\n")
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any] | None:
+    args = parse_args(argv)
+    if args.show is not None:
+        show(args.show)
+        return None
+    if args.threads is not None:
+        from resact_bench.fastpath import set_threads
+
+        set_threads(args.threads)
+    if any(s in args.sections for s in ("env", "overlap")):
+        from resact_bench.rendering import ensure_mujoco_gl
+
+        ensure_mujoco_gl()  # before machine() records MUJOCO_GL
+    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    result = {"schema": SCHEMA, "command": [Path(sys.executable).name, *sys.argv], "started_at": started,
+              "quick": args.quick, "repeats": args.repeats, "machine": machine(), "sections": {}}
+    for name in args.sections:
+        start, load_before = time.perf_counter(), loadavg()
+        section = RUNNERS[name](args)
+        section.update(wall_s=time.perf_counter() - start, loadavg_before=load_before, loadavg_after=loadavg())
+        result["sections"][name] = section
+        print(format_table(name, section) + "\n", flush=True)
+    if str(args.out) != "-":
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(_jsonable(result), indent=1, allow_nan=False) + "\n")
+        print(f"wrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

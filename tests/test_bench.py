@@ -1,0 +1,65 @@
+"""Smoke test of benchmarks/bench.py: --quick runs the replay, augment and env sections, prints their tables and
+writes JSON with the documented fields. No timing is asserted (the machine may be shared)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "bench.py"
+
+
+def run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(BENCH), *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_quick_run_writes_every_field(tmp_path):
+    out = tmp_path / "bench.json"
+    # one torch thread: a smoke run must stay fast even when another job holds a core (see benchmarks/README.md)
+    proc = run("--quick", "--threads", "1", "--sections", "replay,augment,env", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for title in ("## replay", "## augment", "## env"):
+        assert title in proc.stdout
+    result = json.loads(out.read_text())
+    assert result["schema"] == 1 and result["quick"] is True and set(result["sections"]) == {"replay", "augment", "env"}
+    machine = result["machine"]
+    for key in ("cpu", "logical_cores", "available_cores", "torch_version", "torch_threads", "torch_interop_threads",
+                "bf16", "bf16_reason", "gpu", "mujoco_gl", "thread_env", "git_commit", "loadavg_at_start"):
+        assert key in machine, key
+    assert machine["torch_threads"] == 1
+
+    replay = result["sections"]["replay"]
+    assert [row["image_size"] for row in replay["rows"]] == [84, 108]
+    for row in replay["rows"]:
+        assert row["ratio"] == pytest.approx(row["official_bytes_per_transition"] / row["ours_bytes_per_transition"])
+        assert row["ours_bytes_per_transition"] >= row["frame_bytes"] == 3 * row["image_size"] ** 2
+        assert row["official_bytes_100k"] == 100_000 * row["official_bytes_per_transition"]
+        assert row["ours_bytes_1M"] > 1_000_000 * row["ours_bytes_per_transition"]  # plus the reset slots
+    assert replay["rows"][1]["official_bytes_100k"] == pytest.approx(42e9, rel=0.01)  # DESIGN.md: "about 42 GB"
+
+    augment = result["sections"]["augment"]["rows"]
+    assert {(row["op"], row["batch"]) for row in augment} == {
+        (op, batch) for op in ("crop 100->84", "translate 100->108") for batch in (128, 512)}
+    for row in augment:
+        assert row["ours_images_per_s"] > 0 and row["reference_images_per_s"] > 0
+        assert row["ratio"] == pytest.approx(row["ours_images_per_s"] / row["reference_images_per_s"])
+
+    env = result["sections"]["env"]
+    assert env["loadavg_before"] is not None and env["wall_s"] > 0
+    assert [row["task"] for row in env["rows"]] == [
+        "dmc/cheetah_run", "highway/carla_highway", "metaworld/reach", "pybullet/half_cheetah_run"]
+    measured = [row for row in env["rows"] if "skipped" not in row]
+    assert measured and measured[0]["task"] == "dmc/cheetah_run"  # dm_control is a core dependency
+    for row in measured:
+        assert row["ms_per_agent_step"] > 0 and row["physics_ms"] > 0 and row["render_ms"] > 0
+        assert row["image_size"] == 84 and row["action_repeat"] >= 1
+    assert measured[0]["rendering"] == f"MuJoCo {machine['mujoco_gl']}"
+
+
+def test_unknown_section_is_refused():
+    proc = run("--sections", "replay,gpu", "--out", "-", timeout=60)
+    assert proc.returncode == 2 and "--sections: unknown ['gpu']" in proc.stderr

@@ -97,3 +97,20 @@ def test_python_dash_m_resact_bench_leaderboard(tmp_path, write):
     assert proc.returncode == 0, proc.stderr
     assert f"wrote {out} (5 runs, 0 input problems" in proc.stdout
     assert "| Finger, Spin | ours (100K) |" in out.read_text()
+
+
+def test_committed_results_produce_the_leaderboard_and_its_plots(tmp_path):
+    """The repository's own results (leaderboard/results) aggregate with no input problem and give every figure."""
+    from pathlib import Path
+
+    from resact_bench.leaderboard.cli import main
+
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "README.md"
+    assert main([str(root / "leaderboard" / "results"), "--out", str(out), "--reps", "50", "--strict"]) == 0
+    text = out.read_text()
+    assert "ours (10K)" in text and "rad" in text
+    figures = sorted(p.name for p in (tmp_path / "figures").glob("*.png"))
+    assert "curves_dmc__cartpole_swingup.png" in figures and any(f.startswith("rliable_profiles") for f in figures)
+    for name in figures:
+        assert f"figures/{name}" in text

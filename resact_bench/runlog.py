@@ -36,6 +36,7 @@ import torch
 
 from resact_bench.errors import UnknownTaskError
 from resact_bench.registry import spec as _registry_spec
+from resact_bench.fastpath import cpu_model
 from resact_bench.torch_utils import resolve_device
 
 __all__ = ["SCHEMA_VERSION", "EvalsProblem", "RunLogger", "read_evals", "run_dir_for"]
@@ -99,17 +100,6 @@ def _git(directory: Path, *args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "unknown"
-
-
 def _package_version() -> str:
     try:
         return importlib.metadata.version("resact-bench")
@@ -132,7 +122,7 @@ def _provenance(device: torch.device, source: Path) -> dict[str, Any]:
         "python": platform.python_version(),
         "torch_version": torch.__version__,
         "device": str(device),
-        "cpu": _cpu_name(),
+        "cpu": cpu_model(),
         "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
         "hostname": socket.gethostname(),
         "started_at": _utc_now(),

@@ -1,11 +1,20 @@
-"""Shared fixtures: tiny fake envs whose observations make wrapper assertions exact."""
+"""Shared fixtures: tiny fake envs whose observations make wrapper assertions exact, temporary tasks, tiny agent runs."""
 
 from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
+
+import resact_bench as rb
+
+REPO = Path(__file__).resolve().parent.parent
 
 # Warnings that check_env gives for every env built by resact_bench.make, and why they are expected.
 KNOWN_CHECK_ENV_WARNINGS = (
@@ -54,3 +63,26 @@ class ActionEchoEnv(gym.Env):
 @pytest.fixture
 def echo_env():
     return ActionEchoEnv()
+
+
+@pytest.fixture
+def temporary_tasks():
+    """Names registered during a test, removed afterwards."""
+    names = []
+    yield names
+    for name in names:
+        if name in rb.list_tasks():
+            rb.unregister(name)
+
+
+def run_tiny_agent(task, tmp_path, env_steps, episode_env_steps):
+    """Train sac_pixel for a tiny budget (a few updates) in a subprocess; return its evaluation records."""
+    cmd = [sys.executable, str(REPO / "agents" / "sac_pixel.py"), "--env", task, "--total-timesteps", str(env_steps),
+           "--learning-starts", str(env_steps // 2), "--batch-size", "4", "--eval-every", str(env_steps),
+           "--eval-episodes", "1", "--image-size", "16", "--episode-env-steps", str(episode_env_steps),
+           "--buffer-size", "200", "--hidden-dim", "32", "--feature-dim", "16", "--device", "cpu",
+           "--out-dir", str(tmp_path)]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    path = next(tmp_path.glob("sac_pixel/*/seed1/evals.jsonl"))
+    return [json.loads(line) for line in path.read_text().splitlines()]

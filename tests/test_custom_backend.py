@@ -39,16 +39,6 @@ rb.register("mine/pendulum", backend="classic_control", kwargs={"g": 9.81}, acti
 '''
 
 
-@pytest.fixture
-def temporary_tasks():
-    """Names registered during a test, removed afterwards."""
-    names = []
-    yield names
-    for name in names:
-        if name in rb.list_tasks():
-            rb.unregister(name)
-
-
 def test_a_new_highway_task_is_a_table_entry(tmp_path, temporary_tasks):
     table = tmp_path / "my_driving.toml"
     table.write_text(textwrap.dedent("""

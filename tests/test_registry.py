@@ -22,16 +22,6 @@ COMMON6 = ["dmc/cartpole_swingup", "dmc/reacher_easy", "dmc/cheetah_run", "dmc/w
 HARD5 = ["dmc/quadruped_walk", "dmc/pendulum_swingup", "dmc/hopper_hop", "dmc/finger_turn_hard", "dmc/walker_run"]
 
 
-@pytest.fixture
-def temporary_tasks():
-    """Names registered during a test, removed afterwards."""
-    names = []
-    yield names
-    for name in names:
-        if name in rb.list_tasks():
-            rb.unregister(name)
-
-
 def test_the_eleven_dmc_tasks_with_their_groups_and_budgets():
     assert rb.list_tasks(suite="dmc") == COMMON6 + HARD5
     assert rb.list_tasks(group="common6") == COMMON6

@@ -16,7 +16,7 @@ from gymnasium.utils.env_checker import check_env
 import resact_bench as rb
 from resact_bench.errors import InvalidOverrideError, SimulatorNotInstalledError
 
-from tests.conftest import KNOWN_CHECK_ENV_WARNINGS
+from tests.conftest import run_tiny_agent, KNOWN_CHECK_ENV_WARNINGS
 
 pytest.importorskip("highway_env", reason='highway-env is not installed: pip install "resact-bench[highway]"')
 
@@ -239,22 +239,8 @@ def test_missing_highway_env_names_the_pip_command(monkeypatch):
         rb.make(TASK)
 
 
-def _run_agent(task, tmp_path, env_steps, episode_env_steps):
-    """Train sac_pixel for a tiny budget (a few updates) in a subprocess; return its evaluation records."""
-    repo = Path(__file__).resolve().parents[2]
-    cmd = [sys.executable, str(repo / "agents" / "sac_pixel.py"), "--env", task, "--total-timesteps", str(env_steps),
-           "--learning-starts", str(env_steps // 2), "--batch-size", "4", "--eval-every", str(env_steps),
-           "--eval-episodes", "1", "--image-size", "16", "--episode-env-steps", str(episode_env_steps),
-           "--buffer-size", "200", "--hidden-dim", "32", "--feature-dim", "16", "--device", "cpu",
-           "--out-dir", str(tmp_path)]
-    proc = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    path = next(tmp_path.glob("sac_pixel/*/seed1/evals.jsonl"))
-    return [json.loads(line) for line in path.read_text().splitlines()]
-
-
 def test_an_agent_run_records_the_five_driving_metrics(tmp_path):
-    evals = _run_agent(TASK, tmp_path, env_steps=48, episode_env_steps=24)
+    evals = run_tiny_agent(TASK, tmp_path, env_steps=48, episode_env_steps=24)
     assert [e["env_steps"] for e in evals] == [0, 48]
     for record in evals:
         assert set(record["metrics"]) >= {"episode_reward", "distance_m", "crash_intensity", "average_steer",

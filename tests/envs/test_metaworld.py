@@ -21,7 +21,7 @@ import resact_bench as rb
 from resact_bench.errors import InvalidOverrideError, SimulatorNotInstalledError
 from resact_bench.rendering import ensure_mujoco_gl
 
-from tests.conftest import KNOWN_CHECK_ENV_WARNINGS
+from tests.conftest import run_tiny_agent, KNOWN_CHECK_ENV_WARNINGS
 
 ensure_mujoco_gl()  # before mujoco is imported
 pytest.importorskip("metaworld", reason='Meta-World is not installed: pip install "resact-bench[metaworld]"')
@@ -207,21 +207,7 @@ def test_missing_metaworld_names_the_pip_command(monkeypatch):
     assert 'Install it with: pip install "resact-bench[metaworld]"' in str(err.value)
 
 
-def _run_agent(task, tmp_path, env_steps, episode_env_steps):
-    """Train sac_pixel for a tiny budget (a few updates) in a subprocess; return its evaluation records."""
-    repo = Path(__file__).resolve().parents[2]
-    cmd = [sys.executable, str(repo / "agents" / "sac_pixel.py"), "--env", task, "--total-timesteps", str(env_steps),
-           "--learning-starts", str(env_steps // 2), "--batch-size", "4", "--eval-every", str(env_steps),
-           "--eval-episodes", "1", "--image-size", "16", "--episode-env-steps", str(episode_env_steps),
-           "--buffer-size", "200", "--hidden-dim", "32", "--feature-dim", "16", "--device", "cpu",
-           "--out-dir", str(tmp_path)]
-    proc = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    path = next(tmp_path.glob("sac_pixel/*/seed1/evals.jsonl"))
-    return [json.loads(line) for line in path.read_text().splitlines()]
-
-
 def test_an_agent_run_records_the_success_rate(tmp_path):
-    evals = _run_agent("metaworld/reach", tmp_path, env_steps=8, episode_env_steps=4)
+    evals = run_tiny_agent("metaworld/reach", tmp_path, env_steps=8, episode_env_steps=4)
     assert [e["env_steps"] for e in evals] == [0, 8]
     assert all(e["metrics"] == {"success": 0.0} for e in evals)  # 4 random steps do not reach the goal

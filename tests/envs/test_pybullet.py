@@ -15,7 +15,7 @@ from gymnasium.utils.env_checker import check_env
 import resact_bench as rb
 from resact_bench.errors import InvalidOverrideError, SimulatorNotInstalledError
 
-from tests.conftest import KNOWN_CHECK_ENV_WARNINGS
+from tests.conftest import run_tiny_agent, KNOWN_CHECK_ENV_WARNINGS
 
 pytest.importorskip("pybullet", reason='pybullet is not installed: pip install "resact-bench[pybullet]"')
 
@@ -212,21 +212,7 @@ def test_missing_pybullet_names_the_pip_command(monkeypatch):
         rb.make("pybullet/panda_reach")
 
 
-def _run_agent(task, tmp_path, env_steps, episode_env_steps):
-    """Train sac_pixel for a tiny budget (a few updates) in a subprocess; return its evaluation records."""
-    repo = Path(__file__).resolve().parents[2]
-    cmd = [sys.executable, str(repo / "agents" / "sac_pixel.py"), "--env", task, "--total-timesteps", str(env_steps),
-           "--learning-starts", str(env_steps // 2), "--batch-size", "4", "--eval-every", str(env_steps),
-           "--eval-episodes", "1", "--image-size", "16", "--episode-env-steps", str(episode_env_steps),
-           "--buffer-size", "200", "--hidden-dim", "32", "--feature-dim", "16", "--device", "cpu",
-           "--out-dir", str(tmp_path)]
-    proc = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    path = next(tmp_path.glob("sac_pixel/*/seed1/evals.jsonl"))
-    return [json.loads(line) for line in path.read_text().splitlines()]
-
-
 def test_an_agent_run_records_the_success_rate(tmp_path):
-    evals = _run_agent("pybullet/panda_reach", tmp_path, env_steps=24, episode_env_steps=12)
+    evals = run_tiny_agent("pybullet/panda_reach", tmp_path, env_steps=24, episode_env_steps=12)
     assert [e["env_steps"] for e in evals] == [0, 24]
     assert all(set(e["metrics"]) == {"success"} for e in evals)

@@ -67,7 +67,7 @@ class Finished(NamedTuple):
 @pytest.fixture(scope="module")
 def finished_runs(request, tmp_path_factory, agent_runner) -> dict[Case, Finished]:
     """Run every case that a selected test of this module needs, PARALLEL_RUNS at a time."""
-    selected = [item.nodeid for item in request.session.items if item.module is request.module]
+    selected = [item.nodeid for item in request.session.items if getattr(item, "module", None) is request.module]
     wanted = {case for case in ALL_CASES if any(f"[{case.id}]" in nodeid for nodeid in selected)}
     if any("same_seed" in nodeid for nodeid in selected):
         wanted |= {REPEAT, Case("deeprad_resact", "dmc/cartpole_swingup")}

@@ -1,13 +1,15 @@
 """A learning check: pixel SAC learns to swing the pole of dmc/cartpole_swingup within a few thousand env steps.
 
 Early in training on this task a policy moves between two regimes: the pole hanging or barely moving (returns of
-about 5 to 50, where each freshly initialised policy we measured sat: 4, 22, 29, 44, 50, 50) and the pole swung
-round (about 100 to 200). Which regime one evaluation catches changes from one evaluation to the next (a run can
-fall back to 25 after 180), so the check takes the best of the evaluations after learning starts: it passes only if
-the agent has learned, at least once, a policy that swings the pole, which no untrained policy did. In six runs
-(seeds 1 to 4, two learning rates, pixel SAC and RAD) the best evaluation within 3,000 env steps of learning was 125
-to 180. Frames are rendered at 64 px and the batch is 64, to fit minutes on two CPU cores; every other setting is the
-agent's default.
+about 5 to 50; the eight freshly initialised policies we measured returned 4 to 50) and the pole swung round (about
+120 to 270). Which regime one evaluation catches changes from one evaluation to the next (a run may fall back to 25
+right after 180), so the check evaluates often (every 400 env steps, one episode: the episodes of one policy differ by
+a few points) and takes the best evaluation after learning starts. It passes only if the agent has learned, at least
+once, a policy that swings the pole, which none of the untrained ones did. Measured on the 2-core CPU machine: in 11
+runs (seeds 1 to 5, two learning rates, pixel SAC and RAD) the best evaluation within 3,000 env steps of learning was
+124 to 268 (sparse evaluations every 800 to 2,000 env steps) and 170 and 181 with these dense ones. With one torch
+thread the run is deterministic on a given machine: here seed 1 reaches 135 at 2,400 and 181 at 2,800 env steps.
+Frames are rendered at 64 px and the batch is 64, to fit minutes on two CPU cores; every other setting is the default.
 """
 
 from __future__ import annotations
@@ -19,9 +21,9 @@ import pytest
 from resact_bench.runlog import read_evals, run_dir_for
 
 TASK = "dmc/cartpole_swingup"
-LEARNING_STARTS, TOTAL, EVAL_EVERY = 1000, 4800, 800  # environment steps (action repeat 8: 125 to 600 agent steps)
-SWINGING = 100.0  # an evaluation return above which the policy swings the pole (untrained ones stay below 60)
-MARGIN = 60.0  # and the best evaluation must beat the untrained policy's by this much
+LEARNING_STARTS, TOTAL, EVAL_EVERY = 1000, 4000, 400  # environment steps (action repeat 8: 125, 500, 50 agent steps)
+SWINGING = 125.0  # an evaluation return only a policy that swings the pole reaches (untrained ones: 50 at most)
+MARGIN = 75.0  # and the best evaluation must beat the untrained policy's by this much
 
 
 @pytest.mark.slow
@@ -29,9 +31,9 @@ def test_sac_pixel_learns_to_swing_the_pole(tmp_path, agent_runner):
     start = time.monotonic()
     proc = agent_runner("sac_pixel", [
         "--env", TASK, "--seed", "1", "--total-timesteps", str(TOTAL), "--learning-starts", str(LEARNING_STARTS),
-        "--eval-every", str(EVAL_EVERY), "--eval-episodes", "3", "--image-size", "64", "--batch-size", "64",
+        "--eval-every", str(EVAL_EVERY), "--eval-episodes", "1", "--image-size", "64", "--batch-size", "64",
         "--buffer-size", "10000", "--device", "cpu", "--out-dir", str(tmp_path),
-    ], timeout=3600)
+    ], timeout=3600, threads=1)
     wall_time_s = time.monotonic() - start
     assert proc.returncode == 0, proc.stderr[-5000:]
     records, problems = read_evals(run_dir_for(tmp_path, "sac_pixel", TASK, 1))
@@ -40,6 +42,6 @@ def test_sac_pixel_learns_to_swing_the_pole(tmp_path, agent_runner):
     before = records[0]["return_mean"]  # the untrained policy, at env step 0
     after = [r["return_mean"] for r in records if r["env_steps"] > LEARNING_STARTS]
     print(f"\nsac_pixel on {TASK}: eval return {before:.1f} at step 0, then "
-          + ", ".join(f"{r['return_mean']:.1f} at {r['env_steps']}" for r in records[1:])
+          + ", ".join(f"{r['return_mean']:.0f} at {r['env_steps']}" for r in records[1:])
           + f"; {wall_time_s:.0f} s wall time")
     assert max(after) >= max(SWINGING, before + MARGIN), (before, after)

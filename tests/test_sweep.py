@@ -97,3 +97,26 @@ def test_cli_dry_run_prints_the_plan(agents_dir, tmp_path, capsys):
     out = capsys.readouterr().out
     assert code == 0 and "2 runs: 2 new, 0 to resume, 0 finished" in out and "--total-timesteps 100" in out
     assert sweep.main(["--agents", "fake", "--envs", "dmc/nope", "--agents-dir", str(agents_dir)]) == 2
+
+
+# The real agents, on a tiny budget: 2 agents x 1 task x 2 seeds, under local and under a local 2-CPU Ray.
+TINY_AGENT_FLAGS = ["--total-timesteps", "32", "--learning-starts", "16", "--eval-every", "32", "--eval-episodes", "1",
+                    "--batch-size", "4", "--image-size", "16", "--episode-env-steps", "16", "--buffer-size", "100",
+                    "--hidden-dim", "16", "--feature-dim", "8", "--checkpoint-every", "0", "--device", "cpu"]
+
+
+@pytest.mark.parametrize("launcher, options", [("local", {"jobs": 2}), ("ray", {"num_cpus": 2, "cpus_per_run": 1})])
+def test_a_real_sweep_completes_and_its_rerun_skips_it(tmp_path, launcher, options):
+    if launcher == "ray":
+        pytest.importorskip("ray")
+    out = tmp_path / "runs"
+    runs = sweep.plan_sweep(["sac_pixel", "sac_pixel_resact"], ["dmc/cartpole_swingup"], [1, 2], out, TINY_AGENT_FLAGS)
+    result = sweep.run_sweep(runs, launcher, **options)
+    assert result.failed == [], [r.log_path.read_text()[-2000:] for r in result.failed]
+    for run in runs:
+        evals = [json.loads(line) for line in (run.run_dir / "evals.jsonl").read_text().splitlines()]
+        assert [e["env_steps"] for e in evals] == [0, 32]
+        assert json.loads((run.run_dir / "summary.json").read_text())["finished"]
+    rerun = sweep.plan_sweep(["sac_pixel", "sac_pixel_resact"], ["dmc/cartpole_swingup"], [1, 2], out, TINY_AGENT_FLAGS)
+    assert [r.status for r in rerun] == ["finished"] * 4
+    assert sweep.run_sweep(rerun, launcher, **options).returncodes == {}

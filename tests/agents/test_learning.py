@@ -27,6 +27,7 @@ MARGIN = 75.0  # and the best evaluation must beat the untrained policy's by thi
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)  # minutes of CPU training: past the suite-wide 900 s limit on a loaded machine
 def test_sac_pixel_learns_to_swing_the_pole(tmp_path, agent_runner):
     start = time.monotonic()
     proc = agent_runner("sac_pixel", [

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -21,6 +22,20 @@ KNOWN_CHECK_ENV_WARNINGS = (
     "The environment (",  # "... is different from the unwrapped version": make() returns a wrapper stack on purpose
     "Not able to test alternative render modes",  # our tasks render rgb_array only
 )
+
+
+def unexpected_check_env_warnings(env) -> list[str]:
+    """Run Gymnasium's ``check_env`` on ``env``; return the warnings it gave beyond the known ones above.
+
+    DeprecationWarnings are left out too: dm_control's quadruped calls ``np.in1d``.
+    """
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env)
+    return [str(w.message) for w in caught if w.category is not DeprecationWarning
+            and not any(known in str(w.message) for known in KNOWN_CHECK_ENV_WARNINGS)]
 
 
 class ActionEchoEnv(gym.Env):

@@ -1,14 +1,12 @@
 """Every DMC task through the full stack: check_env, rewards and frames equal to raw dm_control, seeding."""
 
-import warnings
 
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 import resact_bench as rb
 
-from tests.conftest import KNOWN_CHECK_ENV_WARNINGS
+from tests.conftest import unexpected_check_env_warnings
 
 DMC_TASKS = rb.list_tasks(suite="dmc")
 
@@ -16,12 +14,7 @@ DMC_TASKS = rb.list_tasks(suite="dmc")
 @pytest.mark.parametrize("name", DMC_TASKS)
 def test_check_env_passes_with_no_unexpected_warning(name):
     env = rb.make(name, image_size=24)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        check_env(env)
-    unexpected = [str(w.message) for w in caught
-                  if not any(known in str(w.message) for known in KNOWN_CHECK_ENV_WARNINGS)
-                  and w.category is not DeprecationWarning]  # dm_control's quadruped calls np.in1d
+    unexpected = unexpected_check_env_warnings(env)
     assert unexpected == []
     task = rb.spec(name)
     assert env.observation_space.shape == (3 * task.frame_stack, 24, 24)

@@ -5,17 +5,15 @@ import json
 import re
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 import resact_bench as rb
 from resact_bench.errors import InvalidOverrideError, SimulatorNotInstalledError
 
-from tests.conftest import run_tiny_agent, KNOWN_CHECK_ENV_WARNINGS
+from tests.conftest import run_tiny_agent, unexpected_check_env_warnings
 
 pytest.importorskip("pybullet", reason='pybullet is not installed: pip install "resact-bench[pybullet]"')
 
@@ -32,10 +30,7 @@ def test_a_locomotion_and_two_manipulation_tasks():
 @pytest.mark.parametrize("name", TASKS)
 def test_check_env_passes_with_no_unexpected_warning(name):
     env = rb.make(name, image_size=16)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        check_env(env)
-    unexpected = [str(w.message) for w in caught if not any(k in str(w.message) for k in KNOWN_CHECK_ENV_WARNINGS)]
+    unexpected = unexpected_check_env_warnings(env)
     assert unexpected == []
     assert env.observation_space.shape == (9, 16, 16)
     env.close()

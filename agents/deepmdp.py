@@ -14,7 +14,7 @@ Parent file: sac_pixel.py; this file adds the transition and reward losses, noth
 """
 import os
 from dataclasses import dataclass
-from typing import Optional
+from typing import Literal, Optional
 
 import gymnasium as gym
 import numpy as np
@@ -36,6 +36,8 @@ from resact_bench.checkpoint import (
     training_state,
 )
 from resact_bench.evaluate import evaluate
+from resact_bench.fastpath import select_fast_path
+from resact_bench.overlap import BackgroundStepper
 from resact_bench.progress import TrainingProgress
 from resact_bench.replay import ReplayBuffer
 from resact_bench.runlog import RunLogger, run_dir_for
@@ -60,6 +62,14 @@ class Args:
     """the batch size of samples from the replay memory"""
     device: str = "auto"
     """torch device: "auto" (CUDA if available, else CPU), "cpu", "cuda", "cuda:1", ..."""
+    overlap: bool = True
+    """step the training env on a worker thread while the update runs (resact_bench.overlap; the update samples the
+    transitions before the current one); --no-overlap: env step, then update"""
+    channels_last: bool = True
+    """the learner's networks in torch.channels_last, the fast layout of oneDNN and cuDNN convolutions
+    (--no-channels-last: contiguous)"""
+    bf16: Literal["auto", "on", "off"] = "auto"
+    """bf16 autocast of the update: on, off, or auto (on where the device has bf16 hardware; resact_bench.fastpath)"""
     out_dir: str = "runs"
     """root of the run directories (<out_dir>/<agent>/<task>/seed<seed>/)"""
     checkpoint_every: int = 50_000
@@ -259,6 +269,84 @@ def soft_update(net, target_net, tau):
             target_param.lerp_(param, tau)
 
 
+def make_learner(args, input_shape, action_dim, device):
+    """The networks and optimizers by name: what `update` takes, and what a checkpoint saves of the algorithm."""
+    critic = Critic(input_shape, action_dim, args.feature_dim, args.hidden_dim).to(device)
+    critic_target = Critic(input_shape, action_dim, args.feature_dim, args.hidden_dim).to(device)
+    critic_target.load_state_dict(critic.state_dict())
+    actor = Actor(input_shape, action_dim, args.feature_dim, args.hidden_dim).to(device)
+    actor.encoder.tie_convs(critic.encoder)
+    critic_optimizer = optim.Adam(critic.parameters(), lr=args.critic_lr)
+    # the tied conv layers belong to the critic: the actor loss never reaches them (detach_encoder=True)
+    actor_optimizer = optim.Adam([p for name, p in actor.named_parameters() if "convs" not in name], lr=args.actor_lr)
+    log_alpha = torch.tensor(np.log(args.init_temperature), dtype=torch.float32, device=device, requires_grad=True)
+    a_optimizer = optim.Adam([log_alpha], lr=args.alpha_lr, betas=(args.alpha_beta, 0.999))
+    transition_model = latent_model(args.feature_dim, action_dim, args.feature_dim).to(device)
+    reward_model = latent_model(args.feature_dim, action_dim, 1).to(device)
+    encoder_optimizer = optim.Adam(critic.encoder.parameters(), lr=args.encoder_lr)
+    model_optimizer = optim.Adam([*transition_model.parameters(), *reward_model.parameters()], lr=args.decoder_lr)
+    # what a checkpoint saves of the algorithm (training_state adds the loop's counters, every RNG and the buffer)
+    learner = {"critic": critic, "critic_target": critic_target, "actor": actor, "log_alpha": log_alpha,
+               "critic_optimizer": critic_optimizer, "actor_optimizer": actor_optimizer, "a_optimizer": a_optimizer}
+    learner.update(transition_model=transition_model, reward_model=reward_model, encoder_optimizer=encoder_optimizer,
+                   model_optimizer=model_optimizer)
+    return learner
+
+
+def update(batch, agent_steps, args, *, critic, critic_target, actor, log_alpha, critic_optimizer, actor_optimizer,
+           a_optimizer, transition_model, reward_model, encoder_optimizer, model_optimizer):
+    """One gradient step of the critic; of the actor and temperature, and the targets, at their frequencies."""
+    target_entropy = -float(batch.action.shape[1])  # -|A|
+    obs, next_obs = batch.obs, batch.next_obs
+    alpha = log_alpha.exp().detach()
+    with torch.no_grad():
+        next_action, next_log_prob, _ = actor.get_action(next_obs)
+        qf1_next_target, qf2_next_target = critic_target(next_obs, next_action)
+        min_qf_next_target = torch.min(qf1_next_target, qf2_next_target) - alpha * next_log_prob
+        next_q_value = batch.reward + batch.not_done * args.gamma * min_qf_next_target
+    qf1_a_values, qf2_a_values = critic(obs, batch.action)
+    qf_loss = F.mse_loss(qf1_a_values, next_q_value) + F.mse_loss(qf2_a_values, next_q_value)
+    critic_optimizer.zero_grad()
+    qf_loss.backward()
+    critic_optimizer.step()
+    losses = {"losses/qf_loss": qf_loss.detach(), "losses/qf1_values": qf1_a_values.mean().detach()}
+
+    # ALGO LOGIC: DeepMDP's losses, a unit-variance Gaussian transition (0.5 * squared error) and an MSE reward
+    z = critic.encoder(obs)
+    with torch.no_grad():
+        next_z = critic.encoder(next_obs)
+    z_action = torch.cat([z, batch.action], dim=1)
+    transition_loss = 0.5 * (transition_model(z_action) - next_z).pow(2).mean()
+    reward_loss = F.mse_loss(reward_model(z_action), batch.reward)
+    encoder_optimizer.zero_grad()
+    model_optimizer.zero_grad()
+    (transition_loss + reward_loss).backward()
+    encoder_optimizer.step()
+    model_optimizer.step()
+    losses.update({"losses/transition_loss": transition_loss.detach(), "losses/reward_loss": reward_loss.detach()})
+
+    if agent_steps % args.policy_frequency == 0:  # TD 3 Delayed update support
+        pi, log_pi, _ = actor.get_action(obs, detach_encoder=True)
+        qf1_pi, qf2_pi = critic(obs, pi, detach_encoder=True)
+        actor_loss = (alpha * log_pi - torch.min(qf1_pi, qf2_pi)).mean()
+        actor_optimizer.zero_grad()
+        actor_loss.backward()
+        actor_optimizer.step()
+
+        alpha_loss = (log_alpha.exp() * (-log_pi - target_entropy).detach()).mean()
+        a_optimizer.zero_grad()
+        alpha_loss.backward()
+        a_optimizer.step()
+        losses.update({"losses/actor_loss": actor_loss.detach(), "losses/alpha_loss": alpha_loss.detach()})
+        losses["losses/alpha"] = log_alpha.exp().detach()
+
+    if agent_steps % args.target_network_frequency == 0:
+        soft_update(critic.qf1, critic_target.qf1, args.critic_tau)
+        soft_update(critic.qf2, critic_target.qf2, args.critic_tau)
+        soft_update(critic.encoder, critic_target.encoder, args.encoder_tau)
+    return losses
+
+
 if __name__ == "__main__":
     args = tyro.cli(Args)
     seed_everything(args.seed, deterministic=True)
@@ -267,9 +355,10 @@ if __name__ == "__main__":
     # TRY NOT TO MODIFY: env setup; the eval env is a separate env, seeded differently (seed + 10_000)
     overrides = {"image_size": args.image_size, "episode_env_steps": args.episode_env_steps}
     overrides = {key: value for key, value in overrides.items() if value is not None}
-    env = rb.make(args.env, previous_step=True, **overrides)
     eval_env = rb.make(args.env, previous_step=True, **overrides)
-    task = env.task_spec  # the task table's settings with the overrides applied
+    # the training env lives on a worker thread (resact_bench.overlap), which builds it: EGL contexts are per thread
+    env = BackgroundStepper(lambda: rb.make(args.env, previous_step=True, **overrides), name="train-env")
+    task = eval_env.task_spec  # the task table's settings with the overrides applied
     assert isinstance(env.action_space, gym.spaces.Box), "only continuous action space is supported"
     action_dim = env.action_space.shape[0]
     obs_shape = env.observation_space["pixels"].shape  # (3 * frame_stack, H, W): the frames as rendered and stored
@@ -304,27 +393,12 @@ if __name__ == "__main__":
     log = RunLogger(args.out_dir, agent=args.exp_name, task=args.env, seed=args.seed, args=args, task_spec=task,
                     resume_state=None if checkpoint is None else checkpoint["log"])
 
-    # ALGO LOGIC: networks and optimizers
-    critic = Critic(input_shape, action_dim, args.feature_dim, args.hidden_dim).to(device)
-    critic_target = Critic(input_shape, action_dim, args.feature_dim, args.hidden_dim).to(device)
-    critic_target.load_state_dict(critic.state_dict())
-    actor = Actor(input_shape, action_dim, args.feature_dim, args.hidden_dim).to(device)
-    actor.encoder.tie_convs(critic.encoder)
-    critic_optimizer = optim.Adam(critic.parameters(), lr=args.critic_lr)
-    # the tied conv layers belong to the critic: the actor loss never reaches them (detach_encoder=True)
-    actor_optimizer = optim.Adam([p for name, p in actor.named_parameters() if "convs" not in name], lr=args.actor_lr)
-    target_entropy = -float(action_dim)
-    log_alpha = torch.tensor(np.log(args.init_temperature), dtype=torch.float32, device=device, requires_grad=True)
-    a_optimizer = optim.Adam([log_alpha], lr=args.alpha_lr, betas=(args.alpha_beta, 0.999))
-    transition_model = latent_model(args.feature_dim, action_dim, args.feature_dim).to(device)
-    reward_model = latent_model(args.feature_dim, action_dim, 1).to(device)
-    encoder_optimizer = optim.Adam(critic.encoder.parameters(), lr=args.encoder_lr)
-    model_optimizer = optim.Adam([*transition_model.parameters(), *reward_model.parameters()], lr=args.decoder_lr)
-    # what a checkpoint saves of the algorithm (training_state adds the loop's counters, every RNG and the buffer)
-    learner = {"critic": critic, "critic_target": critic_target, "actor": actor, "log_alpha": log_alpha,
-               "critic_optimizer": critic_optimizer, "actor_optimizer": actor_optimizer, "a_optimizer": a_optimizer}
-    learner.update(transition_model=transition_model, reward_model=reward_model, encoder_optimizer=encoder_optimizer,
-                   model_optimizer=model_optimizer)
+    # ALGO LOGIC: networks and optimizers (make_learner above); the fast path (--channels-last, --bf16)
+    learner = make_learner(args, input_shape, action_dim, device)
+    actor = learner["actor"]
+    fast = select_fast_path(device, bf16=args.bf16, channels_last=args.channels_last)
+    fast.prepare(*(module for module in learner.values() if isinstance(module, nn.Module)))
+    print(f"learner: {fast.name} on {device} ({fast.reason})", flush=True)
     # TRY NOT TO MODIFY: with checkpoints, the replay buffer lives memory-mapped in the run directory (never copied)
     replay_buffer = ReplayBuffer(args.buffer_size, (3, *obs_shape[1:]), task.frame_stack, action_dim, seed=args.seed,
                                  storage_dir=log.run_dir / "replay" if args.checkpoint_every else None)
@@ -338,57 +412,6 @@ if __name__ == "__main__":
             else:
                 action = actor.get_action(pixels)[0]
         return action[0].cpu().numpy()
-
-    def update(batch, agent_steps):
-        """One gradient step of the critic; of the actor and temperature, and the targets, at their frequencies."""
-        obs, next_obs = batch.obs, batch.next_obs
-        alpha = log_alpha.exp().detach()
-        with torch.no_grad():
-            next_action, next_log_prob, _ = actor.get_action(next_obs)
-            qf1_next_target, qf2_next_target = critic_target(next_obs, next_action)
-            min_qf_next_target = torch.min(qf1_next_target, qf2_next_target) - alpha * next_log_prob
-            next_q_value = batch.reward + batch.not_done * args.gamma * min_qf_next_target
-        qf1_a_values, qf2_a_values = critic(obs, batch.action)
-        qf_loss = F.mse_loss(qf1_a_values, next_q_value) + F.mse_loss(qf2_a_values, next_q_value)
-        critic_optimizer.zero_grad()
-        qf_loss.backward()
-        critic_optimizer.step()
-        losses = {"losses/qf_loss": qf_loss.detach(), "losses/qf1_values": qf1_a_values.mean().detach()}
-
-        # ALGO LOGIC: DeepMDP's losses, a unit-variance Gaussian transition (0.5 * squared error) and an MSE reward
-        z = critic.encoder(obs)
-        with torch.no_grad():
-            next_z = critic.encoder(next_obs)
-        z_action = torch.cat([z, batch.action], dim=1)
-        transition_loss = 0.5 * (transition_model(z_action) - next_z).pow(2).mean()
-        reward_loss = F.mse_loss(reward_model(z_action), batch.reward)
-        encoder_optimizer.zero_grad()
-        model_optimizer.zero_grad()
-        (transition_loss + reward_loss).backward()
-        encoder_optimizer.step()
-        model_optimizer.step()
-        losses.update({"losses/transition_loss": transition_loss.detach(), "losses/reward_loss": reward_loss.detach()})
-
-        if agent_steps % args.policy_frequency == 0:  # TD 3 Delayed update support
-            pi, log_pi, _ = actor.get_action(obs, detach_encoder=True)
-            qf1_pi, qf2_pi = critic(obs, pi, detach_encoder=True)
-            actor_loss = (alpha * log_pi - torch.min(qf1_pi, qf2_pi)).mean()
-            actor_optimizer.zero_grad()
-            actor_loss.backward()
-            actor_optimizer.step()
-
-            alpha_loss = (log_alpha.exp() * (-log_pi - target_entropy).detach()).mean()
-            a_optimizer.zero_grad()
-            alpha_loss.backward()
-            a_optimizer.step()
-            losses.update({"losses/actor_loss": actor_loss.detach(), "losses/alpha_loss": alpha_loss.detach()})
-            losses["losses/alpha"] = log_alpha.exp().detach()
-
-        if agent_steps % args.target_network_frequency == 0:
-            soft_update(critic.qf1, critic_target.qf1, args.critic_tau)
-            soft_update(critic.qf2, critic_target.qf2, args.critic_tau)
-            soft_update(critic.encoder, critic_target.encoder, args.encoder_tau)
-        return losses
 
     # TRY NOT TO MODIFY: evaluation of the policy mean on the eval env; optional GIF of its first episode
     def evaluate_policy(env_steps, agent_steps):
@@ -411,6 +434,11 @@ if __name__ == "__main__":
             first, *rest = [Image.fromarray(frame) for frame in frames]
             first.save(log.run_dir / "videos" / f"eval_{env_steps}.gif", save_all=True, append_images=rest, duration=40)
         return result
+
+    def learn(agent_steps):
+        """One update, the `agent_steps`-th agent step's, on a batch sampled now (in --bf16's autocast)."""
+        with fast.autocast():
+            return update(replay_buffer.sample(args.batch_size, device), agent_steps, args, **learner)
 
     # TRY NOT TO MODIFY: start the game; --resume starts where the checkpoint was taken, between two episodes
     progress = TrainingProgress(total_env_steps, desc=f"{args.exp_name} {args.env} seed {args.seed}")
@@ -437,8 +465,13 @@ if __name__ == "__main__":
         else:
             action = act(obs, deterministic=False)
 
-        # TRY NOT TO MODIFY: execute the game and log data.
-        next_obs, reward, terminated, truncated, infos = env.step(action)
+        # TRY NOT TO MODIFY: execute the game and log data; with --overlap, the update runs while the env steps
+        learning = env_steps + task.action_repeat >= args.learning_starts  # at the environment steps after this step
+        overlapped = learning and args.overlap and len(replay_buffer) > 0  # the first step has nothing to sample yet
+        env.step_async(action)
+        if overlapped:  # the update of this step, on the transitions before this one
+            losses = learn(agent_steps + 1)
+        next_obs, reward, terminated, truncated, infos = env.step_wait()
         env_steps, agent_steps = env_steps + infos["env_steps"], agent_steps + 1
         episode_return += float(reward)
 
@@ -447,8 +480,9 @@ if __name__ == "__main__":
         obs = next_obs
 
         # ALGO LOGIC: training.
-        if env_steps >= args.learning_starts:
-            losses = update(replay_buffer.sample(args.batch_size, device), agent_steps)
+        if learning:
+            if not overlapped:
+                losses = learn(agent_steps)
             check_finite(losses, env_steps, log.run_dir)  # a NaN or infinite loss stops the run, saying where
             updates += 1
             if updates % 100 == 1:  # the first update, then every 100

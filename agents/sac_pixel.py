@@ -62,11 +62,9 @@ class Args:
     device: str = "auto"
     """torch device: "auto" (CUDA if available, else CPU), "cpu", "cuda", "cuda:1", ..."""
     overlap: bool = True
-    """step the training env on a worker thread while the update runs (resact_bench.overlap; the update samples the
-    transitions before the current one); --no-overlap: env step, then update"""
+    """step the env on a worker thread during the update, which then samples up to the previous step (--no-overlap)"""
     channels_last: bool = True
-    """the learner's networks in torch.channels_last, the fast layout of oneDNN and cuDNN convolutions
-    (--no-channels-last: contiguous)"""
+    """the learner's networks in torch.channels_last, the fast layout of oneDNN and cuDNN (--no-channels-last: off)"""
     bf16: Literal["auto", "on", "off"] = "auto"
     """bf16 autocast of the update: on, off, or auto (on where the device has bf16 hardware; resact_bench.fastpath)"""
     out_dir: str = "runs"

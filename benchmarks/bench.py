@@ -24,8 +24,10 @@ ratios, and the issue's targets are judged from them.
 from __future__ import annotations
 
 import argparse
+import copy
 import datetime
 import importlib.metadata
+import importlib.util
 import json
 import math
 import multiprocessing as mp
@@ -45,7 +47,7 @@ import torch
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1
-SECTIONS = ("replay", "augment", "env", "overlap")
+SECTIONS = ("replay", "augment", "env", "overlap", "learner", "end_to_end")
 
 # One task per suite: the DMC task of the official settings, the CARLA stand-in, the first of the others' tables.
 ENV_TASKS = ("dmc/cheetah_run", "highway/carla_highway", "metaworld/reach", "pybullet/half_cheetah_run")
@@ -548,6 +550,241 @@ def bench_overlap(args: argparse.Namespace) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------------------------------------
+# learner: the agents' own update (agents/<name>.py: make_learner and update), fp32 against the fast path
+
+LEARNER_AGENTS = ("sac_pixel", "sac_pixel_resact", "deeprad_resact")
+LEARNER_ACTION_DIM = 6  # dmc/cheetah_run's
+LEARNER_FRAME_STACK = 3
+
+
+def load_agent_file(name: str) -> Any:
+    """Import ``agents/<name>.py`` as a module (its ``__main__`` block, the training loop, does not run)."""
+    path = REPO / "agents" / f"{name}.py"
+    if not path.is_file():
+        agents = sorted(p.stem for p in path.parent.glob("*.py"))
+        raise FileNotFoundError(f"no agent file {path}; the agent files are {', '.join(agents)}")
+    spec = importlib.util.spec_from_file_location(f"bench_agent_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def agent_learner(module: Any, agent_args: Any, seed: int = 0, device: str = "cpu") -> dict[str, Any]:
+    """``module.make_learner`` for frames of ``agent_args.image_size`` (84 where None), seeded: the same weights for
+    the same seed. The networks' input is what the agent's loop gives them: the translate canvas where the agent has
+    one (RAD's translate), else the frame stack."""
+    size = agent_args.image_size or 84
+    obs_shape = (3 * LEARNER_FRAME_STACK, size, size)
+    input_shape = ((obs_shape[0], agent_args.translate_size, agent_args.translate_size)
+                   if hasattr(agent_args, "translate_size") else obs_shape)
+    torch.manual_seed(seed)
+    return module.make_learner(agent_args, input_shape, LEARNER_ACTION_DIM, device)
+
+
+def random_replay(image_size: int, steps: int = 300, episode: int = 50, seed: int = 0) -> Any:
+    """A ``ReplayBuffer`` holding ``steps`` agent steps of random frames, actions and rewards, episodes of
+    ``episode`` steps: the same sampling and stacking work as a real run's buffer (convolutions don't read content)."""
+    from resact_bench.replay import ReplayBuffer
+
+    rng = np.random.default_rng(seed)
+    frame = (3, image_size, image_size)
+    buffer = ReplayBuffer(steps + steps // episode + 2, frame, LEARNER_FRAME_STACK, LEARNER_ACTION_DIM, seed=seed)
+    for t in range(steps):
+        if t % episode == 0:
+            stack = np.concatenate([rng.integers(0, 256, frame, dtype=np.uint8)] * LEARNER_FRAME_STACK)
+            buffer.reset(stack)  # a reset stack: k copies of its frame
+        stack = np.concatenate([stack[3:], rng.integers(0, 256, frame, dtype=np.uint8)])  # the next frame stack
+        buffer.add(rng.uniform(-1, 1, LEARNER_ACTION_DIM).astype(np.float32), float(rng.standard_normal()), stack,
+                   False, (t + 1) % episode == 0)
+    return buffer
+
+
+def learner_modules(learner: dict[str, Any]) -> list[torch.nn.Module]:
+    return [obj for obj in learner.values() if isinstance(obj, torch.nn.Module)]
+
+
+def fast_path_tolerance(fast: Any) -> tuple[float, float]:
+    """(rtol, atol) of the check: fp32 in another layout differs by summation order only (~1e-6 relative, grown by
+    two Adam steps); bf16 keeps 8 bits of mantissa (~4e-3 relative per op)."""
+    return (1e-3, 1e-5) if fast.dtype == torch.float32 else (5e-2, 1e-2)
+
+
+def check_agent_fast_path(module: Any, agent_args: Any, fast: Any, batch_size: int, updates: int = 2,
+                          seed: int = 0) -> Any:
+    """``check_against_fp32`` on an agent's losses: ``updates`` updates (the first critic-only, the second with the
+    actor and temperature: RAD's delayed actor) from the same weights on the same fixed batches, fp32 against
+    ``fast``; every loss of every update is compared."""
+    from resact_bench.fastpath import check_against_fp32
+
+    learner = agent_learner(module, agent_args, seed)
+    buffer = random_replay(agent_args.image_size or 84, seed=seed)
+    batches = [buffer.sample(batch_size) for _ in range(updates)]
+
+    def losses():
+        trained = copy.deepcopy(learner)  # each run starts from the same weights and optimizer states
+        return [module.update(batch, step, agent_args, **trained) for step, batch in enumerate(batches, start=1)]
+
+    rtol, atol = fast_path_tolerance(fast)
+    return check_against_fp32(losses, (), rtol, atol, fast=fast, modules=learner_modules(learner), seed=seed)
+
+
+def update_flops(module: Any, agent_args: Any, learner: dict[str, Any], buffer: Any, batch_size: int) -> float:
+    """Mean FLOPs of an update (torch.utils.flop_counter: convolutions and matrix products, forward and backward) over
+    two updates, one critic-only and one with the actor (RAD's delayed actor), on a copy of the learner."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    trained = copy.deepcopy(learner)
+    batches = [buffer.sample(batch_size) for _ in range(2)]
+    with FlopCounterMode(display=False) as counter:
+        for step, batch in enumerate(batches, start=1):
+            module.update(batch, step, agent_args, **trained)
+    return counter.get_total_flops() / 2
+
+
+def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
+    from resact_bench.fastpath import select_fast_path
+
+    batch = 16 if args.quick else 128
+    settings = {"fp32": select_fast_path("cpu", bf16="off", channels_last=False), "fast": select_fast_path("cpu")}
+    rows = []
+    for name in args.learner_agents:
+        module = load_agent_file(name)
+        agent_args = module.Args(batch_size=batch)
+        size = agent_args.image_size or 84
+        buffer = random_replay(size)
+        learners, steps = {}, {}
+        for label, setting in settings.items():
+            learners[label] = agent_learner(module, agent_args)
+            setting.prepare(*learner_modules(learners[label]))
+            steps[label] = iter(range(1, 1 << 30))
+
+        def one_update(label: str) -> Callable[[], Any]:
+            def fn() -> None:
+                with settings[label].autocast():
+                    module.update(buffer.sample(batch), next(steps[label]), agent_args, **learners[label])
+            return fn
+
+        # two updates per block: one critic-only, one with the actor (policy_frequency 2), so a block's mean is the
+        # mean update of a run
+        timings = measure_interleaved({label: one_update(label) for label in settings}, args.repeats, number=2)
+        flops = update_flops(module, agent_args, learners["fp32"], buffer, batch)
+        check = check_agent_fast_path(module, agent_args, settings["fast"], batch)
+        t_ref, t_fast = timings["fp32"], timings["fast"]
+        rows.append({
+            "agent": name, "batch": batch, "image_size": size,
+            "input_size": getattr(agent_args, "translate_size", size),
+            "odl": bool(getattr(agent_args, "odl", False)), "torch_threads": torch.get_num_threads(),
+            "fast_setting": settings["fast"].name, "fp32_ms": 1e3 * t_ref["best_s"], "fast_ms": 1e3 * t_fast["best_s"],
+            "speedup": t_ref["best_s"] / t_fast["best_s"], "gflop_per_update": flops / 1e9,
+            "fp32_gflop_per_s": flops / 1e9 / t_ref["best_s"], "fast_gflop_per_s": flops / 1e9 / t_fast["best_s"],
+            "check_passed": check.passed, "check_max_rel_diff": check.max_rel_diff,
+            "check_max_abs_diff": check.max_abs_diff, "check_rtol": check.rtol, "check_atol": check.atol,
+            "check": check.to_dict(), "timings": {"fp32": t_ref, "fast": t_fast},
+        })
+    fast = settings["fast"]
+    return {
+        "reference": "the same agent update in plain fp32 (contiguous layout, no autocast)",
+        "notes": f"agents/<agent>.py make_learner + update, batch {batch}, action dim {LEARNER_ACTION_DIM} (cheetah), "
+                 f"random frames from a ReplayBuffer (sampling and augmentation included); a block = 2 updates (one "
+                 f"with the delayed actor); fast = {fast.name} ({fast.reason}); check = check_against_fp32 on the "
+                 "losses of 2 updates from the same weights on fixed batches; FLOPs = torch.utils.flop_counter "
+                 "(conv + matmul, forward + backward)",
+        "rows": rows,
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# end to end: the agent's own training loop, against the env and learner times it is made of
+
+E2E_AGENT = "deeprad_resact"
+E2E_TASK = "dmc/cheetah_run"
+
+
+def _timed_agent_run(name: str, flags: list[str], threads: int | None) -> float:
+    """Wall seconds of ``python agents/<name>.py <flags>``; a failed run raises with its stderr's end."""
+    env = dict(os.environ)
+    if threads is not None:  # torch reads it at start
+        env["OMP_NUM_THREADS"] = str(threads)
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, str(REPO / "agents" / f"{name}.py"), *flags], cwd=REPO, env=env,
+                          capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise RuntimeError(f"end_to_end: {name} {' '.join(flags)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return seconds
+
+
+def bench_end_to_end(args: argparse.Namespace) -> dict[str, Any]:
+    import tempfile
+
+    import resact_bench as rb
+    from resact_bench.fastpath import select_fast_path
+    from resact_bench.rendering import ensure_mujoco_gl
+
+    gl = ensure_mujoco_gl()
+    module = load_agent_file(E2E_AGENT)
+    batch = 16 if args.quick else 128
+    agent_args = module.Args(batch_size=batch)
+    size = agent_args.image_size or 84
+    repeat = rb.spec(E2E_TASK).action_repeat
+    warmup = 4 if args.quick else 50  # agent steps of random actions before learning starts
+    short, long = args.e2e_steps  # learning agent steps of the two runs whose difference is timed
+
+    # The two halves, measured here: the env step as the agent's loop makes it, and the agent's update (fast path).
+    env = rb.make(E2E_TASK, previous_step=True, image_size=size)
+    env.reset(seed=0)
+    action_rng = np.random.default_rng(0)
+
+    def env_step() -> None:
+        _, _, terminated, truncated, _ = env.step(action_rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        if terminated or truncated:
+            env.reset()
+
+    env_s = measure(env_step, args.repeats, number=args.env_steps)["best_s"]
+    env.close()
+    fast = select_fast_path("cpu", bf16=agent_args.bf16, channels_last=agent_args.channels_last)
+    learner = agent_learner(module, agent_args)
+    fast.prepare(*learner_modules(learner))
+    buffer = random_replay(size)
+    steps = iter(range(1, 1 << 30))
+
+    def update() -> None:
+        with fast.autocast():
+            module.update(buffer.sample(batch), next(steps), agent_args, **learner)
+
+    learner_s = measure(update, max(2, args.repeats // 2), number=2)["best_s"]
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="resact-bench-e2e-") as out_dir:
+        for mode in ("--overlap", "--no-overlap"):
+            seconds = {}
+            for n in (short, long):
+                flags = ["--env", E2E_TASK, "--seed", "1", "--batch-size", str(batch),
+                         "--learning-starts", str(warmup * repeat), "--total-timesteps", str((warmup + n) * repeat),
+                         "--eval-every", str(10 ** 6 * repeat), "--eval-episodes", "1", "--checkpoint-every", "0",
+                         "--out-dir", str(Path(out_dir) / f"{mode[2:]}-{n}"), mode]
+                if args.quick:  # short episodes: the two evaluations take seconds, not minutes
+                    flags += ["--episode-env-steps", str(10 * repeat)]
+                seconds[n] = _timed_agent_run(E2E_AGENT, flags, args.threads)
+            step_s = (seconds[long] - seconds[short]) / (long - short)
+            rows.append({
+                "agent": E2E_AGENT, "task": E2E_TASK, "mode": mode[2:], "batch": batch, "image_size": size,
+                "action_repeat": repeat, "ms_per_agent_step": 1e3 * step_s, "env_steps_per_s": repeat / step_s,
+                "env_ms": 1e3 * env_s, "learner_ms": 1e3 * learner_s, "sum_ms": 1e3 * (env_s + learner_s),
+                "max_ms": 1e3 * max(env_s, learner_s), "over_max": step_s / max(env_s, learner_s),
+                "over_sum": step_s / (env_s + learner_s), "run_seconds": seconds, "learning_steps": [short, long],
+            })
+    return {
+        "reference": "max(env, learner) and env + learner, measured in this section: the env step as the agent's "
+                     "loop makes it (previous_step=True), and the agent's update in its fast setting",
+        "notes": f"MUJOCO_GL={gl}; ms/agent step = (wall time of a run with {long} learning steps - one with {short}) "
+                 f"/ {long - short}, both after {warmup} random steps, so start-up, the two evaluations and the "
+                 f"warm-up cancel; learner = {fast.name}; env steps/s = action repeat / s per agent step",
+        "rows": rows,
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------------
 # Output
 
 
@@ -617,6 +854,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="a smoke run: 2 repeats, short blocks, 2 env steps, batch 8 overlap only, no GIL probe")
     parser.add_argument("--repeats", type=int, default=None, help="blocks per figure, best taken (default 5; quick 2)")
     parser.add_argument("--tasks", default=",".join(ENV_TASKS), help="tasks of the env section")
+    parser.add_argument("--learner-agents", default=",".join(LEARNER_AGENTS),
+                        help="agent files of the learner section (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     parser.add_argument("--show", type=Path, default=None, metavar="JSON",
                         help="print the tables of a results file written before, and exit (measures nothing)")
@@ -634,6 +873,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.env_steps = 2 if args.quick else 10  # agent steps per timing block (env)
     args.overlap_iters = 2 if args.quick else 10  # iterations per timing block (overlap, small batch)
     args.probe_s = 3.0
+    args.learner_agents = [a.strip() for a in args.learner_agents.split(",") if a.strip()]
+    args.e2e_steps = (2, 4) if args.quick else (10, 40)  # learning agent steps of the two timed runs
     if args.out is None:
         args.out = REPO / "benchmarks" / "results" / f"{socket.gethostname()}.json"
     return args
@@ -656,10 +897,20 @@ COLUMNS = {
                 ("learner_ms", "learner ms"), ("sequential_ms", "sequential ms"), ("overlapped_ms", "overlapped ms"),
                 ("speedup", "speedup"), ("ideal_speedup", "ideal"), ("overlapped_over_max", "overlapped/max"),
                 ("cores_used_sequential", "cores seq"), ("cores_used_overlapped", "cores overl.")],
+    "learner": [("agent", "agent"), ("input_size", "px"), ("batch", "batch"), ("torch_threads", "threads"),
+                ("fp32_ms", "fp32 ms"), ("fast_setting", "fast"), ("fast_ms", "fast ms"), ("speedup", "speedup"),
+                ("gflop_per_update", "GFLOP/update"), ("fp32_gflop_per_s", "fp32 GFLOP/s"),
+                ("fast_gflop_per_s", "fast GFLOP/s"), ("check_passed", "check"),
+                ("check_max_rel_diff", "max rel diff"), ("check_rtol", "rtol")],
+    "end_to_end": [("agent", "agent"), ("task", "task"), ("mode", "mode"), ("batch", "batch"),
+                   ("ms_per_agent_step", "ms/agent step"), ("env_steps_per_s", "env steps/s"), ("env_ms", "env ms"),
+                   ("learner_ms", "learner ms"), ("sum_ms", "sum ms"), ("max_ms", "max ms"),
+                   ("over_max", "/max"), ("over_sum", "/sum")],
 }
 
 
-RUNNERS = {"replay": bench_replay, "augment": bench_augment, "env": bench_env, "overlap": bench_overlap}
+RUNNERS = {"replay": bench_replay, "augment": bench_augment, "env": bench_env, "overlap": bench_overlap,
+           "learner": bench_learner, "end_to_end": bench_end_to_end}
 
 
 def show(path: Path) -> None:

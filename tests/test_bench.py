@@ -63,3 +63,37 @@ def test_quick_run_writes_every_field(tmp_path):
 def test_unknown_section_is_refused():
     proc = run("--sections", "replay,gpu", "--out", "-", timeout=60)
     assert proc.returncode == 2 and "--sections: unknown ['gpu']" in proc.stderr
+
+
+def test_quick_learner_section_times_the_agents_update(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = run("--quick", "--threads", "1", "--sections", "learner", "--learner-agents", "sac_pixel", "--out", str(out),
+               timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "## learner" in proc.stdout
+    (row,) = json.loads(out.read_text())["sections"]["learner"]["rows"]
+    assert row["agent"] == "sac_pixel" and row["batch"] == 16 and row["torch_threads"] == 1
+    assert row["fp32_ms"] > 0 and row["fast_ms"] > 0 and row["speedup"] == pytest.approx(row["fp32_ms"] / row["fast_ms"])
+    # the conv encoder's forward and backward dominate: batch 16 at 84 px is several GFLOP per update
+    assert 1 < row["gflop_per_update"] < 100
+    assert row["fast_gflop_per_s"] == pytest.approx(row["gflop_per_update"] / row["fast_ms"] * 1e3)
+    assert row["check_passed"] is True and row["check"]["outputs"]
+
+
+def test_quick_learner_section_rejects_an_unknown_agent(tmp_path):
+    proc = run("--quick", "--sections", "learner", "--learner-agents", "sac_pixl", "--out", "-")
+    assert proc.returncode != 0 and "no agent file" in proc.stderr and "sac_pixel" in proc.stderr
+
+
+@pytest.mark.slow
+def test_quick_end_to_end_section_runs_the_agent(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = run("--quick", "--threads", "1", "--sections", "end_to_end", "--out", str(out), timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = json.loads(out.read_text())["sections"]["end_to_end"]["rows"]
+    assert [row["mode"] for row in rows] == ["overlap", "no-overlap"]
+    for row in rows:
+        assert row["agent"] == "deeprad_resact" and row["task"] == "dmc/cheetah_run"
+        assert row["max_ms"] == pytest.approx(max(row["env_ms"], row["learner_ms"]))
+        assert row["over_max"] == pytest.approx(row["ms_per_agent_step"] / row["max_ms"])
+        assert row["env_steps_per_s"] == pytest.approx(row["action_repeat"] * 1e3 / row["ms_per_agent_step"])

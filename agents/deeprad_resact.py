@@ -52,7 +52,7 @@ from resact_bench.checkpoint import (
     save_checkpoint,
     training_state,
 )
-from resact_bench.evaluate import evaluate
+from resact_bench.evaluate import evaluate, make_eval_env
 from resact_bench.fastpath import select_fast_path
 from resact_bench.overlap import BackgroundStepper
 from resact_bench.progress import TrainingProgress
@@ -75,6 +75,8 @@ class Args:
     """evaluate at every multiple of this many environment steps (simulator steps, action repeat included)"""
     eval_episodes: int = 10
     """episodes per evaluation, on a separate env, with the policy mean"""
+    eval_envs: int = 1
+    """evaluation episodes run at once, each env in its own process (resact_bench.evaluate.make_eval_env)"""
     batch_size: int = 128
     """the batch size of samples from the replay memory"""
     device: str = "auto"
@@ -423,10 +425,9 @@ if __name__ == "__main__":
     # TRY NOT TO MODIFY: env setup; the eval env is a separate env, seeded differently (seed + 10_000)
     overrides = {"image_size": args.image_size, "episode_env_steps": args.episode_env_steps}
     overrides = {key: value for key, value in overrides.items() if value is not None}
-    eval_env = rb.make(args.env, previous_step=True, **overrides)
     # the training env lives on a worker thread (resact_bench.overlap), which builds it: EGL contexts are per thread
     env = BackgroundStepper(lambda: rb.make(args.env, previous_step=True, **overrides), name="train-env")
-    task = eval_env.task_spec  # the task table's settings with the overrides applied
+    task = env.call(lambda train_env: train_env.task_spec)  # the task table's settings with the overrides applied
     assert isinstance(env.action_space, gym.spaces.Box), "only continuous action space is supported"
     action_dim = env.action_space.shape[0]
     obs_shape = env.observation_space["pixels"].shape  # (3 * frame_stack, H, W): the frames as rendered and stored
@@ -441,6 +442,13 @@ if __name__ == "__main__":
                 f"--{flag} must be a positive multiple of {task.name}'s action repeat ({task.action_repeat}) "
                 f"environment steps, got {value}"
             )
+
+    if args.eval_envs < 1 or args.eval_envs > args.eval_episodes or (args.capture_video and args.eval_envs > 1):
+        raise ValueError(
+            f"--eval-envs must be between 1 and --eval-episodes ({args.eval_episodes}), and 1 with --capture-video "
+            f"(the GIF is of one env's first episode), got {args.eval_envs}"
+        )
+    eval_env = make_eval_env(lambda: rb.make(args.env, previous_step=True, **overrides), args.eval_envs)
 
     if args.track:
         try:

@@ -2,6 +2,7 @@
 
 - ``evaluate``: run full episodes of a deterministic policy, seeding episode ``i`` with ``seed + i``.
 - ``evaluate_vector``: the same episodes, run several at a time on a vector env with the policy called on a batch.
+- ``make_eval_env``: an agent's evaluation env, one env or ``num_envs`` of them in subprocesses (``--eval-envs``).
 - ``EvalResult``: returns, their mean and standard deviation, MAD, episode lengths, task metrics, wall time.
 - ``mean_action_distance``: mean Euclidean distance between adjacent actions of one episode.
 
@@ -20,9 +21,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, VectorEnv
 
-__all__ = ["EvalResult", "evaluate", "evaluate_vector", "mean_action_distance"]
+__all__ = ["EvalResult", "evaluate", "evaluate_vector", "make_eval_env", "mean_action_distance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,7 +79,9 @@ def evaluate(policy: Callable[[Any], np.ndarray], env: Any, episodes: int, seed:
         policy: Maps one observation (an array, or the ``previous_step`` dict) to one action. It should be the
             deterministic policy (the mean action) and run without gradients; ``evaluate`` calls it as given.
         env: A Gymnasium env that ends its episodes (``rb.make`` envs truncate at the time limit), separate from the
-            training env.
+            training env; or a vector env of them (``make_eval_env``), whose sub-envs run the episodes in parallel
+            while ``policy`` is called on each of their observations in turn (``evaluate_vector``; the episodes and
+            their order are the same).
         episodes: Number of episodes, at least 1.
         seed: Seed of the first episode's reset.
 
@@ -87,6 +90,8 @@ def evaluate(policy: Callable[[Any], np.ndarray], env: Any, episodes: int, seed:
         does not report it (not made by ``rb.make``) gets its count of ``step()`` calls instead.
     """
     _check_episodes_seed(episodes, seed)
+    if isinstance(env, VectorEnv):
+        return evaluate_vector(_row_by_row(policy), env, episodes, seed)
 
     start = time.perf_counter()
     returns, mads, lengths = [], [], []
@@ -107,6 +112,34 @@ def evaluate(policy: Callable[[Any], np.ndarray], env: Any, episodes: int, seed:
         for key, value in info.get("episode_metrics", {}).items():
             metric_values.setdefault(key, []).append(float(value))
     return _result(returns, mads, lengths, metric_values, start)
+
+
+def _row_by_row(policy: Callable[[Any], Any]) -> Callable[[Any], np.ndarray]:
+    """A batch policy that calls a one-observation ``policy`` on each row (of an array, or of a dict of arrays)."""
+
+    def batch_policy(obs: Any) -> np.ndarray:
+        if isinstance(obs, dict):
+            rows = [{key: value[j] for key, value in obs.items()} for j in range(len(next(iter(obs.values()))))]
+        else:
+            rows = list(obs)
+        return np.stack([np.asarray(policy(row)) for row in rows])
+
+    return batch_policy
+
+
+def make_eval_env(make_env: Callable[[], gym.Env], num_envs: int = 1) -> gym.Env | VectorEnv:
+    """An agent's evaluation env: ``make_env()`` for ``num_envs`` 1, else an ``AsyncVectorEnv`` of ``num_envs`` of them.
+
+    Each sub-env runs in its own process, started with ``spawn`` (an OpenGL renderer's state does not survive a fork),
+    with autoreset off, as ``evaluate_vector`` needs; ``evaluate`` takes either. Rendering is the cost of an
+    evaluation (10 episodes of 250 agent steps at 15-50 ms a frame on a CPU renderer), so on a machine with spare
+    cores the episodes run about ``num_envs`` times faster. Close it with ``.close()``.
+    """
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"make_eval_env: num_envs must be an int >= 1, got {num_envs!r}")
+    if num_envs == 1:
+        return make_env()
+    return AsyncVectorEnv([make_env] * num_envs, autoreset_mode=AutoresetMode.DISABLED, context="spawn")
 
 
 def _check_episodes_seed(episodes: Any, seed: Any) -> None:

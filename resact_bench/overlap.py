@@ -9,14 +9,15 @@ physics and rendering calls run in C with the GIL released too (``benchmarks/ben
 it: a Python thread keeps running while another renders). What still serialises is the Python glue between kernels,
 and, on a CPU, the cores themselves: on 2 cores, llvmpipe's rasteriser threads and torch's intra-op threads compete.
 
-The one-step lag. The sequential loop (the agents today) does, at agent step ``t``::
+The one-step lag. The sequential loop (the agents' ``--no-overlap``) does, at agent step ``t``::
 
     a_t = act(o_t)            # parameters theta_t
     o_{t+1} = env.step(a_t)   # render
     buffer.add(t)             # transition t
     update(buffer.sample())   # theta_{t+1}: may sample transition t
 
-With the stepper the update runs while ``o_{t+1}`` is rendered, so it cannot sample transition ``t``::
+With the stepper (``--overlap``, the agents' default) the update runs while ``o_{t+1}`` is rendered, so it cannot
+sample transition ``t``::
 
     a_t = act(o_t)            # parameters theta_t (the same as above)
     stepper.step_async(a_t)   # render starts on the worker thread
@@ -29,6 +30,9 @@ acting at step ``t + 1`` has learned from transitions up to ``t - 1`` instead of
 trade-off (Ape-X, IMPALA and SEED RL let the actor run many updates behind; here the lag is bounded at one step), and
 it is small for off-policy SAC: after the 10k-step warm-up a batch of 128 drawn uniformly from >= 2,500 transitions
 contains the newest one with probability < 5% anyway, and the action is still chosen with the freshest parameters.
+The update count is the same in both loops; only the first step, with nothing to sample yet, updates after its env
+step (``tests/agents/test_loop_options.py``). The agents' training env always lives on the stepper's thread, so
+``--overlap`` and ``--no-overlap`` render in the same place.
 
 Threading rules. Every call on the env (build, reset, step, close, any attribute) runs on the one worker thread.
 That matters for OpenGL: dm_control binds its EGL context to the thread that first renders, and refuses to make it

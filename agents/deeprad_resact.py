@@ -109,6 +109,8 @@ class Args:
     # Algorithm specific arguments
     buffer_size: int = 100_000
     """the replay memory buffer size (frame slots: one per agent step, plus one per episode start)"""
+    replay_on_device: bool = True
+    """on a GPU, keep the replay frames in its memory too, so batches are gathered there (--no-replay-on-device)"""
     learning_starts: int = 10_000
     """environment steps of uniform random actions before learning starts (simulator steps, action repeat included)"""
     gamma: float = 0.99
@@ -475,9 +477,11 @@ if __name__ == "__main__":
     fast = select_fast_path(device, bf16=args.bf16, channels_last=args.channels_last)
     fast.prepare(*(module for module in learner.values() if isinstance(module, nn.Module)))
     print(f"learner: {fast.name} on {device} ({fast.reason})", flush=True)
-    # TRY NOT TO MODIFY: with checkpoints, the replay buffer lives memory-mapped in the run directory (never copied)
+    # TRY NOT TO MODIFY: with checkpoints, the replay buffer lives memory-mapped in the run directory (never copied);
+    # on a GPU its frames are also kept in GPU memory, where the batches are gathered and augmented
     replay_buffer = ReplayBuffer(args.buffer_size, (3, *obs_shape[1:]), task.frame_stack, action_dim, seed=args.seed,
-                                 storage_dir=log.run_dir / "replay" if args.checkpoint_every else None)
+                                 storage_dir=log.run_dir / "replay" if args.checkpoint_every else None,
+                                 device=device if args.replay_on_device and device.type == "cuda" else None)
 
     def act(obs, deterministic):
         """The action for one observation of the env: a policy sample, or the policy mean (evaluation)."""

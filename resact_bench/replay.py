@@ -67,6 +67,14 @@ def _write_text_durably(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _resolved(device: str | torch.device) -> torch.device:
+    """``device`` with its index: ``cuda`` means the current CUDA device, as tensors made there report it."""
+    device = torch.device(device)
+    if device.type == "cuda" and device.index is None:
+        return torch.device("cuda", torch.cuda.current_device())
+    return device
+
+
 def _fmt_bytes(n: float) -> str:
     for unit, size in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
         if n >= size:
@@ -135,6 +143,11 @@ class ReplayBuffer:
         storage_dir: If given, every array lives memory-mapped in ``<storage_dir>/<name>.npy`` (e.g.
             ``run_dir/replay/``), created if absent and reopened if there (a resumed run finds its ring); the pages are
             on disk, not in RAM. ``state_dict()`` then holds only counters; see "Checkpoints" below.
+        device: If given, the frames are kept on this device too (a GPU: ``torch.device("cuda")``): every written frame
+            is copied there as it is added (one frame per step, tens of kB), and ``sample(batch_size, device)`` on the
+            same device gathers the batch there, so no batch of frames crosses from host to device (a batch of 128
+            at 108 px is 22 MB of frames). The host arrays stay the source of truth (checkpoints, resume);
+            ``load_state_dict()`` copies them over again. Costs ``capacity x frame bytes`` of device memory.
 
     Checkpoints: ``state_dict()`` returns the counters, the episode bookkeeping and the sampling generator's state
     (plus a copy of the arrays when there is no ``storage_dir``); ``load_state_dict()`` puts the buffer back to that
@@ -169,6 +182,7 @@ class ReplayBuffer:
         action_dim: int,
         seed: int = 0,
         storage_dir: str | os.PathLike | None = None,
+        device: str | torch.device | None = None,
     ) -> None:
         self.frame_stack = _check_int("frame_stack", frame_stack, 1)
         min_capacity = self.frame_stack + 2  # one full window: o_{t-1} .. o_{t+1}
@@ -201,6 +215,8 @@ class ReplayBuffer:
         self._frames, self._actions, self._rewards = arrays["frames"], arrays["actions"], arrays["rewards"]
         self._terminated, self._step = arrays["terminated"], arrays["step"]
         self._rng = np.random.default_rng(int(seed))
+        self._device_frames = None if device is None else torch.zeros(
+            (self.capacity, *self.frame_shape), dtype=torch.uint8, device=_resolved(device))
         # Undo log of the last checkpoint (storage_dir only): its first slot index, and the open file; None: no log.
         self._undo_since: int | None = None
         self._undo_fd: int | None = None
@@ -264,6 +280,9 @@ class ReplayBuffer:
     def _report_memory(self) -> None:
         c, h, w = self.frame_shape
         where = "" if self.storage_dir is None else f", memory-mapped in {self.storage_dir}"
+        if self._device_frames is not None:
+            frames = self._device_frames.numel()
+            where += f"; the frames also on {self._device_frames.device} ({_fmt_bytes(frames)})"
         print(
             f"ReplayBuffer: {self.capacity:,} slots x {self.bytes_per_transition:,} B = {_fmt_bytes(self.nbytes)} "
             f"(one {c}x{h}x{w} uint8 frame per slot; stacks of {self.frame_stack} rebuilt by index{where})",
@@ -308,6 +327,8 @@ class ReplayBuffer:
         if self._next_g >= self.capacity and self._step[i] >= 1:  # overwriting an anchor
             self._num_anchors_live -= 1
         self._frames[i] = frame
+        if self._device_frames is not None:
+            self._device_frames[i].copy_(torch.from_numpy(np.ascontiguousarray(frame)))
         if action is None:
             self._actions[i] = 0.0
         else:
@@ -469,6 +490,8 @@ class ReplayBuffer:
         self._episode_open = bool(state["episode_open"])
         self._last_obs = None if state["last_obs"] is None else np.array(state["last_obs"], dtype=np.uint8)
         self._rng.bit_generator.state = state["rng"]
+        if self._device_frames is not None:  # the host arrays are the truth: the device copy follows them
+            self._device_frames.copy_(torch.from_numpy(np.ascontiguousarray(self._frames)))
 
     def delete_storage(self) -> None:
         """Remove ``storage_dir`` and its files (once the run that needed them is over); the buffer is unusable then."""
@@ -478,6 +501,7 @@ class ReplayBuffer:
             os.close(self._undo_fd)
             self._undo_fd = self._undo_since = self._stale_undo = None
         self._frames = self._actions = self._rewards = self._terminated = self._step = None  # unmap
+        self._device_frames = None
         self._mmaps = []
         shutil.rmtree(self.storage_dir, ignore_errors=True)
 
@@ -519,6 +543,9 @@ class ReplayBuffer:
     def sample(self, batch_size: int, device: str | torch.device = "cpu") -> Batch:
         """Sample ``batch_size`` transitions uniformly, with replacement, as torch tensors on ``device``.
 
+        The frames are gathered on ``device`` when the buffer keeps them there (``device`` of the constructor), else
+        on the host and copied over.
+
         Raises:
             ValueError: ``batch_size`` is not a positive int.
             RuntimeError: the buffer holds no transition yet.
@@ -533,7 +560,11 @@ class ReplayBuffer:
         window = np.maximum(g[:, None] + np.arange(-k - 1, 1), episode_start[:, None])  # (B, k+2), see docstring
         first = step == 1  # t = 0: o_{t-1} and a_{t-1} are zeros
 
-        frames = torch.from_numpy(self._frames[window % cap]).to(device)  # (B, k+2, C, H, W)
+        device = _resolved(device)
+        if self._device_frames is not None and device == self._device_frames.device:  # gathered on the device
+            frames = self._device_frames[torch.from_numpy(window % cap).to(device)]  # (B, k+2, C, H, W)
+        else:
+            frames = torch.from_numpy(self._frames[window % cap]).to(device)  # (B, k+2, C, H, W)
         shape = (batch_size, *self.obs_shape)
         not_first = torch.from_numpy(~first).to(device)
         prev_action = self._actions[(g - 1) % cap] * (~first)[:, None]

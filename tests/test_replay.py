@@ -493,3 +493,48 @@ def test_load_state_dict_errors(tmp_path):
     again = ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path / "a")
     with pytest.raises(ValueError, match=re.escape(f"undo-{state['next_g']}.bin is missing")):
         again.load_state_dict(state)
+
+
+# ---- a copy of the frames on the device ---------------------------------------------------------------------------
+
+
+def test_device_copy_of_the_frames_gathers_the_same_batches(tmp_path, capsys):
+    """With ``device``, sampling on that device gathers from the device copy; the batches are those of a host-only
+    buffer, across episode boundaries, wrap-around and a resume after a kill (the copy follows the host arrays)."""
+    capacity, calls, cut = 13, events(SCHEDULE, 70), 30
+    make = lambda d=None, device=None: ReplayBuffer(  # noqa: E731
+        capacity=capacity, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=3, storage_dir=d, device=device)
+    uninterrupted = feed(make(), calls)
+    mirrored = make(device="cpu")
+    assert "the frames also on cpu" in capsys.readouterr().err
+    assert same_batches(feed(mirrored, calls), uninterrupted)
+    assert torch.equal(mirrored._device_frames, torch.from_numpy(mirrored._frames))
+
+    killed = make(tmp_path, device="cpu")
+    before = feed(killed, calls[:cut])
+    state = pickle.loads(pickle.dumps(killed.state_dict()))
+    feed(killed, calls[cut:cut + 11])  # the killed run overwrote slots the resumed run still samples
+    del killed
+    resumed = make(tmp_path, device="cpu")
+    resumed.load_state_dict(state)
+    assert same_batches(before + feed(resumed, calls[cut:]), uninterrupted)
+
+
+def test_device_copy_is_used_for_sampling(monkeypatch):
+    buf = ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=5, device="cpu")
+    run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=12)
+    buf._device_frames.zero_()  # only the device copy: a batch gathered there is all zeros, one from the host is not
+    assert buf.sample(8, "cpu").obs.sum() == 0
+    buf._device_frames = None
+    assert buf.sample(8, "cpu").obs.sum() > 0
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_device_copy_on_cuda_matches_the_host_buffer():
+    bufs = [ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=5, device=device)
+            for device in (None, "cuda")]
+    for buf in bufs:
+        run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=40)  # wraps the ring
+    on_host, on_device = bufs[0].sample(64, "cpu"), bufs[1].sample(64, "cuda")
+    assert bufs[1]._device_frames.is_cuda
+    assert all(x.is_cuda and torch.equal(x.cpu(), y) for x, y in zip(on_device, on_host))

@@ -641,10 +641,18 @@ def update_flops(module: Any, agent_args: Any, learner: dict[str, Any], buffer: 
     return counter.get_total_flops() / 2
 
 
+def matmul_gflop_per_s(repeats: int, n: int = 2048) -> float:
+    """GFLOP/s of an ``n x n`` fp32 matrix product (``2 n^3`` FLOPs): what this CPU's BLAS reaches with the current
+    threads, the practical ceiling of any fp32 learner on it."""
+    a, b = torch.rand(n, n), torch.rand(n, n)
+    return 2 * n ** 3 / 1e9 / measure(lambda: torch.mm(a, b), repeats, target_s=0.2)["best_s"]
+
+
 def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
     from resact_bench.fastpath import select_fast_path
 
     batch = 16 if args.quick else 128
+    peak = matmul_gflop_per_s(args.repeats, n=512 if args.quick else 2048)
     settings = {"fp32": select_fast_path("cpu", bf16="off", channels_last=False), "fast": select_fast_path("cpu")}
     rows = []
     for name in args.learner_agents:
@@ -677,6 +685,8 @@ def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
             "fast_setting": settings["fast"].name, "fp32_ms": 1e3 * t_ref["best_s"], "fast_ms": 1e3 * t_fast["best_s"],
             "speedup": t_ref["best_s"] / t_fast["best_s"], "gflop_per_update": flops / 1e9,
             "fp32_gflop_per_s": flops / 1e9 / t_ref["best_s"], "fast_gflop_per_s": flops / 1e9 / t_fast["best_s"],
+            "matmul_gflop_per_s": peak, "fp32_of_matmul": flops / 1e9 / t_ref["best_s"] / peak,
+            "fast_of_matmul": flops / 1e9 / t_fast["best_s"] / peak,
             "check_passed": check.passed, "check_max_rel_diff": check.max_rel_diff,
             "check_max_abs_diff": check.max_abs_diff, "check_rtol": check.rtol, "check_atol": check.atol,
             "check": check.to_dict(), "timings": {"fp32": t_ref, "fast": t_fast},
@@ -688,7 +698,8 @@ def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
                  f"random frames from a ReplayBuffer (sampling and augmentation included); a block = 2 updates (one "
                  f"with the delayed actor); fast = {fast.name} ({fast.reason}); check = check_against_fp32 on the "
                  "losses of 2 updates from the same weights on fixed batches; FLOPs = torch.utils.flop_counter "
-                 "(conv + matmul, forward + backward)",
+                 f"(conv + matmul, forward + backward); matmul = a 2048 x 2048 fp32 matrix product, {peak:.1f} GFLOP/s "
+                 "here (the BLAS ceiling; 'of matmul' = the update's GFLOP/s over it)",
         "rows": rows,
     }
 
@@ -900,7 +911,7 @@ COLUMNS = {
     "learner": [("agent", "agent"), ("input_size", "px"), ("batch", "batch"), ("torch_threads", "threads"),
                 ("fp32_ms", "fp32 ms"), ("fast_setting", "fast"), ("fast_ms", "fast ms"), ("speedup", "speedup"),
                 ("gflop_per_update", "GFLOP/update"), ("fp32_gflop_per_s", "fp32 GFLOP/s"),
-                ("fast_gflop_per_s", "fast GFLOP/s"), ("check_passed", "check"),
+                ("fast_gflop_per_s", "fast GFLOP/s"), ("fast_of_matmul", "of matmul"), ("check_passed", "check"),
                 ("check_max_rel_diff", "max rel diff"), ("check_rtol", "rtol")],
     "end_to_end": [("agent", "agent"), ("task", "task"), ("mode", "mode"), ("batch", "batch"),
                    ("ms_per_agent_step", "ms/agent step"), ("env_steps_per_s", "env steps/s"), ("env_ms", "env ms"),

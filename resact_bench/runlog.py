@@ -36,7 +36,7 @@ import torch
 
 from resact_bench.errors import UnknownTaskError
 from resact_bench.registry import spec as _registry_spec
-from resact_bench.fastpath import cpu_model
+from resact_bench.fastpath import bf16_support, cpu_model, thread_settings
 from resact_bench.torch_utils import resolve_device
 
 __all__ = ["SCHEMA_VERSION", "EvalsProblem", "RunLogger", "read_evals", "run_dir_for"]
@@ -114,6 +114,7 @@ def _provenance(device: torch.device, source: Path) -> dict[str, Any]:
     directory = source if source.is_dir() else source.parent
     commit = _git(directory, "rev-parse", "HEAD")
     status = _git(directory, "status", "--porcelain", "--untracked-files=no") if commit else None
+    bf16 = bf16_support(device)
     return {
         "schema": SCHEMA_VERSION,
         "git_commit": commit,
@@ -124,6 +125,10 @@ def _provenance(device: torch.device, source: Path) -> dict[str, Any]:
         "device": str(device),
         "cpu": cpu_model(),
         "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
+        # what --bf16 auto decides on this device (resact_bench.fastpath), and the threads torch runs with
+        "bf16_supported": bf16[0],
+        "bf16_reason": bf16[1],
+        "threads": thread_settings(),
         "hostname": socket.gethostname(),
         "started_at": _utc_now(),
         "argv": list(sys.argv),

@@ -751,7 +751,10 @@ def bench_end_to_end(args: argparse.Namespace) -> dict[str, Any]:
         if terminated or truncated:
             env.reset()
 
-    env_s = measure(env_step, args.repeats, number=args.env_steps)["best_s"]
+    # medians of the blocks: the loop's time per agent step is a mean over many steps, so its reference is the typical
+    # env step and update, not the luckiest block
+    env_timing = measure(env_step, args.repeats, number=args.env_steps)
+    env_s = env_timing["median_s"]
     env.close()
     fast = select_fast_path("cpu", bf16=agent_args.bf16, channels_last=agent_args.channels_last)
     learner = agent_learner(module, agent_args)
@@ -763,7 +766,8 @@ def bench_end_to_end(args: argparse.Namespace) -> dict[str, Any]:
         with fast.autocast():
             module.update(buffer.sample(batch), next(steps), agent_args, **learner)
 
-    learner_s = measure(update, max(2, args.repeats // 2), number=2)["best_s"]
+    learner_timing = measure(update, args.repeats, number=2)
+    learner_s = learner_timing["median_s"]
 
     rows = []
     with tempfile.TemporaryDirectory(prefix="resact-bench-e2e-") as out_dir:
@@ -784,13 +788,15 @@ def bench_end_to_end(args: argparse.Namespace) -> dict[str, Any]:
                 "env_ms": 1e3 * env_s, "learner_ms": 1e3 * learner_s, "sum_ms": 1e3 * (env_s + learner_s),
                 "max_ms": 1e3 * max(env_s, learner_s), "over_max": step_s / max(env_s, learner_s),
                 "over_sum": step_s / (env_s + learner_s), "run_seconds": seconds, "learning_steps": [short, long],
+                "timings": {"env": env_timing, "learner": learner_timing},
             })
     return {
         "reference": "max(env, learner) and env + learner, measured in this section: the env step as the agent's "
                      "loop makes it (previous_step=True), and the agent's update in its fast setting",
         "notes": f"MUJOCO_GL={gl}; ms/agent step = (wall time of a run with {long} learning steps - one with {short}) "
                  f"/ {long - short}, both after {warmup} random steps, so start-up, the two evaluations and the "
-                 f"warm-up cancel; learner = {fast.name}; env steps/s = action repeat / s per agent step",
+                 f"warm-up cancel; env and learner = median blocks (best in timings); learner = {fast.name}; "
+                 "env steps/s = action repeat / s per agent step",
         "rows": rows,
     }
 

@@ -64,8 +64,8 @@ class Args:
     """the batch size of samples from the replay memory"""
     device: str = "auto"
     """torch device: "auto" (CUDA if available, else CPU), "cpu", "cuda", "cuda:1", ..."""
-    overlap: bool = True
-    """step the env on a worker thread during the update, which then samples up to the previous step (--no-overlap)"""
+    overlap: bool = False
+    """step the env on a worker thread during the update, which then samples only up to the previous step"""
     channels_last: bool = True
     """the learner's networks in torch.channels_last, the fast layout of oneDNN and cuDNN (--no-channels-last: off)"""
     bf16: Literal["auto", "on", "off"] = "auto"

@@ -9,14 +9,14 @@ physics and rendering calls run in C with the GIL released too (``benchmarks/ben
 it: a Python thread keeps running while another renders). What still serialises is the Python glue between kernels,
 and, on a CPU, the cores themselves: on 2 cores, llvmpipe's rasteriser threads and torch's intra-op threads compete.
 
-The one-step lag. The sequential loop (the agents' ``--no-overlap``) does, at agent step ``t``::
+The one-step lag. The sequential loop (the agents' default, ``--no-overlap``) does, at agent step ``t``::
 
     a_t = act(o_t)            # parameters theta_t
     o_{t+1} = env.step(a_t)   # render
     buffer.add(t)             # transition t
     update(buffer.sample())   # theta_{t+1}: may sample transition t
 
-With the stepper (``--overlap``, the agents' default) the update runs while ``o_{t+1}`` is rendered, so it cannot
+With the stepper (the agents' ``--overlap``) the update runs while ``o_{t+1}`` is rendered, so it cannot
 sample transition ``t``::
 
     a_t = act(o_t)            # parameters theta_t (the same as above)

@@ -8,8 +8,8 @@ a few points) and takes the best evaluation after learning starts. It passes onl
 once, a policy that swings the pole, which none of the untrained ones did. Measured on the 2-core CPU machine: in 11
 runs (seeds 1 to 5, two learning rates, pixel SAC and RAD) the best evaluation within 3,000 env steps of learning was
 124 to 268 (sparse evaluations every 800 to 2,000 env steps) and 170 and 181 with these dense ones. With one torch
-thread the run is deterministic on a given machine. With the agents' defaults since (--overlap, --channels-last) seed 1
-reaches 165 at 1,600 env steps here; in plain fp32 with --no-overlap it reaches 135 at 2,400 and 181 at 2,800.
+thread the run is deterministic on a given machine: with the agents' defaults (--channels-last, no --overlap) seed 1
+reaches 126 at 2,400 and 152 at 2,800 env steps here; in plain fp32 (--no-channels-last) 135 and 181.
 Frames are rendered at 64 px and the batch is 64, to fit minutes on two CPU cores; every other setting is the default.
 """
 

@@ -31,8 +31,11 @@ trade-off (Ape-X, IMPALA and SEED RL let the actor run many updates behind; here
 it is small for off-policy SAC: after the 10k-step warm-up a batch of 128 drawn uniformly from >= 2,500 transitions
 contains the newest one with probability < 5% anyway, and the action is still chosen with the freshest parameters.
 The update count is the same in both loops; only the first step, with nothing to sample yet, updates after its env
-step (``tests/agents/test_loop_options.py``). The agents' training env always lives on the stepper's thread, so
-``--overlap`` and ``--no-overlap`` render in the same place.
+step (``tests/agents/test_loop_options.py``). Measured, though: on the learning check's short pixel-SAC run (4,000 env
+steps, 5 seeds each, ``benchmarks/README.md``) the runs with overlap learned less on average than those without. Five
+noisy seeds cannot separate that from chance (overlap changes every batch drawn, so its runs are other random streams),
+but it is why the agents keep the sequential loop by default. The agents' training env always lives on the stepper's
+thread, so ``--overlap`` and ``--no-overlap`` render in the same place.
 
 Threading rules. Every call on the env (build, reset, step, close, any attribute) runs on the one worker thread.
 That matters for OpenGL: dm_control binds its EGL context to the thread that first renders, and refuses to make it

@@ -652,7 +652,8 @@ def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
     from resact_bench.fastpath import select_fast_path
 
     batch = 16 if args.quick else 128
-    peak = matmul_gflop_per_s(args.repeats, n=512 if args.quick else 2048)
+    matmul_n = 512 if args.quick else 2048
+    peak = matmul_gflop_per_s(args.repeats, n=matmul_n)
     settings = {"fp32": select_fast_path("cpu", bf16="off", channels_last=False), "fast": select_fast_path("cpu")}
     rows = []
     for name in args.learner_agents:
@@ -698,8 +699,8 @@ def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
                  f"random frames from a ReplayBuffer (sampling and augmentation included); a block = 2 updates (one "
                  f"with the delayed actor); fast = {fast.name} ({fast.reason}); check = check_against_fp32 on the "
                  "losses of 2 updates from the same weights on fixed batches; FLOPs = torch.utils.flop_counter "
-                 f"(conv + matmul, forward + backward); matmul = a 2048 x 2048 fp32 matrix product, {peak:.1f} GFLOP/s "
-                 "here (the BLAS ceiling; 'of matmul' = the update's GFLOP/s over it)",
+                 f"(conv + matmul, forward + backward); matmul = a {matmul_n} x {matmul_n} fp32 matrix product, "
+                 f"{peak:.1f} GFLOP/s here (the BLAS ceiling; 'of matmul' = the update's GFLOP/s over it)",
         "rows": rows,
     }
 

@@ -344,12 +344,8 @@ if __name__ == "__main__":
                 f"environment steps, got {value}"
             )
 
-    if args.eval_envs < 1 or args.eval_envs > args.eval_episodes or (args.capture_video and args.eval_envs > 1):
-        raise ValueError(
-            f"--eval-envs must be between 1 and --eval-episodes ({args.eval_episodes}), and 1 with --capture-video "
-            f"(the GIF is of one env's first episode), got {args.eval_envs}"
-        )
-    eval_env = make_eval_env(lambda: rb.make(args.env, previous_step=True, **overrides), args.eval_envs)
+    eval_env = make_eval_env(lambda: rb.make(args.env, previous_step=True, **overrides), args.eval_envs,
+                             episodes=args.eval_episodes, record_first_episode=args.capture_video)
 
     if args.track:
         try:

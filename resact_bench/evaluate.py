@@ -127,16 +127,26 @@ def _row_by_row(policy: Callable[[Any], Any]) -> Callable[[Any], np.ndarray]:
     return batch_policy
 
 
-def make_eval_env(make_env: Callable[[], gym.Env], num_envs: int = 1) -> gym.Env | VectorEnv:
+def make_eval_env(make_env: Callable[[], gym.Env], num_envs: int = 1, *, episodes: int | None = None,
+                  record_first_episode: bool = False) -> gym.Env | VectorEnv:
     """An agent's evaluation env: ``make_env()`` for ``num_envs`` 1, else an ``AsyncVectorEnv`` of ``num_envs`` of them.
+
+    ``episodes`` (the episodes per evaluation) bounds ``num_envs``; ``record_first_episode`` (the agents'
+    ``--capture-video``, a GIF of one env's first episode) needs ``num_envs`` 1. Either violated raises ``ValueError``
+    naming the agents' flags.
 
     Each sub-env runs in its own process, started with ``spawn`` (an OpenGL renderer's state does not survive a fork),
     with autoreset off, as ``evaluate_vector`` needs; ``evaluate`` takes either. Rendering is the cost of an
     evaluation (10 episodes of 250 agent steps at 15-50 ms a frame on a CPU renderer), so on a machine with spare
     cores the episodes run about ``num_envs`` times faster. Close it with ``.close()``.
     """
-    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-        raise ValueError(f"make_eval_env: num_envs must be an int >= 1, got {num_envs!r}")
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int):
+        raise ValueError(f"make_eval_env: num_envs must be an int >= 1, got {type(num_envs).__name__} {num_envs!r}")
+    if num_envs < 1 or (episodes is not None and num_envs > episodes) or (record_first_episode and num_envs > 1):
+        raise ValueError(
+            f"--eval-envs must be between 1 and --eval-episodes ({episodes}), and 1 with --capture-video "
+            f"(the GIF is of one env's first episode), got {num_envs}"
+        )
     if num_envs == 1:
         return make_env()
     return AsyncVectorEnv([make_env] * num_envs, autoreset_mode=AutoresetMode.DISABLED, context="spawn")

@@ -5,6 +5,8 @@
     True
 
 - ``make(name, previous_step=False, **overrides)``: a task as a Gymnasium env of stacked uint8 frames.
+- ``resolve(name, **overrides)``: the task's ``TaskSpec`` with the overrides applied and checked; ``make(spec)``
+  builds from it, so one resolved spec serves a run's envs and its records.
 - ``list_tasks(suite=None, group=None)``, ``list_groups()``, ``spec(name)``: the registry.
 - ``register(name, backend=..., **fields)``, ``register_backend(name, factory)``, ``load_table(path)``: add your own.
 """
@@ -19,6 +21,7 @@ from resact_bench.registry import (
     make,
     register,
     register_backend,
+    resolve,
     spec,
     unregister,
 )
@@ -35,6 +38,7 @@ __all__ = [
     "make",
     "register",
     "register_backend",
+    "resolve",
     "spec",
     "unregister",
 ]

@@ -5,7 +5,10 @@
 - ``load_table(path)``: registers every task of a TOML table (``envs/*.toml`` ship with the package; more can be
   loaded, or named in ``RESACT_BENCH_TABLES``, a ``os.pathsep``-separated list of files).
 - ``register(name, backend=..., ...)`` / ``register_backend(name, factory)``: add tasks and simulators from Python.
-- ``spec(name)``, ``list_tasks(suite=None, group=None)``, ``list_groups()``, ``make(name, **overrides)``.
+- ``spec(name)``, ``list_tasks(suite=None, group=None)``, ``list_groups()``.
+- ``resolve(name, **overrides)``: the spec a run uses, overrides applied and checked; ``make(name_or_spec, ...)``
+  builds an env from a name (resolving it) or from such a spec, so a caller resolves once and hands the one spec to
+  its envs and its run records.
 
 Every task is also registered with Gymnasium as ``resact_bench/<suite>-<task>-v0``, so ``gymnasium.make`` works.
 A name may carry the module that registers it, Gymnasium style: ``"my_pkg.tasks:mine/reach"`` imports
@@ -51,6 +54,7 @@ else:  # pragma: no cover
 __all__ = [
     "TaskSpec",
     "make",
+    "resolve",
     "spec",
     "register",
     "register_backend",
@@ -107,11 +111,22 @@ class TaskSpec:
         out["budgets"], out["paper_tables"] = list(self.budgets), list(self.paper_tables)
         return out
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # The read-only kwargs view does not pickle; a spec must, to reach subprocess envs and sweep workers.
+        return _spec_from_dict, (self.to_dict(),)
+
+
+def _spec_from_dict(fields: dict[str, Any]) -> TaskSpec:
+    """The inverse of ``TaskSpec.to_dict`` for specs that were valid (unpickling)."""
+    return TaskSpec(**{**fields, "kwargs": MappingProxyType(dict(fields["kwargs"])),
+                       "budgets": tuple(fields["budgets"]), "paper_tables": tuple(fields["paper_tables"])})
+
 
 _FIELDS = {f.name: f for f in dataclasses.fields(TaskSpec)}
 _TABLE_FIELDS = set(_FIELDS) - {"name", "backend"}
 OVERRIDABLE_FIELDS = ("action_repeat", "image_size", "frame_stack", "episode_env_steps", "camera", "kwargs")
-"""TaskSpec fields that ``make(name, **overrides)`` accepts; ``previous_step`` is its one other keyword."""
+"""TaskSpec fields that ``resolve(name, **overrides)`` and ``make`` accept; ``previous_step`` is make's one other
+keyword."""
 
 _POSITIVE_INTS = ("action_repeat", "image_size", "frame_stack", "episode_env_steps")
 
@@ -169,6 +184,14 @@ def _check_field(name: str, value: Any, where: str) -> Any:
     return value
 
 
+def _check_backend(name: str, backend: Any) -> None:
+    if backend not in _BACKENDS:
+        raise InvalidOverrideError(
+            f"task {name}: unknown backend {backend!r}; backends are {sorted(_BACKENDS)} "
+            "(add one with resact_bench.register_backend)"
+        )
+
+
 def _check_name(name: str) -> None:
     suite, sep, task = name.partition("/")
     if not (sep and suite and task) or "/" in task or ":" in name or any(c.isspace() for c in name):
@@ -215,11 +238,7 @@ def register(name: str, *, backend: str, override: bool = False, **fields: Any) 
         >>> rb.unregister("mine/walker_stand")
     """
     _check_name(name)
-    if backend not in _BACKENDS:
-        raise InvalidOverrideError(
-            f"task {name}: unknown backend {backend!r}; backends are {sorted(_BACKENDS)} "
-            "(add one with resact_bench.register_backend)"
-        )
+    _check_backend(name, backend)
     unknown = set(fields) - _TABLE_FIELDS
     if unknown:
         raise InvalidOverrideError(
@@ -362,9 +381,61 @@ def _backend(task: TaskSpec) -> tuple[Callable[[TaskSpec], gym.Env], Callable[[g
 # make
 
 
-def make(name: str, *, previous_step: bool = False, render_mode: str | None = "rgb_array",
+def _given(task: str | TaskSpec) -> TaskSpec:
+    """The spec a name stands for, or a spec given directly, checked as ``register`` checks one: a spec built by hand
+    fails here with a sentence, not inside a backend."""
+    if not isinstance(task, (str, TaskSpec)):
+        raise TypeError(f"task must be a name like 'dmc/finger_spin' or a TaskSpec (from resact_bench.resolve), "
+                        f"got {task!r}")
+    if isinstance(task, str):
+        return spec(task)
+    _check_name(task.name)
+    _check_backend(task.name, task.backend)
+    where = f"task {task.name}"
+    checked = {key: _check_field(key, getattr(task, key), where) for key in sorted(_TABLE_FIELDS)}
+    return dataclasses.replace(task, **{**checked, "kwargs": MappingProxyType(checked["kwargs"])})
+
+
+def _resolve(task: str | TaskSpec, overrides: Mapping[str, Any], caller: str, also_allowed: str = "") -> TaskSpec:
+    """``resolve`` for ``caller`` (``make`` or ``resolve``), whose name starts every error."""
+    task = _given(task)
+    where = f"{caller}({task.name!r})"
+    unknown = set(overrides) - set(OVERRIDABLE_FIELDS)
+    if unknown:
+        raise InvalidOverrideError(
+            f"{where}: unknown override(s) {sorted(unknown)}; allowed are {list(OVERRIDABLE_FIELDS)}{also_allowed}"
+        )
+    checked = {key: _check_field(key, value, where) for key, value in overrides.items()}
+    if "kwargs" in checked:
+        checked["kwargs"] = MappingProxyType({**task.kwargs, **checked["kwargs"]})
+    return dataclasses.replace(task, **checked)
+
+
+def resolve(name: str | TaskSpec, **overrides: Any) -> TaskSpec:
+    """The TaskSpec of task ``name`` (or of a spec) with ``overrides`` applied, checked as ``make`` checks them.
+
+    Resolve once and hand the result to ``make`` (its envs) and to ``RunLogger`` (its ``task_spec``): what a run
+    records is then by construction what its envs were built from. ``overrides`` are those ``make`` takes
+    (``OVERRIDABLE_FIELDS``; ``kwargs`` are merged into the task's backend kwargs). The registered spec is unchanged.
+    Raises ``UnknownTaskError`` for an unknown name and ``InvalidOverrideError`` for a bad override, each saying what
+    is allowed; backend-specific limits (image size bounds, cameras, backend kwargs) are checked when ``make`` builds
+    the env.
+
+    Example:
+        >>> import resact_bench as rb
+        >>> task = rb.resolve("dmc/cartpole_swingup", image_size=32)
+        >>> task.image_size, rb.spec("dmc/cartpole_swingup").image_size
+        (32, 84)
+        >>> rb.make(task).observation_space.shape
+        (9, 32, 32)
+    """
+    return _resolve(name, overrides, "resolve")
+
+
+def make(name: str | TaskSpec, *, previous_step: bool = False, render_mode: str | None = "rgb_array",
          **overrides: Any) -> gym.Env:
-    """Build task ``name`` as a Gymnasium env of stacked uint8 channel-first frames.
+    """Build task ``name`` (a task name, or a ``TaskSpec`` from ``resolve``) as a Gymnasium env of stacked uint8
+    channel-first frames.
 
     Stack, from the simulator up: backend env -> ``TimeLimit`` (``episode_env_steps``) -> the backend's episode-metrics
     wrapper, if it has one (``info["episode_metrics"]`` at the end of each episode) -> ``EnvStepCounter`` ->
@@ -375,11 +446,12 @@ def make(name: str, *, previous_step: bool = False, render_mode: str | None = "r
     before the simulator sees them) -> ``EnforceStepOrder`` (``step()`` before ``reset()``, after the episode ended or
     after ``close()`` raise ``ResetNeededError`` / ``ClosedEnvError``).
 
-    ``overrides`` replace TaskSpec fields for this env: ``action_repeat``, ``image_size`` (each backend has an upper
-    bound, and says why), ``frame_stack``, ``episode_env_steps``, ``camera``, ``kwargs`` (merged into the backend
-    kwargs; each backend refuses keys it does not know). ``render_mode`` is for ``gymnasium.make``: ``"rgb_array"``
-    (``env.render()`` gives the simulator's latest ``(H, W, 3)`` frame), the only mode, as the observations are those
-    frames; None means the same.
+    ``overrides`` replace TaskSpec fields for this env (through ``resolve``, on top of a given spec too):
+    ``action_repeat``, ``image_size`` (each backend has an upper bound, and says why), ``frame_stack``,
+    ``episode_env_steps``, ``camera``, ``kwargs`` (merged into the backend kwargs; each backend refuses keys it does
+    not know). ``make(rb.resolve(name, **overrides))`` builds the same env as ``make(name, **overrides)``.
+    ``render_mode`` is for ``gymnasium.make``: ``"rgb_array"`` (``env.render()`` gives the simulator's latest
+    ``(H, W, 3)`` frame), the only mode, as the observations are those frames; None means the same.
 
     Example:
         >>> import resact_bench as rb
@@ -390,20 +462,11 @@ def make(name: str, *, previous_step: bool = False, render_mode: str | None = "r
     if not isinstance(previous_step, bool):
         raise InvalidOverrideError(f"make: previous_step must be a bool, got {previous_step!r}")
     if render_mode not in ("rgb_array", None):
+        shown = name.name if isinstance(name, TaskSpec) else name
         raise InvalidOverrideError(
-            f"make({name!r}): render_mode must be 'rgb_array' (or None, the same), got {render_mode!r}: a pixel task "
+            f"make({shown!r}): render_mode must be 'rgb_array' (or None, the same), got {render_mode!r}: a pixel task "
             "renders its observations offscreen; show env.render()'s frames yourself to watch it")
-    task = spec(name)
-    unknown = set(overrides) - set(OVERRIDABLE_FIELDS)
-    if unknown:
-        raise InvalidOverrideError(
-            f"make({task.name!r}): unknown override(s) {sorted(unknown)}; allowed are {list(OVERRIDABLE_FIELDS)} "
-            "and previous_step"
-        )
-    checked = {key: _check_field(key, value, f"make({task.name!r})") for key, value in overrides.items()}
-    if "kwargs" in checked:
-        checked["kwargs"] = MappingProxyType({**task.kwargs, **checked["kwargs"]})
-    task = dataclasses.replace(task, **checked)
+    task = _resolve(name, overrides, "make", " and previous_step")
 
     factory, episode_metrics = _backend(task)
     try:

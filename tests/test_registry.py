@@ -204,3 +204,71 @@ def test_make_records_the_resolved_spec():
     assert env.task_spec.image_size == 16 and env.task_spec.action_repeat == 1
     assert rb.spec("dmc/finger_spin").image_size == 84  # the registered spec is unchanged
     assert np.all(env.action_space.low == -1)
+
+
+def test_resolve_applies_the_overrides_and_leaves_the_registry_alone():
+    task = rb.resolve("dmc/finger_spin", image_size=16, action_repeat=1, kwargs={"environment_kwargs": {}})
+    assert isinstance(task, rb.TaskSpec) and (task.image_size, task.action_repeat) == (16, 1)
+    assert dict(task.kwargs) == {"domain": "finger", "task": "spin", "environment_kwargs": {}}  # merged, not replaced
+    assert rb.spec("dmc/finger_spin").image_size == 84 and "environment_kwargs" not in rb.spec("dmc/finger_spin").kwargs
+    assert rb.resolve("dmc/finger_spin") == rb.spec("dmc/finger_spin")
+    assert rb.resolve(task, frame_stack=2) == rb.resolve("dmc/finger_spin", image_size=16, action_repeat=1,
+                                                         kwargs={"environment_kwargs": {}}, frame_stack=2)
+
+
+@pytest.mark.parametrize("overrides", [{"frame_skip": 4}, {"image_size": "84"}, {"action_repeat": 0},
+                                       {"camera": 1.5}, {"kwargs": [1]}])
+def test_resolve_refuses_what_make_refuses_with_the_same_sentence(overrides):
+    with pytest.raises(InvalidOverrideError) as made:
+        rb.make("dmc/cheetah_run", **overrides)
+    with pytest.raises(InvalidOverrideError) as resolved:
+        rb.resolve("dmc/cheetah_run", **overrides)
+    # the same sentence, naming the call that was made; previous_step is make's keyword, not a TaskSpec field
+    assert str(resolved.value) == str(made.value).replace("make(", "resolve(", 1).replace(" and previous_step", "")
+
+
+def test_resolve_refuses_make_keywords_and_unknown_names():
+    with pytest.raises(InvalidOverrideError, match=re.escape(
+            "resolve('dmc/cheetah_run'): unknown override(s) ['previous_step']; allowed are ['action_repeat', ")):
+        rb.resolve("dmc/cheetah_run", previous_step=True)
+    with pytest.raises(UnknownTaskError, match=re.escape("unknown task 'dmc/finger_spn'. Did you mean")):
+        rb.resolve("dmc/finger_spn")
+
+
+def test_make_from_a_resolved_spec_is_make_from_the_name():
+    overrides = {"image_size": 16, "action_repeat": 2, "episode_env_steps": 8, "camera": 1}
+    by_name = rb.make("dmc/walker_walk", previous_step=True, **overrides)
+    by_spec = rb.make(rb.resolve("dmc/walker_walk", **overrides), previous_step=True)
+    assert by_spec.task_spec == by_name.task_spec == rb.resolve("dmc/walker_walk", **overrides)
+    assert by_spec.observation_space == by_name.observation_space and by_spec.action_space == by_name.action_space
+    for env in (by_name, by_spec):
+        env.action_space.seed(3)
+    (a, _), (b, _) = by_name.reset(seed=5), by_spec.reset(seed=5)
+    for _ in range(3):
+        action = by_name.action_space.sample()
+        a, ra, *_ = by_name.step(action)
+        b, rb_, *_ = by_spec.step(action)
+        assert ra == rb_ and all(np.array_equal(a[k], b[k]) for k in a)
+    assert rb.make(rb.resolve("dmc/walker_walk", image_size=16), image_size=24).task_spec.image_size == 24
+
+
+def test_make_checks_a_spec_built_by_hand():
+    with pytest.raises(InvalidOverrideError, match=re.escape("task mine/x: image_size must be an int >= 1, got 0")):
+        rb.make(rb.TaskSpec(name="mine/x", backend="dmc", kwargs={"domain": "walker", "task": "stand"}, image_size=0))
+    with pytest.raises(InvalidOverrideError, match=re.escape("task mine/x: unknown backend 'mjx'; backends are")):
+        rb.make(rb.TaskSpec(name="mine/x", backend="mjx"))
+    with pytest.raises(TypeError, match=re.escape("task must be a name like 'dmc/finger_spin' or a TaskSpec")):
+        rb.resolve(3)
+    env = rb.make(rb.TaskSpec(name="mine/x", backend="dmc", kwargs={"domain": "walker", "task": "stand"},
+                              image_size=16))
+    assert env.reset(seed=0)[0].shape == (9, 16, 16) and "mine/x" not in rb.list_tasks()  # nothing registered
+
+
+def test_a_spec_pickles_for_subprocess_envs():
+    import pickle
+
+    task = rb.resolve("dmc/quadruped_walk", image_size=32, kwargs={"environment_kwargs": {"flat_terrain": True}})
+    again = pickle.loads(pickle.dumps(task))
+    assert again == task and again.kwargs["environment_kwargs"] == {"flat_terrain": True}
+    with pytest.raises(TypeError):
+        again.kwargs["domain"] = "walker"  # still read-only

@@ -9,8 +9,9 @@ Normalisation (``normalise``): ``"task"`` (default, the paper's) rescales each t
 smallest and largest point of that task, so that tasks share one plot and the best
 and worst agents of each task sit at the corners; ``"none"`` plots the records' values.
 
-Budgets (``budgets``): ``"task"`` (default) the task's budgets from the registry, ``"all"`` every evaluation step all
-seeds share, or a list of environment steps. A seed's point at a budget is its record at that step or the last
+Budgets (``budgets``): ``"task"`` (default) the task's budgets as its runs recorded them (the registry's for runs
+that record none; ``leaderboard.aggregate.task_facts``), ``"all"`` every evaluation step all seeds share, or a list
+of environment steps. A seed's point at a budget is its record at that step or the last
 before it (as the leaderboard's cells); budgets a seed has not reached are left out, and with none reached the
 point is at the last step all seeds reached.
 

@@ -1,7 +1,8 @@
 """Scores at a budget, over seeds: the numbers in the leaderboard's cells.
 
-- ``TaskFacts`` / ``task_facts(task, runs)``: group, budgets and max score of a task, from the registry
-  (``resact_bench.spec``), else from the ``task_spec`` a run recorded in its ``config.json``.
+- ``TaskFacts`` / ``task_facts(task, runs)`` / ``run_facts(run)``: group, budgets and max score of a task as its runs
+  recorded them (the ``task_spec`` of each run's ``config.json``: editing a task table later does not move old runs);
+  the registry's (``resact_bench.spec``) only for runs that record none, and for a task without runs.
 - ``BudgetChoice`` / ``resolve_budget(runs, budget)``: the budget a table is shown at. When some run has not reached
   ``budget``, the largest budget that *all* its runs reached, so no score carries a budget it was not measured at.
 - ``score_at(run, budget)``: the evaluation record at ``budget`` or, when evaluation steps do not fall on it, the
@@ -17,7 +18,8 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +29,7 @@ from resact_bench.leaderboard.runs import EvalRecord, Run
 __all__ = [
     "TaskFacts",
     "task_facts",
+    "run_facts",
     "BudgetChoice",
     "resolve_budget",
     "score_at",
@@ -50,40 +53,100 @@ class TaskFacts:
     """Best possible return, for normalised scores; None: the task cannot be normalised."""
     paper_tables: tuple[str, ...]
     source: str
-    """Where the facts came from: ``"registry"``, ``"config.json of <run dir>"`` or ``"unknown"``."""
+    """Where the facts came from: ``"config.json of <run dir>"`` (a run's recorded spec), ``"registry"`` (no run
+    recorded one, or the task has no runs) or ``"unknown"``."""
     claimed_group: str | None = None
     """For an unregistered task whose recorded spec names a group of the registry: that group, which ``group`` then
     is not (an unregistered task never enters a registry group's tables)."""
+    registry_fallback: tuple[Run, ...] = field(default=(), compare=False)
+    """The task's runs that record no ``task_spec``: their facts are the registry's now, which the leaderboard says."""
+    outvoted: tuple[Run, ...] = field(default=(), compare=False)
+    """The task's runs whose own facts (``run_facts``) differ from these, which most of its runs have: one task is
+    bucketed one way, so they are shown with the others, and ``integrity`` reports them."""
+    runs: int = field(default=0, compare=False)
+    """How many runs these facts are of (0: a task without runs, facts from the registry)."""
+    registry_changes: tuple[str, ...] = field(default=(), compare=False)
+    """Where recorded facts differ from the registry's now, e.g. ``"group 'hard5' (the registry now: 'common6')"``:
+    the table was edited after the runs; they are bucketed as recorded."""
 
     @property
     def suite(self) -> str:
         return self.name.split("/", 1)[0]
 
+    @property
+    def key(self) -> tuple[Any, ...]:
+        """What buckets a run: runs of one task with the same key agree."""
+        return self.group, self.budgets, self.max_score, self.paper_tables, self.claimed_group
 
-def task_facts(task: str, runs: Iterable[Run] = ()) -> TaskFacts:
-    """The registry's facts about ``task``; for a task the registry does not know, those its runs recorded."""
+    def describe(self) -> str:
+        """``group 'common6', budgets 100K, 500K, max score 1000``, for messages."""
+        return ", ".join(f"{name} {_shown(name, value)}" for name, value in (
+            ("group", self.claimed_group or self.group), ("budgets", self.budgets), ("max score", self.max_score)))
+
+
+def _shown(name: str, value: Any) -> str:
+    if value is None or value == ():
+        return "none"
+    if name == "budgets":
+        return ", ".join(format_budget(b) for b in value)
+    return f"{value:g}" if name == "max score" else repr(value)
+
+
+def _registry_facts(task: str) -> TaskFacts:
     try:
         spec = rb.spec(task)
     except rb.errors.UnknownTaskError:
-        spec = None
-    if spec is not None:
-        return TaskFacts(task, spec.group, tuple(spec.budgets), spec.max_score, tuple(spec.paper_tables), "registry")
-    for run in runs:
-        recorded = run.config.get("task_spec")
-        if isinstance(recorded, dict):
-            max_score = recorded.get("max_score")
-            group = recorded.get("group") if isinstance(recorded.get("group"), str) else None
-            claimed = group if group in registry_groups() else None
-            return TaskFacts(
-                task,
-                None if claimed else group,
-                tuple(int(b) for b in recorded.get("budgets") or () if isinstance(b, int)),
-                float(max_score) if isinstance(max_score, (int, float)) and not isinstance(max_score, bool) else None,
-                tuple(str(t) for t in recorded.get("paper_tables") or ()),
-                f"config.json of {run.path}",
-                claimed,
-            )
-    return TaskFacts(task, None, (), None, (), "unknown")
+        return TaskFacts(task, None, (), None, (), "unknown")
+    return TaskFacts(task, spec.group, tuple(spec.budgets), spec.max_score, tuple(spec.paper_tables), "registry")
+
+
+def run_facts(run: Run) -> TaskFacts:
+    """The facts ``run`` was made under: those of the ``task_spec`` its ``config.json`` recorded, else (older runs,
+    tasks made outside the registry) the registry's now."""
+    recorded = run.config.get("task_spec")
+    if not isinstance(recorded, dict):
+        return _registry_facts(run.task)
+    max_score = recorded.get("max_score")
+    group = recorded.get("group") if isinstance(recorded.get("group"), str) else None
+    registered = _registry_facts(run.task).source == "registry"
+    claimed = group if not registered and group in registry_groups() else None
+    return TaskFacts(
+        run.task,
+        None if claimed else group,
+        tuple(int(b) for b in recorded.get("budgets") or () if isinstance(b, int) and not isinstance(b, bool)),
+        float(max_score) if isinstance(max_score, (int, float)) and not isinstance(max_score, bool) else None,
+        tuple(str(t) for t in recorded.get("paper_tables") or ()),
+        f"config.json of {run.path}",
+        claimed,
+    )
+
+
+def _changes(recorded: TaskFacts, live: TaskFacts) -> tuple[str, ...]:
+    if live.source != "registry":
+        return ()
+    pairs = (("group", recorded.group, live.group), ("budgets", recorded.budgets, live.budgets),
+             ("max score", recorded.max_score, live.max_score))
+    return tuple(f"{name} {_shown(name, ours)} (the registry now: {_shown(name, now)})"
+                 for name, ours, now in pairs if ours != now)
+
+
+def task_facts(task: str, runs: Iterable[Run] = ()) -> TaskFacts:
+    """The facts ``task``'s runs were made under (``run_facts``; where they disagree, those most of them have, the
+    first run's on a tie); the registry's for a task without runs (one of the paper's tables)."""
+    runs = [r for r in runs if r.task == task]
+    if not runs:
+        return _registry_facts(task)
+    each = [run_facts(r) for r in runs]
+    votes = Counter(f.key for f in each)
+    chosen = max(each, key=lambda f: votes[f.key])  # max keeps the first of equals
+    changes = _changes(chosen, _registry_facts(task)) if chosen.source.startswith("config.json") else ()
+    return replace(
+        chosen,
+        registry_fallback=tuple(r for r, f in zip(runs, each) if f.source == "registry"),
+        outvoted=tuple(r for r, f in zip(runs, each) if f.key != chosen.key),
+        runs=len(runs),
+        registry_changes=changes,
+    )
 
 
 def registry_groups() -> frozenset[str]:

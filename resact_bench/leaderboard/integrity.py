@@ -8,7 +8,10 @@
   * a finished run whose ``summary.json`` counts other environment steps than its last evaluation (records lost or
     appended after the end): reported, kept;
   * a task the registry does not know whose recorded spec claims a registry group (``common6``...): reported, and
-    ``aggregate.task_facts`` keeps it out of that group's tables.
+    ``aggregate.task_facts`` keeps it out of that group's tables;
+  * runs of one task whose recorded specs disagree on its group, budgets or max score (``aggregate.run_facts``; a run
+    without a recorded spec counts with the registry's): a task is shown one way, as most of its runs recorded it, so
+    the others are reported, kept.
 
 Each is an input problem: printed, listed in the document, and a failure under ``--strict``.
 """
@@ -17,7 +20,7 @@ from __future__ import annotations
 
 import re
 
-from resact_bench.leaderboard.aggregate import registry_groups, task_facts
+from resact_bench.leaderboard.aggregate import registry_groups, run_facts, task_facts
 from resact_bench.leaderboard.runs import Problem, Run
 
 __all__ = ["check_runs"]
@@ -54,10 +57,17 @@ def check_runs(runs: list[Run], problems: list[Problem]) -> list[Run]:
                                     "added after the end)"))
         kept.append(run)
     for task in sorted({r.task for r in kept}):
-        claimed = task_facts(task, [r for r in kept if r.task == task]).claimed_group
-        if claimed is not None and claimed in groups:
+        facts = task_facts(task, kept)
+        if facts.claimed_group is not None and facts.claimed_group in groups:
             problems.append(Problem(next(r.path for r in kept if r.task == task) / "config.json", None,
                                     f"task {task!r} is not registered, but its recorded spec claims the registry's "
-                                    f"group {claimed!r}: shown under 'Tasks without a group', not in that group's "
-                                    "tables"))
+                                    f"group {facts.claimed_group!r}: shown under 'Tasks without a group', not in that "
+                                    "group's tables"))
+        for run in facts.outvoted:
+            own = run_facts(run)
+            says = (f"records {own.describe()} for task {task!r}" if own.source.startswith("config.json") else
+                    f"records no task_spec, and the registry gives task {task!r} {own.describe()}")
+            problems.append(Problem(run.path / "config.json", None,
+                                    f"{says}, but most of its runs record {facts.describe()}: this run is "
+                                    "shown with them (a task is bucketed one way)"))
     return kept

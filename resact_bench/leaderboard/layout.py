@@ -3,8 +3,11 @@
 - ``Options``: bootstrap reps and seed, where figures go, the command printed in the header.
 - ``agent_label(agent)`` / ``pair_columns(agents)``: ``deeprad_resact`` -> ``DeepRAD +ResAct``; each baseline
   followed by its ``_resact`` twin, in the paper's Table 1 order.
-- ``Context``: the runs indexed by (agent, task), the task facts, the paper tables, the figures written.
+- ``Context``: the runs indexed by (agent, task), the task facts, the paper tables, the figures written;
+  ``in_group(group)`` the same for one group's section, holding the runs bucketed there (``bucket(facts)``).
 - ``Notes``: footnotes of one table (missing cells, cells scored before the budget).
+- ``facts_lines``: where a task's group, budgets and max score are the registry's (runs without a recorded
+  ``task_spec``), or recorded ones the registry has since changed.
 - ``md_table``, ``fmt_cell``, ``fmt_value``, ``budget_heading``, ``budget_groups`` / ``group_heading`` (budgets our
   runs show at the same step share a table), ``table_cells``, ``note_cells``, ``average_text``.
 - Constants: ``BASELINES``, ``PAPER_GROUPS``, ``DRIVING_METRICS``, ``MISSING`` (``—``), ``BEFORE`` (``†``).
@@ -12,6 +15,7 @@
 
 from __future__ import annotations
 
+import copy
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -36,7 +40,7 @@ from resact_bench.leaderboard.runs import Run
 
 __all__ = [
     "Options", "Context", "Notes", "agent_label", "count", "pair_columns", "md_table", "fmt_cell", "fmt_value",
-    "budget_heading", "budget_groups", "group_heading", "table_cells", "note_cells", "average_text", "runs_text", "DEFAULT_COMMAND", "BASELINES",
+    "budget_heading", "budget_groups", "group_heading", "facts_lines", "bucket", "table_cells", "note_cells", "average_text", "runs_text", "DEFAULT_COMMAND", "BASELINES",
     "PAPER_GROUPS", "PAIR_TABLE", "PEER_TABLES", "PEER_AGENTS", "GROUP_TITLES", "DRIVING_METRICS", "DRIVING_BUDGET",
     "MISSING", "BEFORE",
 ]
@@ -163,21 +167,34 @@ def runs_text(runs: Iterable[Run]) -> str:
     return "; ".join(parts[:4]) + (f"; and {len(parts) - 4} more" if len(parts) > 4 else "")
 
 
+def bucket(facts: TaskFacts) -> str:
+    """The group whose section shows a task's runs (``ungrouped``: 'Tasks without a group')."""
+    return facts.group or "ungrouped"
+
+
 class Context:
     """Everything one rendering needs: runs by (agent, task), task facts, paper tables, options, agent colours."""
 
     def __init__(self, runs: list[Run], paper: PaperTables | None, out_path: Path, options: Options):
         self.runs, self.paper, self.options = runs, paper, options
         self.out_path, self.out_dir = out_path, out_path.parent
-        self.by_cell: dict[tuple[str, str], list[Run]] = {}
-        for run in runs:
-            self.by_cell.setdefault((run.agent, run.task), []).append(run)
+        self.by_cell = _by_cell(runs)
         tasks = sorted({r.task for r in runs} | ({s.task for s in paper.scores} if paper else set()))
         self.facts: dict[str, TaskFacts] = {
             t: task_facts(t, [r for r in runs if r.task == t]) for t in tasks
         }
         agents = pair_columns(list(BASELINES) + [r.agent for r in runs])
         self.colors = colors_for(agents) if options.figures_dir is not None else {}
+        self.group: str | None = None
+        """Set by ``in_group``: the group whose section this context renders."""
+
+    def in_group(self, group: str) -> Context:
+        """This context for the section of ``group``: only the runs their task facts put there (``bucket``), so a
+        task the paper lists in a group shows no runs there that were made under another; facts and colours kept."""
+        sub = copy.copy(self)
+        sub.runs = [r for r in self.runs if bucket(self.facts[r.task]) == group]
+        sub.by_cell, sub.group = _by_cell(sub.runs), group
+        return sub
 
     def runs_of(self, agents: Iterable[str], tasks: Iterable[str]) -> list[Run]:
         agents, tasks = set(agents), set(tasks)
@@ -192,6 +209,13 @@ class Context:
 
     def link(self, path: Path) -> str:
         return Path(os.path.relpath(path, self.out_dir)).as_posix()
+
+
+def _by_cell(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
+    out: dict[tuple[str, str], list[Run]] = {}
+    for run in runs:
+        out.setdefault((run.agent, run.task), []).append(run)
+    return out
 
 
 def colors_for(agents: list[str]) -> dict[str, object]:
@@ -219,6 +243,32 @@ def fmt_value(x: float) -> str:
 def before_note(agent: str, task: str, cell: Cell, budget: int) -> str | None:
     off = [f"seed {s} at {format_steps(st)}" for s, st in zip(cell.seeds, cell.steps) if st != budget]
     return f"{agent} on {task}: {', '.join(off)}" if off else None
+
+
+def facts_lines(ctx: Context, tasks: Iterable[str]) -> list[str]:
+    """Where a task's group, budgets and max score are not simply those its runs recorded: runs that record no
+    ``task_spec`` (the registry's facts now stand in), recorded facts the registry has since changed, and (in a
+    group's section) a task whose runs were made under another group."""
+    out = []
+    for task in tasks:
+        facts = ctx.facts.get(task)
+        if facts is None:
+            continue
+        if facts.registry_fallback:
+            one = len(facts.registry_fallback) == 1
+            out.append(f"**Task facts from the registry:** no `task_spec` in the config.json of "
+                       f"{runs_text(facts.registry_fallback)}, so {'its' if one else 'their'} group, budgets and max "
+                       f"score are the registry's as it is now, which may not be the task table "
+                       f"{'it' if one else 'they'} ran under.")
+        if facts.registry_changes:
+            out.append(f"**Task facts as recorded:** the runs of {task} were made under "
+                       f"{'; '.join(facts.registry_changes)}; they are shown as recorded, not as the registry says "
+                       "now.")
+        if ctx.group is not None and facts.runs and bucket(facts) != ctx.group:
+            where = "under 'Tasks without a group'" if bucket(facts) == "ungrouped" else f"in group `{facts.group}`"
+            out.append(f"**Runs shown elsewhere:** the runs of {task} record {facts.describe()}, so they are shown "
+                       f"{where}, not here.")
+    return out
 
 
 def budget_heading(choice: BudgetChoice) -> tuple[str, str, list[str]]:

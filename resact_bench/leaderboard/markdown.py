@@ -5,7 +5,8 @@
 - ``agent_label(agent)`` / ``pair_columns(agents)``: ``deeprad_resact`` -> ``DeepRAD +ResAct``; each baseline
   followed by its ``_resact`` twin.
 
-Layouts (one section per task group; group and budgets from the registry):
+Layouts (one section per task group; a task's group and budgets as its runs recorded them, ``aggregate.task_facts``,
+and a run shown in its group's section only, ``layout.Context.in_group``):
 
 - Table 1 layout: each baseline beside its +ResAct, one row per task and an Average row, at each budget of the group.
   Rows are labelled ``ours (budget)`` or ``paper (budget)``: a cell holds one or the other, never both.
@@ -37,6 +38,7 @@ from resact_bench.leaderboard.layout import (
     Context,
     Options,
     agent_label,
+    bucket,
     count,
     md_table,
     pair_columns,
@@ -62,7 +64,7 @@ def _groups(ctx: Context) -> list[tuple[str, list[str], list[int | None]]]:
     for task, facts in ctx.facts.items():
         if task in driving or not any(r.task == task for r in ctx.runs):
             continue
-        group = facts.group or "ungrouped"
+        group = bucket(facts)
         if task not in members.setdefault(group, []):
             members[group].append(task)
     out = []
@@ -75,7 +77,7 @@ def _groups(ctx: Context) -> list[tuple[str, list[str], list[int | None]]]:
             registry_order = []
         tasks = sorted(tasks, key=lambda t: (registry_order.index(t) if t in registry_order else len(registry_order),
                                              t))
-        budgets = sorted({b for t in tasks for b in ctx.facts[t].budgets})
+        budgets = sorted({b for t in tasks if bucket(ctx.facts[t]) == group for b in ctx.facts[t].budgets})
         if ctx.paper is not None:
             budgets = sorted(set(budgets) | {b for table in PAPER_GROUPS.get(group, ()) for b in
                                              ctx.paper.budgets(table)})
@@ -222,12 +224,13 @@ def render(runs: list[Run], problems: list[Problem], paper: PaperTables | None, 
             out += [f"## {GROUP_TITLES[group]} (group `{group}`)", ""]
         else:
             out += ["## Tasks without a group" if group == "ungrouped" else f"## Group `{group}`", ""]
-        out += pair_tables(ctx, group, group_tasks, budgets)
+        section = ctx.in_group(group)
+        out += pair_tables(section, group, group_tasks, budgets)
         if paper is not None:
             for table in PEER_TABLES.get(group, ()):
-                out += peer_tables(ctx, table)
-        out += aggregate_section(ctx, group, group_tasks, budgets)
-        out += curves_section(ctx, group, group_tasks)
+                out += peer_tables(section, table)
+        out += aggregate_section(section, group, group_tasks, budgets)
+        out += curves_section(section, group, group_tasks)
     out += driving_table(ctx)
     driving = driving_tasks(ctx)
     if any(r.task in driving for r in runs):

@@ -115,7 +115,8 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
         if len(task_sets) > 1:
             notes.insert(0, "Agents cover different tasks (see Tasks): compare rows only over the same tasks.")
         if no_max:
-            notes.append(f"Left out (no max_score in the registry or config.json): {', '.join(no_max)}.")
+            notes.append(f"Left out (no max_score in the runs' recorded task_spec, or in the registry for runs "
+                         f"without one): {', '.join(no_max)}.")
         out += [""] + [f"- {n}" for n in notes] + ([""] if notes else [])
         # Probability of improvement of each +ResAct over its baseline, on the tasks both ran.
         poi_rows = []

@@ -23,6 +23,7 @@ from resact_bench.leaderboard.layout import (
     average_text,
     budget_groups,
     budget_heading,
+    facts_lines,
     fmt_cell,
     fmt_value,
     group_heading,
@@ -46,6 +47,7 @@ def pair_tables(ctx: Context, group: str, tasks: list[str], budgets: list[int | 
     if table:
         out += [f"Paper rows: the paper's {table.replace('table', 'Table ')}, 5 seeds, as printed."
                 + (" Table 3 reports DeepRAD and ResAct only." if table == "table3" else ""), ""]
+    out += [line for note in facts_lines(ctx, tasks) for line in (note, "")]
     runs = ctx.runs_of(agents, tasks)
     for group_budgets in budget_groups(runs, budgets):
         choice = group_budgets[0]
@@ -231,6 +233,7 @@ def driving_table(ctx: Context) -> list[str]:
                 if record is not None and "episode_reward" not in record.metrics:
                     notes.other.append(f"ours, {agent} on {task}: Episode reward is the evaluation return "
                                        "(`return_mean`; no `episode_reward` metric).")
+    notes.other += facts_lines(ctx, tasks)
     if extra:
         notes.other.append(f"{MISSING} paper: {', '.join(f'`{k}`' for k in extra)}: not in the paper's Table 4 "
                            "(our highway backend's extra metrics; means over episodes, so rates for 0/1 flags).")

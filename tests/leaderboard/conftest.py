@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+import resact_bench as rb
+
 PROVENANCE = {
     "schema": 1, "git_commit": "0123456789abcdef", "git_dirty": False, "resact_bench_version": "0.1.0",
     "python": "3.11.7", "torch_version": "2.13.0", "device": "cuda:0", "cpu": "Test CPU", "gpu": "Test GPU 80GB",
@@ -19,13 +21,18 @@ def dmc_spec(task: str, group: str = "common6", budgets=(100_000, 500_000)) -> d
             "paper_tables": []}
 
 
+def recorded_spec(task: str) -> dict:
+    """What RunLogger records for a run of ``task`` made now: the registry's spec (a common6-like one if unknown)."""
+    return rb.spec(task).to_dict() if task in rb.list_tasks() else dmc_spec(task)
+
+
 def write_run(root: Path, agent: str, task: str, seed: int, evals: list, *, task_spec: dict | None = None,
               provenance: dict | None = PROVENANCE, finished: bool = True) -> Path:
     """A run directory under ``root``; ``evals`` holds (env_steps, return_mean) or (env_steps, return, metrics)."""
     run_dir = root / agent / task.replace("/", "__") / f"seed{seed}"
     run_dir.mkdir(parents=True)
     config = {"schema": 1, "agent": agent, "task": task, "seed": seed, "args": {"seed": seed},
-              "task_spec": task_spec if task_spec is not None else dmc_spec(task)}
+              "task_spec": task_spec if task_spec is not None else recorded_spec(task)}
     (run_dir / "config.json").write_text(json.dumps(config))
     if provenance is not None:
         (run_dir / "provenance.json").write_text(json.dumps(provenance))

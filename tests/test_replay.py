@@ -13,7 +13,7 @@ import torch
 from gymnasium import spaces
 from gymnasium.wrappers import FrameStackObservation, ReshapeObservation
 
-from resact_bench import replay
+from resact_bench import replay_storage
 from resact_bench.replay import Batch, ReplayBuffer
 
 H, W, K, A = 3, 4, 3, 2  # non-square frames catch an H/W swap
@@ -208,7 +208,8 @@ def test_batch_layout_and_no_aliasing():
     tensors = list(batch)
     for i, x in enumerate(tensors):
         assert x.is_contiguous()
-        assert not np.may_share_memory(x.numpy(), buf._frames) and not np.may_share_memory(x.numpy(), buf._actions)
+        assert not np.may_share_memory(x.numpy(), buf._storage.frames)
+        assert not np.may_share_memory(x.numpy(), buf._storage.actions)
         for y in tensors[i + 1:]:
             assert not np.may_share_memory(x.numpy(), y.numpy())
 
@@ -218,7 +219,7 @@ def test_memory_report(capsys, monkeypatch):
     assert buf.bytes_per_transition == 3 * 84 * 84 + 2 * 4 + 4 + 1 + 8  # frame, action, reward, terminated, step
     assert buf.nbytes == 1000 * buf.bytes_per_transition
     assert "ReplayBuffer: 1,000 slots x 21,189 B = 21.19 MB" in capsys.readouterr().err
-    monkeypatch.setattr(replay, "_available_ram_bytes", lambda: 10**6)
+    monkeypatch.setattr(replay_storage, "_available_ram_bytes", lambda: 10**6)
     with pytest.warns(UserWarning, match=re.escape("ReplayBuffer needs 21.19 MB when full, but only 1.00 MB of RAM")):
         ReplayBuffer(capacity=1000, frame_shape=(3, 84, 84), frame_stack=3, action_dim=2)
 
@@ -385,13 +386,13 @@ def test_storage_dir_memory_maps_every_array_and_reopens_it(tmp_path, capsys):
     reference, _ = run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=20)
     check_batch(buf.sample(200, "cpu"), reference)  # sampling from the mapping: every field exact
     frames = np.load(tmp_path / "frames.npy", mmap_mode="r")
-    np.testing.assert_array_equal(frames, buf._frames)  # the file holds the ring itself
+    np.testing.assert_array_equal(frames, buf._storage.frames)  # the file holds the ring itself
 
     # a buffer of the same geometry reopens the files (their content is kept); another geometry makes new ones
     again = ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path)
-    np.testing.assert_array_equal(again._frames, buf._frames)
+    np.testing.assert_array_equal(again._storage.frames, buf._storage.frames)
     other = ReplayBuffer(capacity=31, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path)
-    assert other._frames.shape[0] == 31 and not other._frames.any()
+    assert other._storage.frames.shape[0] == 31 and not other._storage.frames.any()
     other.delete_storage()
     assert not tmp_path.exists()
 
@@ -508,7 +509,7 @@ def test_device_copy_of_the_frames_gathers_the_same_batches(tmp_path, capsys):
     mirrored = make(device="cpu")
     assert "the frames also on cpu" in capsys.readouterr().err
     assert same_batches(feed(mirrored, calls), uninterrupted)
-    assert torch.equal(mirrored._device_frames, torch.from_numpy(mirrored._frames))
+    assert torch.equal(mirrored._mirror.frames, torch.from_numpy(mirrored._storage.frames))
 
     killed = make(tmp_path, device="cpu")
     before = feed(killed, calls[:cut])
@@ -523,9 +524,9 @@ def test_device_copy_of_the_frames_gathers_the_same_batches(tmp_path, capsys):
 def test_device_copy_is_used_for_sampling(monkeypatch):
     buf = ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=5, device="cpu")
     run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=12)
-    buf._device_frames.zero_()  # only the device copy: a batch gathered there is all zeros, one from the host is not
+    buf._mirror.frames.zero_()  # only the device copy: a batch gathered there is all zeros, one from the host is not
     assert buf.sample(8, "cpu").obs.sum() == 0
-    buf._device_frames = None
+    buf._mirror = None
     assert buf.sample(8, "cpu").obs.sum() > 0
 
 
@@ -536,5 +537,5 @@ def test_device_copy_on_cuda_matches_the_host_buffer():
     for buf in bufs:
         run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=40)  # wraps the ring
     on_host, on_device = bufs[0].sample(64, "cpu"), bufs[1].sample(64, "cuda")
-    assert bufs[1]._device_frames.is_cuda
+    assert bufs[1]._mirror.frames.is_cuda
     assert all(x.is_cuda and torch.equal(x.cpu(), y) for x, y in zip(on_device, on_host))

@@ -1,0 +1,102 @@
+"""The memory-mapped backend: every array in ``<storage_dir>/<name>.npy``, so a checkpoint never copies the frames.
+
+A checkpoint then holds only ``storage_id``, which names this set of files (a resume on a ring made anew is
+refused), and starts an undo log (``resact_bench.replay_undo``) that lets a resume undo what a killed run overwrote.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from resact_bench.replay_storage import Storage, fmt_bytes
+from resact_bench.replay_undo import UndoLog
+
+__all__ = ["MappedStorage"]
+
+
+def _write_text_durably(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class MappedStorage(Storage):
+    """Arrays memory-mapped in ``directory``: files of the right shape are reopened (a resumed run finds its ring),
+    the others made anew (sparse: no disk is used before a slot is written)."""
+
+    def __init__(self, directory: Path, layout: Mapping[str, tuple[tuple[int, ...], Any]]) -> None:
+        directory.mkdir(parents=True, exist_ok=True)
+        self.directory = directory
+        arrays, created, self._mmaps = {}, False, []
+        for name, (shape, dtype) in layout.items():
+            path = directory / f"{name}.npy"
+            mapped = None
+            if path.is_file():
+                try:
+                    mapped = np.lib.format.open_memmap(path, mode="r+")
+                except (ValueError, OSError):  # not a .npy file (cut short, or something else): made anew below
+                    mapped = None
+                if mapped is not None and (mapped.shape != shape or mapped.dtype != np.dtype(dtype)):
+                    mapped = None  # another buffer's: a fresh run reuses the directory
+            if mapped is None:
+                mapped = np.lib.format.open_memmap(path, mode="w+", dtype=dtype, shape=shape)
+                created = True
+            self._mmaps.append(mapped)
+            arrays[name] = np.asarray(mapped)  # a plain ndarray view of the mapping
+        super().__init__(arrays)
+        id_path = directory / "storage_id"
+        if created or not id_path.is_file():
+            # Names these files, so that load_state_dict() can tell a checkpoint's ring from one made since.
+            _write_text_durably(id_path, uuid.uuid4().hex)
+        self.storage_id = id_path.read_text().strip()
+        self.undo = UndoLog(directory, self)
+        self.where = f", memory-mapped in {directory}"
+
+    def warn_if_short(self, capacity: int, frame_shape: tuple[int, int, int]) -> None:
+        free = shutil.disk_usage(self.directory).free
+        if self.nbytes > free:
+            warnings.warn(
+                f"ReplayBuffer needs {fmt_bytes(self.nbytes)} of disk in {self.directory} when full, but only "
+                f"{fmt_bytes(free)} are free: the run will fail once the buffer fills. Free some space, or "
+                f"lower capacity ({capacity:,}) or the image size ({frame_shape[1]}x{frame_shape[2]}).",
+                stacklevel=3,
+            )
+
+    def write(self, g: int, frame: np.ndarray, action: np.ndarray | None, reward: float, terminated: bool,
+              step: int) -> None:
+        self.undo.before_write(g)
+        super().write(g, frame, action, reward, terminated, step)
+
+    def state_dict(self, next_g: int) -> dict[str, Any]:
+        """The id of these files; the ring as of now goes to disk, and an undo log starts at ``next_g``."""
+        state = {"storage_id": self.storage_id}
+        for mapped in self._mmaps:
+            mapped.flush()  # the ring as of this state is on disk, not only in the page cache
+        self.undo.start(next_g)
+        return state
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        if state.get("storage_id") != self.storage_id:
+            raise ValueError(
+                f"the replay storage in {self.directory} is not the one this state was saved with (its files "
+                "were made anew or replaced since): the checkpoint cannot be resumed with it"
+            )
+        self.undo.restore(int(state["next_g"]))
+
+    def delete(self) -> None:
+        """Remove the directory and its files; the storage is unusable then."""
+        self.undo.close()
+        self.frames = self.actions = self.rewards = self.terminated = self.step = None  # unmap
+        self._mmaps = []
+        shutil.rmtree(self.directory, ignore_errors=True)

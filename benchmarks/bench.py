@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import copy
 import datetime
-import importlib.metadata
 import json
 import math
 import multiprocessing as mp
@@ -143,51 +142,33 @@ def loadavg() -> list[float] | None:
 # Machine
 
 
-def _git(*args: str) -> str | None:
-    try:
-        out = subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True, timeout=10, check=False)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() if out.returncode == 0 else None
-
-
-def _version(package: str) -> str | None:
-    try:
-        return importlib.metadata.version(package)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
 def machine() -> dict[str, Any]:
-    """What the figures were measured on."""
-    from resact_bench.fastpath import available_cores, bf16_support, cpu_model, thread_settings
+    """What the figures were measured on: ``resact_bench.provenance``'s facts (those a run's provenance.json states),
+    and what a timing needs beside them."""
+    from resact_bench import provenance
+    from resact_bench.fastpath import bf16_support
 
     bf16, bf16_reason = bf16_support("cpu")
-    commit = _git("rev-parse", "HEAD")
-    status = _git("status", "--porcelain", "--untracked-files=no") if commit else None
-    gpus = [torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count())] if torch.cuda.is_available() \
-        else []
+    threads = provenance.threads()
     return {
-        "hostname": socket.gethostname(),
-        "cpu": cpu_model(),
+        **provenance.host(),
         "logical_cores": os.cpu_count(),
-        "available_cores": available_cores(),
+        "available_cores": threads["available_cores"],
         "torch_version": torch.__version__,
-        "torch_threads": torch.get_num_threads(),
-        "torch_interop_threads": torch.get_num_interop_threads(),
-        "thread_env": thread_settings()["env"],
+        "torch_threads": threads["torch_threads"],
+        "torch_interop_threads": threads["torch_interop_threads"],
+        "thread_env": threads["env"],
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "mkldnn": torch.backends.mkldnn.is_available(),
         "bf16": bf16,
         "bf16_reason": bf16_reason,
-        "gpu": gpus or None,
+        "gpu": provenance.gpu_names() or None,
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
-        "python": platform.python_version(),
         "platform": platform.platform(),
-        "packages": {p: _version(p) for p in ("numpy", "gymnasium", "mujoco", "dm-control", "highway-env",
-                                              "metaworld", "pybullet", "resact-bench")},
-        "git_commit": commit,
-        "git_dirty": None if status is None else bool(status),
+        "packages": {p: provenance.package_version(p) for p in ("numpy", "gymnasium", "mujoco", "dm-control",
+                                                                 "highway-env", "metaworld", "pybullet",
+                                                                 "resact-bench")},
+        **provenance.git_state(REPO),
         "loadavg_at_start": loadavg(),
     }
 

@@ -1,8 +1,8 @@
 """Run records: one directory per (agent, task, seed), in the schema of ``docs/run_records.md`` (version 1).
 
 - ``RunLogger``: creates the run directory and locks it for this process (``resact_bench.runlock``); writes
-  ``config.json``, ``provenance.json``, ``evals.jsonl`` (one line per evaluation, appended atomically),
-  ``summary.json`` at the end, and TensorBoard scalars under ``tb/``.
+  ``config.json``, ``provenance.json`` (``resact_bench.provenance``), ``evals.jsonl`` (one line per evaluation,
+  appended atomically), ``summary.json`` at the end, and TensorBoard scalars under ``tb/``.
 - ``read_evals``: reads ``evals.jsonl`` back, keeping every valid line and reporting every bad one.
 - ``EvalsProblem``: one bad line (path, line number, what is wrong).
 - ``run_dir_for``: the directory of a run, ``<out_dir>/<agent>/<task with "/" as "__">/seed<seed>``.
@@ -18,15 +18,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 import enum
-import importlib.metadata
 import json
 import math
 import os
-import platform
-import socket
-import subprocess
 import sys
 import time
 from collections.abc import Mapping
@@ -37,8 +32,8 @@ import numpy as np
 import torch
 
 from resact_bench.errors import UnknownTaskError
+from resact_bench.provenance import run_provenance, utc_now
 from resact_bench.registry import spec as _registry_spec
-from resact_bench.fastpath import bf16_support, cpu_model, precision, thread_settings
 from resact_bench.records import (  # re-exported: the records' paths and reader live in the torch-free module
     SCHEMA_VERSION,
     EvalsProblem,
@@ -52,11 +47,6 @@ from resact_bench.runlock import lock_run_dir
 from resact_bench.torch_utils import resolve_device
 
 __all__ = ["SCHEMA_VERSION", "EvalsProblem", "RunLogger", "existing_results", "read_evals", "run_dir_for"]
-
-
-
-def _utc_now() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")
 
 
 def _jsonable(obj: Any) -> Any:
@@ -99,61 +89,6 @@ def _as_dict(name: str, obj: Any) -> dict[str, Any]:
     if isinstance(obj, Mapping):
         return dict(obj)
     raise TypeError(f"{name} must be a dataclass instance (or a dict), got {type(obj).__name__}")
-
-
-def _git(directory: Path, *args: str) -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "-C", str(directory), *args], capture_output=True, text=True, timeout=10, check=False
-        )
-    except (OSError, subprocess.SubprocessError):  # no git, or it hung
-        return None
-    return out.stdout.strip() if out.returncode == 0 else None
-
-
-def _package_version() -> str:
-    try:
-        return importlib.metadata.version("resact-bench")
-    except importlib.metadata.PackageNotFoundError:
-        import resact_bench
-
-        return getattr(resact_bench, "__version__", "unknown")
-
-
-def _provenance(device: torch.device, source: Path, bf16: str | None = None) -> dict[str, Any]:
-    """Where and with what a run ran; ``source`` is a file or directory inside the git checkout to describe; ``bf16``
-    the run's ``--bf16`` choice (None: an agent without the flag, which trains in fp32)."""
-    directory = source if source.is_dir() else source.parent
-    commit = _git(directory, "rev-parse", "HEAD")
-    status = _git(directory, "status", "--porcelain", "--untracked-files=no") if commit else None
-    bf16_choice, bf16 = bf16, bf16_support(device)
-    return {
-        "schema": SCHEMA_VERSION,
-        "git_commit": commit,
-        "git_dirty": None if status is None else bool(status),
-        "resact_bench_version": _package_version(),
-        "python": platform.python_version(),
-        "torch_version": torch.__version__,
-        "device": str(device),
-        "cpu": cpu_model(),
-        "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
-        # what --bf16 auto decides on this device (resact_bench.fastpath), and the threads torch runs with
-        "bf16_supported": bf16[0],
-        "bf16_reason": bf16[1],
-        # the update's precision this run chose (--bf16; fp32 by default)
-        **dict(zip(("precision", "precision_reason"), _precision(bf16_choice, device))),
-        "threads": thread_settings(),
-        "hostname": socket.gethostname(),
-        "started_at": _utc_now(),
-        "argv": list(sys.argv),
-    }
-
-
-def _precision(bf16: str | None, device: torch.device) -> tuple[str, str]:
-    if bf16 is None:
-        return "fp32", "the agent has no --bf16 flag"
-    dtype, reason = precision(bf16, device)
-    return str(dtype).removeprefix("torch.").replace("bfloat16", "bf16").replace("float32", "fp32"), reason
 
 
 class RunLogger:
@@ -262,7 +197,7 @@ class RunLogger:
             "args": args_dict,
             "task_spec": None if task_spec is None else _as_dict("task_spec", task_spec),
         }
-        provenance = _provenance(device, Path(source), args_dict.get("bf16"))
+        provenance = run_provenance(device, Path(source), args_dict.get("bf16"))
         for name, content in (("config.json", config), ("provenance.json", provenance)):
             if not (resume and (self.run_dir / name).exists()):
                 _write_json_atomic(self.run_dir / name, content)
@@ -374,7 +309,7 @@ class RunLogger:
             "returns": [float(r) for r in result.returns],
             "mad_mean": float(result.mad_mean),
             "metrics": {str(k): float(v) for k, v in result.metrics.items()},
-            "time": _utc_now(),
+            "time": utc_now(),
         }
         record = _jsonable(record)  # NaN (e.g. MAD of one-step episodes) -> null
         data = (json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n").encode()

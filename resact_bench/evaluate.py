@@ -2,7 +2,8 @@
 
 - ``evaluate``: run full episodes of a deterministic policy, seeding episode ``i`` with ``seed + i``.
 - ``evaluate_vector``: the same episodes, run several at a time on a vector env with the policy called on a batch.
-- ``make_eval_env``: an agent's evaluation env, one env or ``num_envs`` of them in subprocesses (``--eval-envs``).
+- ``make_eval_env``: an agent's evaluation env, one env or ``num_envs`` of them in subprocesses (``--eval-envs``);
+  ``eval_envs_problems``: what it refuses, for ``validate`` to refuse the flags before any env is built.
 - ``EvalResult``: returns, their mean and standard deviation, MAD, episode lengths, task metrics, wall time.
 - ``mean_action_distance``: mean Euclidean distance between adjacent actions of one episode.
 
@@ -23,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, VectorEnv
 
-__all__ = ["EvalResult", "evaluate", "evaluate_vector", "make_eval_env", "mean_action_distance"]
+__all__ = ["EvalResult", "eval_envs_problems", "evaluate", "evaluate_vector", "make_eval_env", "mean_action_distance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,13 +128,28 @@ def _row_by_row(policy: Callable[[Any], Any]) -> Callable[[Any], np.ndarray]:
     return batch_policy
 
 
+def eval_envs_problems(num_envs: int, episodes: int | None = None, record_first_episode: bool = False) -> list[str]:
+    """What is wrong with ``num_envs`` evaluation envs, each in the agents' terms (``--eval-envs N: <this>``); empty if
+    nothing. One rule for ``make_eval_env``, which refuses them, and ``validate``, which refuses the flags before any
+    env is built: ``episodes`` (the episodes per evaluation; None or < 1: not checked here) bounds ``num_envs``, and
+    ``record_first_episode`` (``--capture-video``, a GIF of one env's first episode) needs ``num_envs`` 1."""
+    if num_envs < 1:
+        return ["must be an int >= 1"]
+    problems = []
+    if episodes is not None and episodes >= 1 and num_envs > episodes:
+        problems.append(f"must be between 1 and --eval-episodes ({episodes})")
+    if record_first_episode and num_envs > 1:
+        problems.append("must be 1 with --capture-video (the GIF is of one env's first episode)")
+    return problems
+
+
 def make_eval_env(make_env: Callable[[], gym.Env], num_envs: int = 1, *, episodes: int | None = None,
                   record_first_episode: bool = False) -> gym.Env | VectorEnv:
     """An agent's evaluation env: ``make_env()`` for ``num_envs`` 1, else an ``AsyncVectorEnv`` of ``num_envs`` of them.
 
     ``episodes`` (the episodes per evaluation) bounds ``num_envs``; ``record_first_episode`` (the agents'
     ``--capture-video``, a GIF of one env's first episode) needs ``num_envs`` 1. Either violated raises ``ValueError``
-    naming the agents' flags.
+    naming the agents' flags (``eval_envs_problems``).
 
     Each sub-env runs in its own process, started with ``spawn`` (an OpenGL renderer's state does not survive a fork),
     with autoreset off, as ``evaluate_vector`` needs; ``evaluate`` takes either. Rendering is the cost of an
@@ -142,11 +158,9 @@ def make_eval_env(make_env: Callable[[], gym.Env], num_envs: int = 1, *, episode
     """
     if isinstance(num_envs, bool) or not isinstance(num_envs, int):
         raise ValueError(f"make_eval_env: num_envs must be an int >= 1, got {type(num_envs).__name__} {num_envs!r}")
-    if num_envs < 1 or (episodes is not None and num_envs > episodes) or (record_first_episode and num_envs > 1):
-        raise ValueError(
-            f"--eval-envs must be between 1 and --eval-episodes ({episodes}), and 1 with --capture-video "
-            f"(the GIF is of one env's first episode), got {num_envs}"
-        )
+    problems = eval_envs_problems(num_envs, episodes, record_first_episode)
+    if problems:
+        raise ValueError(f"--eval-envs {num_envs}: {'; '.join(problems)}")
     if num_envs == 1:
         return make_env()
     return AsyncVectorEnv([make_env] * num_envs, autoreset_mode=AutoresetMode.DISABLED, context="spawn")

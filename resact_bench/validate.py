@@ -28,6 +28,7 @@ from typing import Any
 
 from resact_bench.checkpoint import CHECKPOINT_NAME
 from resact_bench.errors import UnknownTaskError
+from resact_bench.evaluate import eval_envs_problems
 from resact_bench.registry import TaskSpec, spec
 from resact_bench.runlock import describe_holder, run_dir_holder
 from resact_bench.runlog import existing_results, run_dir_for
@@ -139,11 +140,10 @@ def _check_sizes(fields: dict[str, Any], task: TaskSpec, bad: Callable[[str, str
 
 
 def _check_eval(fields: dict[str, Any], bad: Callable[[str, str], None]) -> None:
-    n, episodes = fields.get("eval_envs"), fields.get("eval_episodes")
-    if n is not None and n >= 1 and episodes is not None and episodes >= 1 and n > episodes:
-        bad("eval_envs", f"must be between 1 and --eval-episodes ({episodes})")
-    if n is not None and n > 1 and fields.get("capture_video"):
-        bad("eval_envs", "must be 1 with --capture-video (the GIF is of one env's first episode)")
+    n = fields.get("eval_envs")
+    if n is not None and n >= 1:  # below 1: _MIN_INT's line already says so
+        for problem in eval_envs_problems(n, fields.get("eval_episodes"), bool(fields.get("capture_video"))):
+            bad("eval_envs", problem)
 
 
 def _writable_problem(path: Path) -> str | None:

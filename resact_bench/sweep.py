@@ -34,14 +34,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import resact_bench as rb
+from resact_bench.agent_files import AGENTS_DIR
 from resact_bench.errors import UnknownTaskError
 from resact_bench.runlock import describe_holder, run_dir_holder
 from resact_bench.records import run_dir_for
 
 __all__ = ["PlannedRun", "expand_envs", "parse_seeds", "plan_sweep", "launch_local", "launch_ray", "launch_slurm",
            "main"]
-
-AGENTS_DIR = Path(__file__).resolve().parent.parent / "agents"
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@
   ``task_spec``), or recorded ones the registry has since changed.
 - ``md_table``, ``fmt_cell``, ``fmt_value``, ``budget_heading``, ``budget_groups`` / ``group_heading`` (budgets our
   runs show at the same step share a table), ``table_cells``, ``note_cells``, ``average_text``.
-- Constants: ``BASELINES``, ``PAPER_GROUPS``, ``DRIVING_METRICS``, ``MISSING`` (``—``), ``BEFORE`` (``†``).
+- Constants: ``PAPER_GROUPS``, ``DRIVING_METRICS``, ``MISSING`` (``—``), ``BEFORE`` (``†``). The agents and their
+  order are the roster's (``resact_bench.agent_files.BASELINES``).
 """
 
 from __future__ import annotations
@@ -40,9 +41,9 @@ from resact_bench.leaderboard.runs import Run
 
 __all__ = [
     "Options", "Context", "Notes", "agent_label", "count", "pair_columns", "md_table", "fmt_cell", "fmt_value",
-    "budget_heading", "budget_groups", "group_heading", "facts_lines", "bucket", "table_cells", "note_cells", "average_text", "runs_text", "DEFAULT_COMMAND", "BASELINES",
-    "PAPER_GROUPS", "PAIR_TABLE", "PEER_TABLES", "PEER_AGENTS", "GROUP_TITLES", "DRIVING_METRICS", "DRIVING_BUDGET",
-    "MISSING", "BEFORE",
+    "budget_heading", "budget_groups", "group_heading", "facts_lines", "bucket", "table_cells", "note_cells",
+    "average_text", "runs_text", "DEFAULT_COMMAND", "PAPER_GROUPS", "PAIR_TABLE", "PEER_TABLES", "PEER_AGENTS",
+    "GROUP_TITLES", "DRIVING_METRICS", "DRIVING_BUDGET", "MISSING", "BEFORE",
 ]
 
 DEFAULT_COMMAND = "resact-bench leaderboard leaderboard/results --out leaderboard/README.md"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -10,21 +9,19 @@ from pathlib import Path
 
 import pytest
 
+from resact_bench import agent_files
+from resact_bench.agent_files import AGENTS, AGENTS_DIR  # noqa: F401 (AGENTS: the roster the agent tests share)
+
 REPO = Path(__file__).resolve().parents[2]
-AGENTS_DIR = REPO / "agents"
-BASELINES = ("sac_pixel", "rad", "deepmdp", "deeprad")
-AGENTS = tuple(name for base in BASELINES for name in (base, f"{base}_resact"))
 
 _modules: dict[str, object] = {}
 
 
 def load_agent(name: str):
-    """Import ``agents/<name>.py`` as a module (its ``__main__`` block does not run); cached."""
+    """``agents/<name>.py`` imported as a module (``agent_files.load_agent``: its ``__main__`` block does not run),
+    once per test session."""
     if name not in _modules:
-        spec = importlib.util.spec_from_file_location(f"agent_{name}", AGENTS_DIR / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        _modules[name] = module
+        _modules[name] = agent_files.load_agent(name)
     return _modules[name]
 
 

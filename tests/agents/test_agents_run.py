@@ -15,10 +15,9 @@ from typing import NamedTuple
 import pytest
 
 import resact_bench as rb
+from resact_bench.agent_files import AGENTS
 from resact_bench.runlog import read_evals, run_dir_for
 
-BASELINES = ("sac_pixel", "rad", "deepmdp", "deeprad")
-AGENTS = tuple(name for base in BASELINES for name in (base, f"{base}_resact"))
 TASKS = ("dmc/cartpole_swingup", "dmc/finger_spin")
 # Per task, in environment steps: (episode, learning starts, budget, eval every). Cartpole repeats each action 8 times,
 # finger 2 times: 2 and 4 agent steps per episode; updates at 3 agent steps, the first at an even one (actor, targets).

@@ -1,9 +1,12 @@
 """The leaderboard as markdown: our runs in the paper's table layouts, beside the paper's own numbers.
 
-- ``Options``: bootstrap reps and seed, where figures go, the command to print in the header.
-- ``render(runs, problems, paper, out_path, options)``: the whole document (and its figures, when asked).
-- ``agent_label(agent)`` / ``pair_columns(agents)``: ``deeprad_resact`` -> ``DeepRAD +ResAct``; each baseline
-  followed by its ``_resact`` twin.
+- ``render(runs, problems, paper, out_path, options, protocols)``: the whole document (and its figures, when asked):
+  header, stated-protocol sections, one section per task group, the driving metrics, analyses, the runs.
+  ``options`` is a ``layout.Options`` (re-exported here for ``render``'s callers).
+
+The pieces it assembles live beside it: ``layout`` (options, labels such as ``agent_label`` and ``pair_columns``,
+the rendering context, table helpers and constants), ``tables`` (the Table 1-4 layouts), ``sections`` (rliable
+aggregates and learning curves).
 
 Layouts (one section per task group; a task's group and budgets as its runs recorded them, ``aggregate.task_facts``,
 and a run shown in its group's section only, ``layout.Context.in_group``):
@@ -29,8 +32,6 @@ import resact_bench as rb
 from resact_bench.leaderboard.aggregate import format_budget, format_steps, seeds_text
 from resact_bench.leaderboard.layout import (
     BEFORE,
-    DEFAULT_COMMAND,
-    DRIVING_METRICS,
     GROUP_TITLES,
     MISSING,
     PAPER_GROUPS,
@@ -49,7 +50,7 @@ from resact_bench.leaderboard.runs import Problem, Run
 from resact_bench.leaderboard.sections import aggregate_section, curves_section
 from resact_bench.leaderboard.tables import driving_table, driving_tasks, pair_tables, peer_tables
 
-__all__ = ["Options", "render", "agent_label", "pair_columns", "DEFAULT_COMMAND", "DRIVING_METRICS", "PAPER_GROUPS"]
+__all__ = ["Options", "render"]
 
 
 def _groups(ctx: Context) -> list[tuple[str, list[str], list[int | None]]]:

@@ -9,13 +9,27 @@ Every function takes one or more ``(B, C, H, W)`` tensors of the same ``B``, ``H
 ``o_{t-1}``, ``o_t`` and ``o_{t+1}`` of a batch) and applies the SAME offset to all tensors of one sample, so a
 frame difference or a latent transition sees one consistent view. Offsets are drawn with ``torch.randint`` from
 ``generator`` (a ``torch.Generator``; the default generator of the images' device when None), then all samples are
-cut at once by one ``index_select`` over a strided view of all windows: no per-sample Python loop.
+cut at once, with no per-sample Python loop:
+
+- **On the host** (CPU tensors of a dtype numpy holds, without grad: the agents' uint8 frames), by numpy, in one
+  thread: one fancy-index gather (crop, shift) or scatter (translate, straight into the zero canvas, no padded copy)
+  over a strided view of all windows. Host-side batch work stays off torch's OpenMP pool, whose parallel regions
+  each wait for a descheduled thread when another process holds a core: the torch gather below, which copies window
+  by window, took 1.5 s instead of 19 ms for a batch-128 translate on a shared 2-core machine
+  (``benchmarks/README.md``, "Shared cores").
+- **On a device** (and for dtypes numpy lacks, e.g. bfloat16), by one ``index_select`` over a strided view of all
+  windows: one kernel on a GPU.
+
+Both give the same pixels for the same offsets (``tests/test_augment.py`` checks them against a per-sample loop), and
+draw the same random numbers.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+from numpy.lib.stride_tricks import as_strided
 
 __all__ = ["center_crop", "center_translate", "random_crop", "random_shift", "random_translate"]
 
@@ -55,13 +69,49 @@ def _offsets(n: int, high: int, generator: torch.Generator | None, device: torch
     return torch.randint(0, high + 1, (n,), generator=generator, device=draw_on).to(device)
 
 
+# dtypes the host path hands to numpy (torch.Tensor.numpy() shares their memory)
+_HOST_DTYPES = frozenset({torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64, torch.float16,
+                          torch.float32, torch.float64, torch.bool})
+
+
+def _on_host(x: torch.Tensor) -> bool:
+    """Whether ``x`` takes the numpy path: a CPU tensor of a numpy dtype, outside autograd."""
+    return x.device.type == "cpu" and x.dtype in _HOST_DTYPES and not x.requires_grad
+
+
+def _windows(a: np.ndarray, out_h: int, out_w: int, writeable: bool = False) -> np.ndarray:
+    """``a`` (B, C, H, W) viewed as (B, H - out_h + 1, W - out_w + 1, C, out_h, out_w): the window at every offset
+    of every sample, for any strides of ``a`` (a view: no copy)."""
+    b, c, h, w = a.shape
+    sb, sc, sh, sw = a.strides
+    return as_strided(a, (b, h - out_h + 1, w - out_w + 1, c, out_h, out_w), (sb, sh, sw, sc, sh, sw),
+                      writeable=writeable)
+
+
+def _crop_host(x: torch.Tensor, top: torch.Tensor, left: torch.Tensor, out_h: int, out_w: int) -> torch.Tensor:
+    """``_crop`` by one numpy gather, in this thread: the ``B`` windows copied into a new C-contiguous array."""
+    a = x.numpy()
+    out = _windows(a, out_h, out_w)[np.arange(a.shape[0]), top.numpy(), left.numpy()]
+    return torch.from_numpy(np.ascontiguousarray(out))
+
+
+def _translate_host(x: torch.Tensor, top: torch.Tensor, left: torch.Tensor, size: int) -> torch.Tensor:
+    """Sample ``b`` written at ``(top[b], left[b])`` of a zero ``size x size`` canvas by one numpy scatter."""
+    a = x.numpy()
+    out = np.zeros((a.shape[0], a.shape[1], size, size), dtype=a.dtype)
+    _windows(out, a.shape[2], a.shape[3], writeable=True)[np.arange(a.shape[0]), top.numpy(), left.numpy()] = a
+    return torch.from_numpy(out)
+
+
 def _crop(x: torch.Tensor, top: torch.Tensor, left: torch.Tensor, out_h: int, out_w: int) -> torch.Tensor:
     """Window ``[top[b] : top[b] + out_h, left[b] : left[b] + out_w]`` of each sample ``b``, copied by one gather.
 
     ``windows`` views the flat buffer as a ``(C, out_h, out_w)`` window starting at every element offset (a view: no
     copy); sample ``b``'s window starts at ``b*C*H*W + top[b]*W + left[b]``, and ``index_select`` copies those ``B``
-    windows whole. On a CPU this is 2x faster than advanced indexing on an ``unfold`` view, or than a Python loop.
+    windows whole (one kernel on a GPU; host tensors take ``_crop_host``).
     """
+    if _on_host(x):
+        return _crop_host(x, top, left, out_h, out_w)
     x = x.contiguous()
     b, c, h, w = x.shape
     if b == 0:
@@ -108,10 +158,11 @@ def random_translate(
     b, h, w = _check("random_translate", imgs)
     _check_size("random_translate", "out_size", out_size, max(h, w), None, h, w)
     ph, pw = out_size - h, out_size - w
-    top = ph - _offsets(b, ph, generator, imgs[0].device)
-    left = pw - _offsets(b, pw, generator, imgs[0].device)
+    dy = _offsets(b, ph, generator, imgs[0].device)  # where each image's top-left corner lands in the canvas
+    dx = _offsets(b, pw, generator, imgs[0].device)
     return tuple(
-        _crop(F.pad(x, (pw, pw, ph, ph)), top, left, out_size, out_size) for x in imgs
+        _translate_host(x, dy, dx, out_size) if _on_host(x) else
+        _crop(F.pad(x, (pw, pw, ph, ph)), ph - dy, pw - dx, out_size, out_size) for x in imgs
     )
 
 
@@ -130,7 +181,14 @@ def random_shift(
     _check_size("random_shift", "pad", pad, 0, None, h, w)
     top = _offsets(b, 2 * pad, generator, imgs[0].device)
     left = _offsets(b, 2 * pad, generator, imgs[0].device)
-    return tuple(_crop(F.pad(x, (pad, pad, pad, pad), mode="replicate"), top, left, h, w) for x in imgs)
+    return tuple(_crop(_replicate_pad(x, pad), top, left, h, w) for x in imgs)
+
+
+def _replicate_pad(x: torch.Tensor, pad: int) -> torch.Tensor:
+    """``x`` padded by ``pad`` edge pixels on each side of H and W (numpy's "edge" mode on the host)."""
+    if _on_host(x):
+        return torch.from_numpy(np.pad(x.numpy(), ((0, 0), (0, 0), (pad, pad), (pad, pad)), mode="edge"))
+    return F.pad(x, (pad, pad, pad, pad), mode="replicate")
 
 
 def _one_or_tuple(out: tuple[torch.Tensor, ...]) -> torch.Tensor | tuple[torch.Tensor, ...]:
@@ -160,6 +218,11 @@ def center_translate(*imgs: torch.Tensor, out_size: int) -> torch.Tensor | tuple
     top, left = (out_size - h) // 2, (out_size - w) // 2
     out = []
     for x in imgs:  # one iteration per tensor passed, not per sample
+        if _on_host(x):  # numpy, in this thread: acting runs this at batch 1 every step
+            canvas = np.zeros((x.shape[0], x.shape[1], out_size, out_size), dtype=x.numpy().dtype)
+            canvas[:, :, top:top + h, left:left + w] = x.numpy()
+            out.append(torch.from_numpy(canvas))
+            continue
         canvas = x.new_zeros((x.shape[0], x.shape[1], out_size, out_size))
         canvas[:, :, top:top + h, left:left + w] = x
         out.append(canvas)

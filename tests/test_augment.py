@@ -146,3 +146,109 @@ def test_cuda_images_with_a_cpu_generator_match_cpu():
     on_cpu = random_crop(x, out_size=7, generator=gen(4))[0]
     on_cuda = random_crop(x.cuda(), out_size=7, generator=gen(4))[0]
     assert on_cuda.is_cuda and torch.equal(on_cuda.cpu(), on_cpu)
+
+
+# Equality with a per-sample loop, on both paths: numpy on the host (CPU tensors of a numpy dtype) and torch's gather
+# (devices, bfloat16, tensors in autograd), forced here on CPU. Same offsets, same pixels, same random numbers.
+
+from resact_bench import augment  # noqa: E402
+
+
+def drawn(seed: int, b: int, high_h: int, high_w: int) -> tuple[list[int], list[int]]:
+    """The offsets the random ops draw from ``gen(seed)``: rows first, then columns, each in [0, high]."""
+    g = gen(seed)
+    return (torch.randint(0, high_h + 1, (b,), generator=g).tolist(),
+            torch.randint(0, high_w + 1, (b,), generator=g).tolist())
+
+
+def frames(b: int, dtype: torch.dtype, contiguous: bool, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two (b, C, H, W) batches of random pixels; not contiguous: central windows of larger frames, as the agents'
+    center_crop gives them."""
+    g = gen(seed)
+    big = torch.randint(0, 256, (2, b, C, H + 4, W + 6), generator=g, dtype=torch.uint8).to(dtype)
+    pair = (big[0], big[1]) if contiguous else (big[0, :, :, 2:2 + H, 3:3 + W], big[1, :, :, 2:2 + H, 3:3 + W])
+    if contiguous:
+        pair = tuple(x[:, :, :H, :W].contiguous() for x in pair)
+    return pair
+
+
+@pytest.fixture(params=["host", "torch"])
+def path(request, monkeypatch):
+    if request.param == "torch":
+        monkeypatch.setattr(augment, "_on_host", lambda x: False)
+    return request.param
+
+
+CASES = [(dtype, contiguous, b) for dtype in (torch.uint8, torch.float32) for contiguous in (True, False)
+         for b in (17, 1)] + [(torch.uint8, True, 0)]
+
+
+@pytest.mark.parametrize("dtype, contiguous, b", CASES)
+def test_random_crop_equals_a_per_sample_loop(path, dtype, contiguous, b):
+    x, y = frames(b, dtype, contiguous)
+    a, c = random_crop(x, y, out_size=7, generator=gen(5))
+    tops, lefts = drawn(5, b, H - 7, W - 7)
+    for out, src in ((a, x), (c, y)):
+        assert out.shape == (b, C, 7, 7) and out.dtype == dtype and out.is_contiguous()
+        for i, (t, l) in enumerate(zip(tops, lefts)):
+            assert torch.equal(out[i], src[i, :, t:t + 7, l:l + 7])
+
+
+@pytest.mark.parametrize("dtype, contiguous, b", CASES)
+def test_random_translate_equals_a_per_sample_loop(path, dtype, contiguous, b):
+    x, y = frames(b, dtype, contiguous)
+    a, c = random_translate(x, y, out_size=16, generator=gen(6))
+    dys, dxs = drawn(6, b, 16 - H, 16 - W)  # where each image lands in the canvas
+    for out, src in ((a, x), (c, y)):
+        assert out.shape == (b, C, 16, 16) and out.dtype == dtype and out.is_contiguous()
+        expected = torch.zeros((b, C, 16, 16), dtype=dtype)
+        for i, (dy, dx) in enumerate(zip(dys, dxs)):
+            expected[i, :, dy:dy + H, dx:dx + W] = src[i]
+        assert torch.equal(out, expected)
+
+
+@pytest.mark.parametrize("dtype, contiguous, b", CASES)
+def test_random_shift_equals_a_per_sample_loop(path, dtype, contiguous, b):
+    pad = 3
+    x, y = frames(b, dtype, contiguous)
+    a, c = random_shift(x, y, pad=pad, generator=gen(7))
+    tops, lefts = drawn(7, b, 2 * pad, 2 * pad)
+    rows, cols = torch.arange(-pad, H + pad).clamp(0, H - 1), torch.arange(-pad, W + pad).clamp(0, W - 1)
+    for out, src in ((a, x), (c, y)):
+        assert out.shape == (b, C, H, W) and out.dtype == dtype and out.is_contiguous()
+        padded = src[:, :, rows][:, :, :, cols]  # replicate padding, built by index
+        for i, (t, l) in enumerate(zip(tops, lefts)):
+            assert torch.equal(out[i], padded[i, :, t:t + H, l:l + W])
+
+
+@pytest.mark.parametrize("contiguous", [True, False])
+def test_center_translate_is_the_same_on_both_paths(path, contiguous):
+    x, y = frames(3, torch.uint8, contiguous)
+    a, c = center_translate(x, y, out_size=16)
+    for out, src in ((a, x), (c, y)):
+        expected = torch.zeros((3, C, 16, 16), dtype=torch.uint8)
+        expected[:, :, 3:3 + H, 2:2 + W] = src
+        assert torch.equal(out, expected)
+
+
+def test_the_host_path_is_numpy_and_the_torch_path_takes_the_rest():
+    x = coords(b=4)
+    assert augment._on_host(x) and augment._on_host(x.to(torch.uint8))
+    assert not augment._on_host(x.to(torch.bfloat16)) and not augment._on_host(x.requires_grad_())
+    # bfloat16 (no numpy dtype) takes torch's gather and gives the pixels of the float32 host path
+    u = coords(b=8) % 200  # integers below 256: exact in bfloat16
+    for fn, kwargs in ((random_crop, {"out_size": 7}), (random_translate, {"out_size": 16}),
+                       (random_shift, {"pad": 2})):
+        host = fn(u, **kwargs, generator=gen(9))[0]
+        on_torch = fn(u.to(torch.bfloat16), **kwargs, generator=gen(9))[0]
+        assert on_torch.dtype == torch.bfloat16 and torch.equal(on_torch.float(), host)
+
+
+def test_the_host_and_torch_paths_draw_the_same_numbers(monkeypatch):
+    x = coords()
+    torch.manual_seed(11)
+    host = random_translate(x, out_size=16)[0], torch.rand(1)
+    monkeypatch.setattr(augment, "_on_host", lambda x: False)
+    torch.manual_seed(11)
+    on_torch = random_translate(x, out_size=16)[0], torch.rand(1)
+    assert torch.equal(host[0], on_torch[0]) and torch.equal(host[1], on_torch[1])  # and the next draw too

@@ -210,8 +210,7 @@ def _fallback(run_dir: Path) -> str:
     at = f" (env step {steps})" if steps is not None else ""
     return (f"The previous checkpoint {previous}{at} is intact: to resume from it, move {CHECKPOINT_NAME} away, rename "
             f"{PREVIOUS_CHECKPOINT_NAME} to {CHECKPOINT_NAME} and run with --resume again; the run repeats the steps "
-            "since then. (A replay ring on disk, replay/, keeps the undo log of the last checkpoint only: the resume "
-            "then stops naming the missing log, and the run must start again.)")
+            "since then (a replay ring on disk, replay/, is put back to that checkpoint too).")
 
 
 def _damaged(path: Path, what: str) -> CheckpointError:

@@ -91,7 +91,8 @@ class ReplayBuffer:
     Checkpoints: ``state_dict()`` returns the counters, the episode bookkeeping and the sampling generator's state
     (plus a copy of the arrays when there is no ``storage_dir``); ``load_state_dict()`` puts the buffer back to that
     moment. With ``storage_dir`` it flushes the ring to disk and starts an undo log, with which ``load_state_dict()``
-    undoes what a killed run overwrote since (``resact_bench.replay_undo``).
+    undoes what a killed run overwrote since, back to the newest checkpoint or the one before it
+    (``checkpoint.prev.pt``; ``resact_bench.replay_undo``).
 
     Example:
         >>> import numpy as np

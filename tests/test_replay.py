@@ -464,18 +464,71 @@ def test_a_second_kill_before_the_next_checkpoint_resumes_again(tmp_path):
     assert same_batches(before + after, uninterrupted)
 
 
-def test_one_undo_log_is_kept_but_two_until_the_checkpoint_is_saved(tmp_path):
+def test_two_undo_logs_are_kept_but_three_until_the_checkpoint_is_saved(tmp_path):
+    """The logs of checkpoint.pt and checkpoint.prev.pt; a checkpoint being taken has both until it is saved."""
     buf = ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path)
-    calls = events(SCHEDULE, 30)
+    calls = events(SCHEDULE, 40)
     logs = lambda: sorted(p.name for p in tmp_path.glob("undo-*.bin"))  # noqa: E731
+    (tmp_path / "undo-3.bin").write_bytes(b"")  # another run's, in a directory used again: goes at the first one
+    sinces = []
+    for start, stop in ((0, 8), (8, 20), (20, 30)):
+        feed(buf, calls[start:stop])
+        sinces.append(buf.state_dict()["next_g"])
+    # until the state is saved, a kill leaves the previous two checkpoints, which need their logs
+    assert logs() == sorted(f"undo-{s}.bin" for s in sinces)
+    feed(buf, calls[30:31])  # the caller saved the state before writing again: the oldest log goes
+    assert logs() == sorted(f"undo-{s}.bin" for s in sinces[1:])
+
+
+@pytest.mark.parametrize("then", ["killed", "resumed-from-newest-and-killed", "checkpointing-when-killed"])
+@pytest.mark.parametrize("kill_after", [4, 25])
+@pytest.mark.parametrize("newest_cut", [36, 52], ids=["checkpoints-closer-than-the-ring", "further"])
+def test_resume_from_the_previous_checkpoint_when_the_ring_has_wrapped(tmp_path, then, kill_after, newest_cut):
+    """Falling back to checkpoint.prev.pt (checkpoint.pt damaged) puts the ring back as it was at that checkpoint:
+    the newest checkpoint's log undoes what was overwritten after it, the previous one's what was overwritten
+    between the two; the resumed run then samples exactly what a run never interrupted samples."""
+    capacity = 13
+    calls = events(SCHEDULE, 90)
+    make = lambda d=None: ReplayBuffer(  # noqa: E731
+        capacity=capacity, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=6, storage_dir=d)
+    uninterrupted = feed(make(), calls)
+    previous_cut = 30  # the ring has wrapped before each checkpoint
+    buf = make(tmp_path)
+    before = feed(buf, calls[:previous_cut])
+    previous = pickle.loads(pickle.dumps(buf.state_dict()))
+    ring_at_previous, length_at_previous = [a.copy() for a in buf._storage.arrays], len(buf)
+    feed(buf, calls[previous_cut:newest_cut])
+    newest = pickle.loads(pickle.dumps(buf.state_dict()))
+    assert (newest["next_g"] - previous["next_g"] > capacity) == (newest_cut == 52)
+    feed(buf, calls[newest_cut:newest_cut + kill_after])
+    if then == "resumed-from-newest-and-killed":  # checkpoint.pt loaded fine once, and was damaged since
+        buf = make(tmp_path)
+        buf.load_state_dict(newest)
+        feed(buf, calls[newest_cut:newest_cut + kill_after + 7])
+    elif then == "checkpointing-when-killed":  # killed before the next checkpoint was saved: .pt and .prev.pt stand
+        buf.state_dict()
+    del buf
+
+    resumed = make(tmp_path)
+    resumed.load_state_dict(previous)
+    for array, expected in zip(resumed._storage.arrays, ring_at_previous):
+        np.testing.assert_array_equal(array, expected)  # every slot (the ring was full): as at that checkpoint
+    assert len(resumed) == length_at_previous
+    assert same_batches(before + feed(resumed, calls[previous_cut:]), uninterrupted)
+
+
+def test_a_checkpoint_older_than_the_previous_one_cannot_be_resumed(tmp_path):
+    buf = ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path)
+    calls = events(SCHEDULE, 40)
     feed(buf, calls[:8])
-    first = buf.state_dict()["next_g"]
-    feed(buf, calls[8:20])
-    second = buf.state_dict()["next_g"]
-    # until the state is saved, a kill leaves the previous checkpoint, which needs its log
-    assert logs() == sorted([f"undo-{first}.bin", f"undo-{second}.bin"])
-    feed(buf, calls[20:21])  # the caller saved the state before writing again: the previous log goes
-    assert logs() == [f"undo-{second}.bin"]
+    oldest = buf.state_dict()
+    for start, stop in ((8, 20), (20, 30)):
+        feed(buf, calls[start:stop])
+        buf.state_dict()
+    feed(buf, calls[30:31])
+    with pytest.raises(ValueError, match=re.escape(f"undo-{oldest['next_g']}.bin is missing")):
+        ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A,
+                     storage_dir=tmp_path).load_state_dict(oldest)
 
 
 def test_load_state_dict_errors(tmp_path):

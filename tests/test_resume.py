@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from resact_bench.checkpoint import load_checkpoint
+from resact_bench.checkpoint import CheckpointError, load_checkpoint, verify_checkpoint
 from resact_bench.runlog import read_evals, run_dir_for
 
 REPO = Path(__file__).resolve().parent.parent
@@ -68,9 +68,10 @@ def numbers(run_dir: Path) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in ("time", "wall_time_s")} for r in records]
 
 
-def kill_after_a_checkpoint(agent: str, out_dir: Path) -> dict:
-    """Start a run, SIGKILL it once it has checkpointed and then written an evaluation past the checkpoint (one the
-    resumed run must drop and compute again); return what was on disk at the kill."""
+def kill_after_a_checkpoint(agent: str, out_dir: Path, at_least: int = CHECKPOINT_EVERY) -> dict:
+    """Start a run, SIGKILL it once it has checkpointed at ``at_least`` env steps or later and then written an
+    evaluation past the checkpoint (one the resumed run must drop and compute again); return what was on disk at the
+    kill."""
     run_dir = run_dir_for(out_dir, agent, TASK, SEED)
     proc = start(agent, flags(agent, out_dir), env=agent_env())
     try:
@@ -78,7 +79,8 @@ def kill_after_a_checkpoint(agent: str, out_dir: Path) -> dict:
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline and proc.poll() is None:
             if checkpoint_steps is None and (run_dir / "checkpoint.pt").exists():
-                checkpoint_steps = load_checkpoint(run_dir)["env_steps"]
+                steps = verify_checkpoint(run_dir / "checkpoint.pt")["env_steps"]
+                checkpoint_steps = steps if steps >= at_least else None
             if checkpoint_steps is not None:
                 records, _ = read_evals(run_dir)
                 if records and records[-1]["env_steps"] > checkpoint_steps:
@@ -110,13 +112,35 @@ def runs(tmp_path_factory) -> dict[str, dict]:
         code, output = run(agent, flags(agent, out_dir, "--resume"))
         return {"code": code, "output": output, "run_dir": run_dir_for(out_dir, agent, TASK, SEED), **at_kill}
 
+    def resumed_from_the_previous_checkpoint(agent):
+        """Killed after its second checkpoint, whose file is then damaged: resumed from checkpoint.prev.pt, as the
+        error says."""
+        out_dir = tmp_path_factory.mktemp(f"{agent}-fallback")
+        at_kill = kill_after_a_checkpoint(agent, out_dir, at_least=2 * CHECKPOINT_EVERY)
+        run_dir = run_dir_for(out_dir, agent, TASK, SEED)
+        with open(run_dir / "checkpoint.pt", "r+b") as f:
+            f.seek(-64, os.SEEK_END)
+            f.write(bytes(64))
+        try:
+            load_checkpoint(run_dir)
+            error = "loaded"
+        except CheckpointError as err:
+            error = str(err)
+        (run_dir / "checkpoint.pt").rename(out_dir / "checkpoint.damaged.pt")
+        (run_dir / "checkpoint.prev.pt").rename(run_dir / "checkpoint.pt")
+        previous = load_checkpoint(run_dir)
+        code, output = run(agent, flags(agent, out_dir, "--resume"))
+        return {"code": code, "output": output, "run_dir": run_dir, "error": error, "previous": previous, **at_kill}
+
+    kinds = {"uninterrupted": uninterrupted, "resumed": killed_and_resumed}
+    jobs = [(agent, kind) for agent in AGENTS for kind in kinds] + [(AGENTS[0], "fallback")]
     started = time.monotonic()
     with concurrent.futures.ThreadPoolExecutor(2) as pool:
-        futures = {(agent, kind): pool.submit(fn, agent) for agent in AGENTS
-                   for kind, fn in (("uninterrupted", uninterrupted), ("resumed", killed_and_resumed))}
+        futures = {(agent, kind): pool.submit(kinds.get(kind, resumed_from_the_previous_checkpoint), agent)
+                   for agent, kind in jobs}
         done = {key: future.result() for key, future in futures.items()}
     print(f"resume runs: {time.monotonic() - started:.0f} s")
-    return {agent: {kind: done[agent, kind] for kind in ("uninterrupted", "resumed")} for agent in AGENTS}
+    return {agent: {kind: done[agent, kind] for a, kind in jobs if a == agent} for agent in AGENTS}
 
 
 @pytest.mark.parametrize("agent", AGENTS)
@@ -133,6 +157,20 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_run(runs, agent):
     summary = json.loads((resumed["run_dir"] / "summary.json").read_text())
     assert summary["finished"] is True and summary["env_steps"] == TOTAL
     assert not (resumed["run_dir"] / "replay").exists()  # a finished run's replay ring is deleted
+
+
+def test_a_run_resumed_from_the_previous_checkpoint_equals_the_uninterrupted_run(runs):
+    """The replay ring had wrapped between the two checkpoints and the killed run overwrote it after the second: the
+    undo logs put it back as it was at the first, so the run goes on exactly as one never interrupted."""
+    agent = AGENTS[0]
+    plain, fallback = runs[agent]["uninterrupted"], runs[agent]["fallback"]
+    assert plain["code"] == 0, plain["output"][-3000:]
+    assert "The previous checkpoint" in fallback["error"] and "is intact" in fallback["error"], fallback["error"]
+    newest, previous = fallback["checkpoint"], fallback["previous"]
+    assert newest["env_steps"] >= 2 * CHECKPOINT_EVERY and newest["env_steps"] > previous["env_steps"]
+    assert newest["replay_buffer"]["next_g"] - previous["replay_buffer"]["next_g"] > 12  # wrapped in between
+    assert fallback["code"] == 0, fallback["output"][-3000:]
+    assert numbers(fallback["run_dir"]) == numbers(plain["run_dir"])
 
 
 @pytest.mark.parametrize("agent", AGENTS)

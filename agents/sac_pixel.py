@@ -13,92 +13,28 @@ No augmentation and no auxiliary loss: frames are rendered at the task table's s
 """
 import os
 from dataclasses import dataclass
-from typing import Literal, Optional
 
-import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 import torch.optim as optim
 
-import resact_bench as rb
 from resact_bench import presets
-from resact_bench.budget import fit_to_budget
-from resact_bench.checkpoint import (
-    CheckpointSchedule,
-    Counters,
-    check_finite,
-    episode_seed,
-    restore_training_state,
-    resume_checkpoint,
-    save_checkpoint,
-    training_state,
-)
-from resact_bench.evaluate import evaluate, make_eval_env
-from resact_bench.fastpath import select_fast_path
-from resact_bench.overlap import BackgroundStepper
-from resact_bench.progress import TrainingProgress
-from resact_bench.replay import ReplayBuffer
-from resact_bench.runlog import RunLogger, run_dir_for
-from resact_bench.torch_utils import resolve_device, seed_everything
-from resact_bench.validate import check_args
+from resact_bench.run import RunArgs, TrainingRun
 
 
 @dataclass
-class Args:
+class Args(RunArgs):
+    # the run's flags (task, seed, budget, evaluation, device, records, resume): resact_bench.run.RunArgs
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (the agent's name in the run directory)"""
-    env: str = "dmc/cartpole_swingup"
-    """the task id in the resact_bench registry (`rb.list_tasks()` lists them)"""
-    preset: str = "ours"
-    """named defaults (resact_bench.presets): ours, official-script, official-readme; explicit flags override them"""
-    seed: int = 1
-    """seed of the experiment (the evaluation env is seeded with seed + 10_000)"""
-    total_timesteps: Optional[int] = None
-    """environment steps to train for (simulator steps, action repeat included); None: the task's largest budget"""
-    eval_every: int = 10_000
-    """evaluate at every multiple of this many environment steps (simulator steps, action repeat included)"""
-    eval_episodes: int = 10
-    """episodes per evaluation, on a separate env, with the policy mean"""
-    eval_envs: int = 1
-    """evaluation episodes run at once, each env in its own process (resact_bench.evaluate.make_eval_env)"""
-    batch_size: int = 128
-    """the batch size of samples from the replay memory"""
-    device: str = "auto"
-    """torch device: "auto" (CUDA if available, else CPU), "cpu", "cuda", "cuda:1", ..."""
-    overlap: bool = False
-    """step the env on a worker thread during the update, which then samples only up to the previous step"""
-    channels_last: bool = True
-    """the learner's networks in torch.channels_last, the fast layout of oneDNN and cuDNN (--no-channels-last: off)"""
-    bf16: Literal["off", "on", "auto"] = "off"
-    """bf16 autocast of the update: off (fp32, as the official code; TF32 on CUDA), on, or auto (on bf16 hardware)"""
-    out_dir: str = "runs"
-    """root of the run directories (<out_dir>/<agent>/<task>/seed<seed>/)"""
-    checkpoint_every: int = 50_000
-    """environment steps (action repeat included) between checkpoints, each at the next episode end; 0: none"""
-    resume: bool = False
-    """continue the run in its run directory from checkpoint.pt (one without results starts afresh)"""
-    overwrite: bool = False
-    """start afresh where the run directory holds results, after moving them to <out_dir>.overwritten/<time>/"""
-    track: bool = False
-    """if toggled, this experiment will be tracked with Weights and Biases (pip install "resact-bench[track]")"""
-    wandb_project_name: str = "resact-bench"
-    """the wandb's project name"""
-    wandb_entity: Optional[str] = None
-    """the entity (team) of wandb's project"""
-    capture_video: bool = False
-    """whether to save the first episode of every evaluation as a GIF (in the run directory's `videos` folder)"""
-    image_size: Optional[int] = None
-    """side of the rendered frames in pixels; None: the task table's (84 for DMC)"""
-    episode_env_steps: Optional[int] = None
-    """episode length in environment steps (simulator steps); None: the task table's (1000 for DMC)"""
 
     # Algorithm specific arguments
+    batch_size: int = 128
+    """the batch size of samples from the replay memory"""
     buffer_size: int = 100_000
     """the replay memory buffer size (frame slots: one per agent step, plus one per episode start)"""
-    replay_on_device: bool = True
-    """on a GPU, keep the replay frames in its memory too, so batches are gathered there (--no-replay-on-device)"""
     learning_starts: int = 10_000
     """environment steps of uniform random actions before learning starts (simulator steps, action repeat included)"""
     gamma: float = 0.99
@@ -318,58 +254,18 @@ def update(batch, agent_steps, args, *, critic, critic_target, actor, log_alpha,
 
 if __name__ == "__main__":
     args = presets.cli(Args)  # tyro.cli(Args), its defaults those of --preset
-    check_args(args)  # every flag, before any env or directory: one line per mistake, exit 2; then --overwrite
-    seed_everything(args.seed, deterministic=True)
-    device = resolve_device(args.device)
+    # TRY NOT TO MODIFY: flags checked, seeds, device, the task, the training env (on a worker thread) and the eval env
+    # (seeded with seed + 10_000), the run directory and its records, wandb, --resume (resact_bench.run)
+    run = TrainingRun(args)
+    env, task, device = run.env, run.task, run.device
+    input_shape = run.obs_shape  # what the networks see: (3 * frame_stack, H, W), the frames as rendered and stored
 
-    # TRY NOT TO MODIFY: env setup; the eval env is a separate env, seeded differently (seed + 10_000)
-    overrides = {"image_size": args.image_size, "episode_env_steps": args.episode_env_steps}
-    overrides = {key: value for key, value in overrides.items() if value is not None}
-    # the training env lives on a worker thread (resact_bench.overlap), which builds it: EGL contexts are per thread
-    env = BackgroundStepper(lambda: rb.make(args.env, previous_step=True, **overrides), name="train-env")
-    task = env.call(lambda train_env: train_env.task_spec)  # the task table's settings with the overrides applied
-    assert isinstance(env.action_space, gym.spaces.Box), "only continuous action space is supported"
-    action_dim = env.action_space.shape[0]
-    obs_shape = env.observation_space["pixels"].shape  # (3 * frame_stack, H, W): the frames as rendered and stored
-    input_shape = obs_shape  # what the networks see
-
-    # TRY NOT TO MODIFY: every budget is in environment steps (simulator steps, action repeat included), compared with
-    # the sum of the env's info["env_steps"] (simulator steps each call took); agent steps are counted beside it
-    total_env_steps = max(task.budgets) if args.total_timesteps is None else args.total_timesteps
-
-    eval_env = make_eval_env(lambda: rb.make(args.env, previous_step=True, **overrides), args.eval_envs,
-                             episodes=args.eval_episodes, record_first_episode=args.capture_video)
-
-    if args.track:
-        try:
-            import wandb
-        except ImportError as err:
-            raise ImportError('--track needs wandb: pip install "resact-bench[track]"') from err
-        wandb.init(
-            project=args.wandb_project_name,
-            entity=args.wandb_entity,
-            sync_tensorboard=True,
-            config=vars(args),
-            name=f"{args.env}__{args.exp_name}__{args.seed}",
-            save_code=True,
-        )
-    # TRY NOT TO MODIFY: --resume continues from the run directory's checkpoint.pt (docs/run_records.md)
-    run_dir = run_dir_for(args.out_dir, args.exp_name, args.env, args.seed)
-    checkpoint = resume_checkpoint(run_dir) if args.resume else None
-    log = RunLogger(args.out_dir, agent=args.exp_name, task=args.env, seed=args.seed, args=args, task_spec=task,
-                    resume_state=None if checkpoint is None else checkpoint["log"])
-
-    # ALGO LOGIC: networks and optimizers (make_learner above); the fast path (--channels-last, --bf16)
-    learner = make_learner(args, input_shape, action_dim, device)
+    # ALGO LOGIC: networks and optimizers (make_learner above); the fast path (--channels-last, --bf16); the replay
+    # buffer (memory-mapped in the run directory when checkpoints are on; on a GPU, its frames also in GPU memory)
+    learner = make_learner(args, input_shape, run.action_dim, device)
     actor = learner["actor"]
-    fast = select_fast_path(device, bf16=args.bf16, channels_last=args.channels_last)
-    fast.prepare(*(module for module in learner.values() if isinstance(module, nn.Module)))
-    print(f"learner: {fast.name} on {device} ({fast.reason})", flush=True)
-    # TRY NOT TO MODIFY: with checkpoints, the replay buffer lives memory-mapped in the run directory (never copied);
-    # on a GPU its frames are also kept in GPU memory, where the batches are gathered and augmented
-    replay_buffer = ReplayBuffer(args.buffer_size, (3, *obs_shape[1:]), task.frame_stack, action_dim, seed=args.seed,
-                                 storage_dir=log.run_dir / "replay" if args.checkpoint_every else None,
-                                 device=device if args.replay_on_device and device.type == "cuda" else None)
+    fast = run.fast_path(learner)
+    replay_buffer = run.replay_buffer()
 
     def act(obs, deterministic):
         """The action for one observation of the env: a policy sample, or the policy mean (evaluation)."""
@@ -381,70 +277,24 @@ if __name__ == "__main__":
                 action = actor.get_action(pixels)[0]
         return action[0].cpu().numpy()
 
-    # TRY NOT TO MODIFY: evaluation of the policy mean on the eval env; optional GIF of its first episode
-    def evaluate_policy(env_steps, agent_steps):
-        frames, episodes_started = [], 0
-
-        def policy(obs):
-            nonlocal episodes_started
-            if args.capture_video:
-                episodes_started += not obs["prev_pixels"].any()  # o_{t-1} is all zeros exactly at an episode start
-                if episodes_started == 1:
-                    frames.append(obs["pixels"][-3:].transpose(1, 2, 0))  # the newest frame, (H, W, 3)
-            return act(obs, deterministic=True)
-
-        result = evaluate(progress.evaluating(policy), eval_env, args.eval_episodes, seed=args.seed + 10_000)
-        log.log_eval(env_steps, agent_steps, result)
-        if args.capture_video:
-            from PIL import Image  # Pillow comes with matplotlib
-
-            (log.run_dir / "videos").mkdir(exist_ok=True)
-            first, *rest = [Image.fromarray(frame) for frame in frames]
-            first.save(log.run_dir / "videos" / f"eval_{env_steps}.gif", save_all=True, append_images=rest, duration=40)
-        return result
-
     def learn(agent_steps):
         """One update, the `agent_steps`-th agent step's, on a batch sampled now (in --bf16's autocast)."""
         with fast.autocast():
             return update(replay_buffer.sample(args.batch_size, device), agent_steps, args, **learner)
 
     # TRY NOT TO MODIFY: start the game; --resume starts where the checkpoint was taken, between two episodes
-    env.action_space.seed(args.seed)
-    env_steps, agent_steps, episodes, updates, next_eval = 0, 0, 0, 0, 0
-    if checkpoint is not None:
-        env_steps, agent_steps, episodes, updates, next_eval = restore_training_state(
-            checkpoint, learner, replay_buffer=replay_buffer, action_space=env.action_space)
-    # the budget now, a wall-time estimate after the first updates, the results' place at the end
-    progress = TrainingProgress.for_run(args, task, total_env_steps, log.run_dir, device, env_steps=env_steps,
-                                        resumed=checkpoint is not None)
-    checkpoints = CheckpointSchedule(args.checkpoint_every, last_env_steps=env_steps)
-    obs, _ = env.reset(seed=episode_seed(args.seed, episodes))  # each episode's seed: from the run's and its index
+    obs = run.start(learner, replay_buffer, act)  # evaluations use act(obs, deterministic=True)
     replay_buffer.reset(obs["pixels"])
-    episode_return = 0.0
-    while True:
-        if env_steps >= next_eval or env_steps >= total_env_steps:
-            result = evaluate_policy(env_steps, agent_steps)
-            progress.update(env_steps, eval_return=result.return_mean)
-            next_eval = (env_steps // args.eval_every + 1) * args.eval_every
-        if env_steps >= total_env_steps:
-            break
-
+    while run.training():  # evaluates the policy mean when due; False once the budget is spent
         # ALGO LOGIC: put action logic here
-        if env_steps < args.learning_starts:
+        if run.env_steps < args.learning_starts:
             action = env.action_space.sample()
         else:
             action = act(obs, deterministic=False)
 
-        # TRY NOT TO MODIFY: execute the game and log data; with --overlap, the update runs while the env steps
-        learning = env_steps + task.action_repeat >= args.learning_starts  # at the environment steps after this step
-        overlapped = learning and args.overlap and len(replay_buffer) > 0  # the first step has nothing to sample yet
-        fit_to_budget(env, env_steps, total_env_steps, task.action_repeat)  # a last step stops at the budget
-        env.step_async(action)
-        if overlapped:  # the update of this step, on the transitions before this one
-            losses = learn(agent_steps + 1)
-        next_obs, reward, terminated, truncated, infos = env.step_wait()
-        env_steps, agent_steps = env_steps + infos["env_steps"], agent_steps + 1
-        episode_return += float(reward)
+        # TRY NOT TO MODIFY: execute the game; with --overlap, this step's update runs while the env steps
+        learning = run.env_steps + task.action_repeat >= args.learning_starts  # at the env steps after this step
+        next_obs, reward, terminated, truncated, losses = run.step(action, learn if learning else None)
 
         # TRY NOT TO MODIFY: save data to the replay buffer
         replay_buffer.add(action, reward, next_obs["pixels"], terminated, truncated)
@@ -452,31 +302,13 @@ if __name__ == "__main__":
 
         # ALGO LOGIC: training.
         if learning:
-            if not overlapped:
-                losses = learn(agent_steps)
-            check_finite(losses, env_steps, log.run_dir)  # a NaN or infinite loss stops the run, saying where
-            updates += 1
-            if updates % 100 == 1:  # the first update, then every 100
-                sps = int(env_steps / log.wall_time_s)  # environment steps per second
-                log.scalars({**losses, "charts/updates": updates, "charts/SPS": sps}, env_steps)
+            if losses is None:  # not overlapped: the update may sample the transition just added
+                losses = learn(run.agent_steps)
+            run.updated(losses)  # a NaN or infinite loss stops the run, saying where; TensorBoard every 100 updates
 
         # TRY NOT TO MODIFY: start the next episode; between two episodes, save a checkpoint when one is due
         if terminated or truncated:
-            log.scalars({"charts/episodic_return": episode_return, "charts/agent_steps": agent_steps}, env_steps)
-            episodes += 1
-            if checkpoints.due(env_steps, episode_ended=True):
-                counters = Counters(env_steps, agent_steps, episodes, updates, next_eval)
-                state = training_state(counters, learner, replay_buffer=replay_buffer, log=log,
-                                       action_space=env.action_space)
-                save_checkpoint(log.run_dir, state)
-                checkpoints.taken(env_steps)
-            obs, _ = env.reset(seed=episode_seed(args.seed, episodes))
+            obs = run.next_episode()
             replay_buffer.reset(obs["pixels"])
-            episode_return = 0.0
-        progress.update(env_steps)
 
-    env.close()
-    eval_env.close()
-    log.close(finished=True)
-    replay_buffer.delete_storage()  # the run is over: its replay ring goes (checkpoint.pt stays)
-    progress.close()  # says where the results are, and the leaderboard command
+    run.close()  # the envs and records closed, the replay ring deleted (checkpoint.pt stays), where the results are

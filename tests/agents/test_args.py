@@ -9,9 +9,11 @@ from pathlib import Path
 import pytest
 import tyro
 
+from resact_bench.agent_files import AGENTS, BASELINES
+from resact_bench.run import RunArgs
+
 AGENTS_DIR = Path(__file__).resolve().parents[2] / "agents"
-BASELINES = ("sac_pixel", "rad", "deepmdp", "deeprad")
-AGENTS = tuple(name for base in BASELINES for name in (base, f"{base}_resact"))
+RUN_MODULE = Path(__file__).resolve().parents[2] / "resact_bench" / "run.py"
 STEP_FIELDS = ("total_timesteps", "eval_every", "learning_starts")  # in environment steps, and their help says so
 
 
@@ -47,11 +49,10 @@ def test_ablation_flags(agent, base):
     assert (args.ral, args.odl) == (True, False)
 
 
-@pytest.mark.parametrize("name", AGENTS)
-def test_every_field_has_a_one_line_help_string(name):
-    """CleanRL's convention, which tyro turns into --help: a string literal right under each field."""
-    tree = ast.parse((AGENTS_DIR / f"{name}.py").read_text())
-    args_class = next(node for node in tree.body if isinstance(node, ast.ClassDef) and node.name == "Args")
+def help_strings(path, class_name):
+    """The help string under each field of ``class_name`` in ``path``, asserting there is one, on one line."""
+    tree = ast.parse(path.read_text())
+    args_class = next(node for node in tree.body if isinstance(node, ast.ClassDef) and node.name == class_name)
     body = args_class.body
     helps = {}
     for node, after in zip(body, body[1:] + [None]):
@@ -59,6 +60,16 @@ def test_every_field_has_a_one_line_help_string(name):
             assert isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant), node.target.id
             assert isinstance(after.value.value, str) and "\n" not in after.value.value, node.target.id
             helps[node.target.id] = after.value.value
+    return helps
+
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_every_field_has_a_one_line_help_string(agent, name):
+    """CleanRL's convention, which tyro turns into --help: a string literal right under each field (the agent's
+    own in its file, the run's in resact_bench/run.py's RunArgs, which every agent's Args extends)."""
+    assert issubclass(agent(name).Args, RunArgs)
+    helps = {**help_strings(RUN_MODULE, "RunArgs"), **help_strings(AGENTS_DIR / f"{name}.py", "Args")}
+    assert set(helps) == {f.name for f in dataclasses.fields(agent(name).Args)}
     for field in STEP_FIELDS:
         assert "environment steps" in helps[field] and "action repeat included" in helps[field], field
 

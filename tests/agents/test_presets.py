@@ -56,9 +56,8 @@ def test_presets_set_only_fields_the_agents_have(agent):
         assert all(DEEPMDP_ONLY <= f for name, f in fields.items() if name.startswith("deep"))
 
 
-@pytest.mark.parametrize("name", AGENTS)
-def test_preset_help_names_every_preset(name):
-    source = (REPO / "agents" / f"{name}.py").read_text()
+def test_preset_help_names_every_preset():
+    source = (REPO / "resact_bench" / "run.py").read_text()  # RunArgs, which every agent's Args extends
     help_line = source.split('    preset: str = "ours"\n', 1)[1].splitlines()[0]
     assert all(preset in help_line for preset in PRESETS), help_line
 

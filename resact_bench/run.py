@@ -1,0 +1,328 @@
+"""The scaffolding of an agent's training run, so that the agent file keeps only its algorithm and its loop.
+
+Every agent in ``agents/`` does the same things around its algorithm: check its flags, seed, pick the device, resolve
+the task, build the training env (on a worker thread) and the evaluation env, open the run directory and its records,
+start wandb, resume from a checkpoint, count environment and agent steps, evaluate on schedule, check the losses,
+log, save checkpoints between episodes, show progress. ``TrainingRun`` does them, in the order the agents always did
+them (so a fixed seed draws the same random numbers), and the agent's ``while`` loop calls it::
+
+    run = TrainingRun(args)                    # flags, seeds, device, task, envs, run directory, wandb, --resume
+    learner = make_learner(args, input_shape, run.action_dim, run.device)
+    fast = run.fast_path(learner)              # --channels-last, --bf16
+    replay_buffer = run.replay_buffer()
+    obs = run.start(learner, replay_buffer, act)   # restores a checkpoint; the first reset
+    replay_buffer.reset(obs["pixels"])
+    while run.training():                      # evaluates when due; False once the budget is spent
+        action = ...                           # the agent's action rule
+        next_obs, reward, terminated, truncated, losses = run.step(action, learn if learning else None)
+        replay_buffer.add(action, reward, next_obs["pixels"], terminated, truncated)
+        ...                                    # the agent's update: losses = learn(run.agent_steps)
+        run.updated(losses)                    # finite check, TensorBoard
+        if terminated or truncated:
+            obs = run.next_episode()           # checkpoint when due, the next episode's reset
+            replay_buffer.reset(obs["pixels"])
+    run.close()
+
+An agent needs, besides its ``Args`` fields (``resact_bench.validate`` lists the ones read here): ``act(obs,
+deterministic)`` returning one action for one observation, and ``learn(agent_steps)`` returning its losses by name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Literal, Mapping, Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import resact_bench as rb
+from resact_bench.budget import fit_to_budget
+from resact_bench.checkpoint import (
+    CheckpointSchedule,
+    Counters,
+    check_finite,
+    episode_seed,
+    restore_training_state,
+    resume_checkpoint,
+    save_checkpoint,
+    training_state,
+)
+from resact_bench.evaluate import EvalResult, evaluate, make_eval_env
+from resact_bench.fastpath import FastPath, select_fast_path
+from resact_bench.overlap import BackgroundStepper
+from resact_bench.progress import TrainingProgress
+from resact_bench.replay import ReplayBuffer
+from resact_bench.runlog import RunLogger, run_dir_for
+from resact_bench.torch_utils import resolve_device, seed_everything
+from resact_bench.validate import check_args
+
+__all__ = ["LOG_EVERY_UPDATES", "RunArgs", "TrainingRun"]
+
+LOG_EVERY_UPDATES = 100
+"""Losses go to TensorBoard at the first update and then every this many."""
+
+Act = Callable[[Any, bool], np.ndarray]
+"""``act(obs, deterministic)``: one action for one observation (the policy mean when ``deterministic``)."""
+
+
+@dataclass
+class RunArgs:
+    # The flags every agent shares, of the run around its algorithm; an agent's ``Args(RunArgs)`` adds the algorithm's
+    # (and redeclares ``exp_name`` as its file's name, a field keeping its place in --help).
+    exp_name: str = "agent"
+    """the name of this experiment (the agent's name in the run directory)"""
+    env: str = "dmc/cartpole_swingup"
+    """the task id in the resact_bench registry (`rb.list_tasks()` lists them)"""
+    preset: str = "ours"
+    """named defaults (resact_bench.presets): ours, official-script, official-readme; explicit flags override them"""
+    seed: int = 1
+    """seed of the experiment (the evaluation env is seeded with seed + 10_000)"""
+    total_timesteps: Optional[int] = None
+    """environment steps to train for (simulator steps, action repeat included); None: the task's largest budget"""
+    eval_every: int = 10_000
+    """evaluate at every multiple of this many environment steps (simulator steps, action repeat included)"""
+    eval_episodes: int = 10
+    """episodes per evaluation, on a separate env, with the policy mean"""
+    eval_envs: int = 1
+    """evaluation episodes run at once, each env in its own process (resact_bench.evaluate.make_eval_env)"""
+    device: str = "auto"
+    """torch device: "auto" (CUDA if available, else CPU), "cpu", "cuda", "cuda:1", ..."""
+    overlap: bool = False
+    """step the env on a worker thread during the update, which then samples only up to the previous step"""
+    channels_last: bool = True
+    """the learner's networks in torch.channels_last, the fast layout of oneDNN and cuDNN (--no-channels-last: off)"""
+    bf16: Literal["off", "on", "auto"] = "off"
+    """bf16 autocast of the update: off (fp32, as the official code; TF32 on CUDA), on, or auto (on bf16 hardware)"""
+    out_dir: str = "runs"
+    """root of the run directories (<out_dir>/<agent>/<task>/seed<seed>/)"""
+    checkpoint_every: int = 50_000
+    """environment steps (action repeat included) between checkpoints, each at the next episode end; 0: none"""
+    resume: bool = False
+    """continue the run in its run directory from checkpoint.pt (one without results starts afresh)"""
+    overwrite: bool = False
+    """start afresh where the run directory holds results, after moving them to <out_dir>.overwritten/<time>/"""
+    track: bool = False
+    """if toggled, this experiment will be tracked with Weights and Biases (pip install "resact-bench[track]")"""
+    wandb_project_name: str = "resact-bench"
+    """the wandb's project name"""
+    wandb_entity: Optional[str] = None
+    """the entity (team) of wandb's project"""
+    capture_video: bool = False
+    """whether to save the first episode of every evaluation as a GIF (in the run directory's `videos` folder)"""
+    image_size: Optional[int] = None
+    """side of the rendered frames in pixels; None: the task table's (84 for DMC)"""
+    episode_env_steps: Optional[int] = None
+    """episode length in environment steps (simulator steps); None: the task table's (1000 for DMC)"""
+    replay_on_device: bool = True
+    """on a GPU, keep the replay frames in its memory too, so batches are gathered there (--no-replay-on-device)"""
+
+
+def _start_wandb(args: Any) -> None:
+    try:
+        import wandb
+    except ImportError as err:
+        raise ImportError('--track needs wandb: pip install "resact-bench[track]"') from err
+    wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True, config=vars(args),
+               name=f"{args.env}__{args.exp_name}__{args.seed}", save_code=True)
+
+
+class TrainingRun:
+    """One agent's training run: its envs, records, counters and schedules (see the module's docstring).
+
+    Attributes:
+        args: The agent's ``Args``.
+        device: The torch device ``--device`` resolved to.
+        env: The training env, a ``BackgroundStepper`` (it steps the env on a worker thread).
+        task: The task table's ``TaskSpec`` with the run's overrides (``--image-size``, ``--episode-env-steps``).
+        obs_shape: ``(3 * frame_stack, H, W)``: the frames as rendered and stored.
+        action_dim: The size of the (continuous) action.
+        total_env_steps: The budget in environment steps (simulator steps, action repeat included).
+        eval_env: The evaluation env: separate, seeded with ``seed + 10_000``.
+        log: The run's ``RunLogger`` (``log.run_dir`` is the run directory).
+        counters: ``Counters``: environment steps, agent steps, episodes, updates and the next evaluation's step.
+    """
+
+    def __init__(self, args: Any):
+        check_args(args)  # every flag, before any env or directory: one line per mistake, exit 2; then --overwrite
+        seed_everything(args.seed, deterministic=True)
+        self.args = args
+        self.device = resolve_device(args.device)
+        overrides = {"image_size": args.image_size, "episode_env_steps": args.episode_env_steps}
+        overrides = {key: value for key, value in overrides.items() if value is not None}
+
+        def make_env() -> gym.Env:
+            return rb.make(args.env, previous_step=True, **overrides)
+
+        # the training env lives on a worker thread (resact_bench.overlap), which builds it: EGL contexts are per thread
+        self.env = BackgroundStepper(make_env, name="train-env")
+        self.task = self.env.call(lambda train_env: train_env.task_spec)  # the task table's, overrides applied
+        if not isinstance(self.env.action_space, gym.spaces.Box):
+            raise TypeError(f"{args.env} has a {type(self.env.action_space).__name__} action space; the agents "
+                            "support continuous (Box) actions only")
+        self.action_dim = self.env.action_space.shape[0]
+        self.obs_shape = self.env.observation_space["pixels"].shape
+        # every budget is in environment steps (simulator steps, action repeat included), compared with the sum of the
+        # env's info["env_steps"] (simulator steps each call took); agent steps are counted beside it
+        self.total_env_steps = max(self.task.budgets) if args.total_timesteps is None else args.total_timesteps
+        self.eval_env = make_eval_env(make_env, args.eval_envs, episodes=args.eval_episodes,
+                                      record_first_episode=args.capture_video)
+        if args.track:
+            _start_wandb(args)
+        # --resume continues from the run directory's checkpoint.pt (docs/run_records.md)
+        self._checkpoint = resume_checkpoint(run_dir_for(args.out_dir, args.exp_name, args.env, args.seed)) \
+            if args.resume else None
+        self.log = RunLogger(args.out_dir, agent=args.exp_name, task=args.env, seed=args.seed, args=args,
+                             task_spec=self.task,
+                             resume_state=None if self._checkpoint is None else self._checkpoint["log"])
+        self.counters = Counters(env_steps=0, agent_steps=0, episodes=0, updates=0, next_eval=0)
+        self._learner: Mapping[str, Any] = {}
+        self._replay_buffer: ReplayBuffer | None = None
+        self._act: Act | None = None
+        self._episode_return = 0.0
+        self._looped = False
+
+    @property
+    def run_dir(self) -> Path:
+        return self.log.run_dir
+
+    @property
+    def env_steps(self) -> int:
+        return self.counters.env_steps
+
+    @property
+    def agent_steps(self) -> int:
+        return self.counters.agent_steps
+
+    # ---- what the agent builds -----------------------------------------------------------------------------------
+
+    def fast_path(self, learner: Mapping[str, Any]) -> FastPath:
+        """The learner's fast path (``--channels-last``, ``--bf16``), applied to its modules; says which."""
+        fast = select_fast_path(self.device, bf16=self.args.bf16, channels_last=self.args.channels_last)
+        fast.prepare(*(module for module in learner.values() if isinstance(module, torch.nn.Module)))
+        print(f"learner: {fast.name} on {self.device} ({fast.reason})", flush=True)
+        return fast
+
+    def replay_buffer(self) -> ReplayBuffer:
+        """The run's replay buffer: memory-mapped in the run directory when checkpoints are on (a checkpoint then holds
+        only its counters), and on a GPU mirrored in its memory, where batches are gathered and augmented."""
+        args = self.args
+        storage_dir = self.run_dir / "replay" if args.checkpoint_every else None
+        on_device = args.replay_on_device and self.device.type == "cuda"
+        return ReplayBuffer(args.buffer_size, (3, *self.obs_shape[1:]), self.task.frame_stack, self.action_dim,
+                            seed=args.seed, storage_dir=storage_dir, device=self.device if on_device else None)
+
+    # ---- the loop ------------------------------------------------------------------------------------------------
+
+    def start(self, learner: Mapping[str, Any], replay_buffer: ReplayBuffer, act: Act) -> Any:
+        """Restore the checkpoint (with --resume) into ``learner`` and ``replay_buffer``; the first observation.
+
+        Call it after building the networks, optimisers and buffer as a fresh run does: their construction draws from
+        the RNGs, which the checkpoint then resets. Evaluations use ``act(obs, deterministic=True)``.
+        """
+        self._learner, self._replay_buffer, self._act = learner, replay_buffer, act
+        self.env.action_space.seed(self.args.seed)
+        if self._checkpoint is not None:
+            self.counters = restore_training_state(self._checkpoint, learner, replay_buffer=replay_buffer,
+                                                   action_space=self.env.action_space)
+            self._checkpoint = None  # restored: let its tensors go
+            resumed = True
+        else:
+            resumed = False
+        # the budget now, a wall-time estimate after the first updates, the results' place at the end
+        self.progress = TrainingProgress.for_run(self.args, self.task, self.total_env_steps, self.run_dir, self.device,
+                                                 env_steps=self.env_steps, resumed=resumed)
+        self._checkpoints = CheckpointSchedule(self.args.checkpoint_every, last_env_steps=self.env_steps)
+        return self._reset()
+
+    def training(self) -> bool:
+        """Evaluate when an evaluation is due (and at the budget); whether to take another step."""
+        if self._looped:
+            self.progress.update(self.env_steps)
+        self._looped = True
+        c = self.counters
+        if c.env_steps >= c.next_eval or c.env_steps >= self.total_env_steps:
+            result = self._evaluate()
+            self.progress.update(c.env_steps, eval_return=result.return_mean)
+            self.counters = c._replace(next_eval=(c.env_steps // self.args.eval_every + 1) * self.args.eval_every)
+        return self.env_steps < self.total_env_steps
+
+    def step(self, action: np.ndarray, learn: Callable[[int], Mapping[str, Any]] | None = None
+             ) -> tuple[Any, float, bool, bool, Mapping[str, Any] | None]:
+        """Step the env with ``action``; the last step of the budget is shortened to end exactly at it.
+
+        With ``--overlap``, ``learn(agent_steps + 1)`` (this step's update) runs while the env steps, on the transitions
+        before this one, and its losses are returned; otherwise (or on the first step, with nothing to sample yet)
+        ``losses`` is None and the agent updates after adding the transition.
+        """
+        c = self.counters
+        overlapped = learn is not None and self.args.overlap and len(self._replay_buffer) > 0
+        fit_to_budget(self.env, c.env_steps, self.total_env_steps, self.task.action_repeat)
+        self.env.step_async(action)
+        losses = learn(c.agent_steps + 1) if overlapped else None
+        next_obs, reward, terminated, truncated, infos = self.env.step_wait()
+        self.counters = c._replace(env_steps=c.env_steps + infos["env_steps"], agent_steps=c.agent_steps + 1)
+        self._episode_return += float(reward)
+        return next_obs, reward, terminated, truncated, losses
+
+    def updated(self, losses: Mapping[str, Any]) -> None:
+        """Count an update; a NaN or infinite loss stops the run, saying where; losses to TensorBoard on schedule."""
+        c = self.counters
+        check_finite(losses, c.env_steps, self.run_dir)
+        self.counters = c = c._replace(updates=c.updates + 1)
+        if c.updates % LOG_EVERY_UPDATES == 1:  # the first update, then every LOG_EVERY_UPDATES
+            sps = int(c.env_steps / self.log.wall_time_s)  # environment steps per second
+            self.log.scalars({**losses, "charts/updates": c.updates, "charts/SPS": sps}, c.env_steps)
+
+    def next_episode(self) -> Any:
+        """End the episode (its return to TensorBoard; a checkpoint when one is due) and reset: the first observation."""
+        c = self.counters
+        self.log.scalars({"charts/episodic_return": self._episode_return, "charts/agent_steps": c.agent_steps},
+                         c.env_steps)
+        self.counters = c._replace(episodes=c.episodes + 1)
+        if self._checkpoints.due(self.env_steps, episode_ended=True):
+            state = training_state(self.counters, self._learner, replay_buffer=self._replay_buffer, log=self.log,
+                                   action_space=self.env.action_space)
+            save_checkpoint(self.run_dir, state)
+            self._checkpoints.taken(self.env_steps)
+        return self._reset()
+
+    def close(self) -> None:
+        """The run is over: close the envs and the records, delete the replay ring (checkpoint.pt stays), say where
+        the results are."""
+        self.env.close()
+        self.eval_env.close()
+        self.log.close(finished=True)
+        self._replay_buffer.delete_storage()
+        self.progress.close()
+
+    # ---- inside ------------------------------------------------------------------------------------------------
+
+    def _reset(self) -> Any:
+        obs, _ = self.env.reset(seed=episode_seed(self.args.seed, self.counters.episodes))  # seed: run's and index
+        self._episode_return = 0.0
+        return obs
+
+    def _evaluate(self) -> EvalResult:
+        """The policy mean on the eval env, recorded; with --capture-video, a GIF of its first episode."""
+        args, frames, episodes_started = self.args, [], 0
+
+        def policy(obs: Any) -> np.ndarray:
+            nonlocal episodes_started
+            if args.capture_video:
+                episodes_started += not obs["prev_pixels"].any()  # o_{t-1} is all zeros exactly at an episode start
+                if episodes_started == 1:
+                    frames.append(obs["pixels"][-3:].transpose(1, 2, 0))  # the newest frame, (H, W, 3)
+            return self._act(obs, deterministic=True)
+
+        result = evaluate(self.progress.evaluating(policy), self.eval_env, args.eval_episodes, seed=args.seed + 10_000)
+        self.log.log_eval(self.env_steps, self.agent_steps, result)
+        if args.capture_video:
+            from PIL import Image  # Pillow comes with matplotlib
+
+            videos = self.run_dir / "videos"
+            videos.mkdir(exist_ok=True)
+            first, *rest = [Image.fromarray(frame) for frame in frames]
+            first.save(videos / f"eval_{self.env_steps}.gif", save_all=True, append_images=rest, duration=40)
+        return result

@@ -152,12 +152,15 @@ class TrainingRun:
         overrides = {"image_size": args.image_size, "episode_env_steps": args.episode_env_steps}
         overrides = {key: value for key, value in overrides.items() if value is not None}
 
+        # resolved once: the envs are built from it and the run records it (config.json's task_spec)
+        self.task = task = rb.resolve(args.env, **overrides)
+
         def make_env() -> gym.Env:
-            return rb.make(args.env, previous_step=True, **overrides)
+            rb.spec(args.env)  # a "module:suite/task" id imports its module, which registers its backend (in any process)
+            return rb.make(task, previous_step=True)
 
         # the training env lives on a worker thread (resact_bench.overlap), which builds it: EGL contexts are per thread
         self.env = BackgroundStepper(make_env, name="train-env")
-        self.task = self.env.call(lambda train_env: train_env.task_spec)  # the task table's, overrides applied
         if not isinstance(self.env.action_space, gym.spaces.Box):
             raise TypeError(f"{args.env} has a {type(self.env.action_space).__name__} action space; the agents "
                             "support continuous (Box) actions only")

@@ -28,6 +28,7 @@ Parent file: deeprad.py; this file adds ResAct (RAL, ODL and their flags), nothi
 
     python agents/deeprad_resact.py --env dmc/finger_spin
 """
+import functools
 import os
 from dataclasses import dataclass
 from typing import Optional
@@ -108,6 +109,16 @@ def weight_init(m):
         nn.init.orthogonal_(m.weight.data[:, :, mid, mid], nn.init.calculate_gain("relu"))
 
 
+def scaled(frames, channels_last=False):
+    """Frames as stored (uint8) scaled to [0, 1], in channels_last if the networks are (--channels-last), so that no
+    conv converts its input again; frames `update` scaled already (float) pass through unchanged."""
+    if frames.dtype != torch.uint8:
+        return frames
+    if channels_last:
+        frames = frames.contiguous(memory_format=torch.channels_last)
+    return frames / 255.0
+
+
 NUM_LAYERS = 4
 NUM_FILTERS = 32
 
@@ -134,14 +145,14 @@ class Encoder(nn.Module):
         self.ln = nn.LayerNorm(feature_dim)
 
     def forward_conv(self, obs):
-        h = obs / 255.0
+        h = scaled(obs)
         for conv in self.convs:
             h = torch.relu(conv(h))
         return h.flatten(1)
 
-    def forward(self, obs, prev_obs, detach=False):
-        """z_t from o_t alone (--no-odl): prev_obs is not read."""
-        h = self.forward_conv(obs)
+    def forward(self, obs, prev_obs, detach=False, conv=None):
+        """z_t from o_t alone (--no-odl): prev_obs is not read. `conv`: `forward_conv`'s output, if computed already."""
+        h = self.forward_conv(obs) if conv is None else conv
         if detach:  # RAD: the actor loss trains the actor's FC + LayerNorm, never the shared conv layers
             h = h.detach()
         return self.ln(self.fc(h))
@@ -168,13 +179,13 @@ class ODLEncoder(nn.Module):
         self.ln = nn.LayerNorm(feature_dim)
 
     def forward_conv(self, obs, prev_obs):
-        h, prev_h = obs / 255.0, prev_obs / 255.0
+        h, prev_h = scaled(obs), scaled(prev_obs)
         for conv, prev_conv in zip(self.convs, self.prev_convs):
             h, prev_h = torch.relu(conv(h)), torch.relu(prev_conv(prev_h))
         return (h - prev_h).flatten(1)  # F_obs - F_prev_obs
 
-    def forward(self, obs, prev_obs, detach=False):
-        h = self.forward_conv(obs, prev_obs)
+    def forward(self, obs, prev_obs, detach=False, conv=None):
+        h = self.forward_conv(obs, prev_obs) if conv is None else conv
         if detach:  # RAD: the actor loss trains the actor's FC + LayerNorm, never the shared conv layers
             h = h.detach()
         return self.ln(self.fc(h))
@@ -209,8 +220,8 @@ class Critic(nn.Module):
         self.qf2 = QNetwork(feature_dim, action_dim, hidden_dim)
         self.apply(weight_init)
 
-    def forward(self, obs, prev_obs, action, detach_encoder=False):
-        z = self.encoder(obs, prev_obs, detach=detach_encoder)
+    def forward(self, obs, prev_obs, action, detach_encoder=False, conv=None):
+        z = self.encoder(obs, prev_obs, detach=detach_encoder, conv=conv)
         return self.qf1(z, action), self.qf2(z, action)
 
 
@@ -237,9 +248,9 @@ class Actor(nn.Module):
         )
         self.apply(weight_init)
 
-    def forward(self, obs, prev_obs, prev_action, detach_encoder=False):
+    def forward(self, obs, prev_obs, prev_action, detach_encoder=False, conv=None):
         """Mean and log-std of the pre-tanh Gaussian."""
-        z = self.encoder(obs, prev_obs, detach=detach_encoder)
+        z = self.encoder(obs, prev_obs, detach=detach_encoder, conv=conv)
         if self.ral:  # RAL: the actor reads [z_t, a_{t-1}]
             z = torch.cat([z, prev_action], dim=1)
         mean, log_std = self.trunk(z).chunk(2, dim=-1)
@@ -249,11 +260,11 @@ class Actor(nn.Module):
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (log_std + 1)  # From SpinUp / Denis Yarats
         return mean, log_std
 
-    def get_action(self, obs, prev_obs, prev_action, detach_encoder=False):
+    def get_action(self, obs, prev_obs, prev_action, detach_encoder=False, conv=None):
         """A reparameterised sample, its log-probability (change of variables through tanh), the mean action."""
-        mean, log_std = self(obs, prev_obs, prev_action, detach_encoder)
+        mean, log_std = self(obs, prev_obs, prev_action, detach_encoder, conv)
         std = log_std.exp()
-        normal = torch.distributions.Normal(mean, std)
+        normal = torch.distributions.Normal(mean, std, validate_args=False)  # no sync: the run checks losses
         x_t = normal.rsample()  # for reparameterization trick (mean + std * N(0,1))
         y_t = torch.tanh(x_t)
         log_prob = normal.log_prob(x_t)
@@ -285,20 +296,21 @@ def soft_update(net, target_net, tau):
 
 def make_learner(args, input_shape, action_dim, device):
     """The networks and optimizers by name: what `update` takes, and what a checkpoint saves of the algorithm."""
+    adam = functools.partial(optim.Adam, fused=True if torch.device(device).type == "cuda" else None)  # fused on CUDA
     critic = Critic(input_shape, action_dim, args.feature_dim, args.hidden_dim, args.odl).to(device)
     critic_target = Critic(input_shape, action_dim, args.feature_dim, args.hidden_dim, args.odl).to(device)
     critic_target.load_state_dict(critic.state_dict())
     actor = Actor(input_shape, action_dim, args.feature_dim, args.hidden_dim, args.odl, args.ral).to(device)
     actor.encoder.tie_convs(critic.encoder)
-    critic_optimizer = optim.Adam(critic.parameters(), lr=args.critic_lr)
+    critic_optimizer = adam(critic.parameters(), lr=args.critic_lr)
     # the tied conv layers belong to the critic: the actor loss never reaches them (detach_encoder=True)
-    actor_optimizer = optim.Adam([p for name, p in actor.named_parameters() if "convs" not in name], lr=args.actor_lr)
+    actor_optimizer = adam([p for name, p in actor.named_parameters() if "convs" not in name], lr=args.actor_lr)
     log_alpha = torch.tensor(np.log(args.init_temperature), dtype=torch.float32, device=device, requires_grad=True)
-    a_optimizer = optim.Adam([log_alpha], lr=args.alpha_lr, betas=(args.alpha_beta, 0.999))
+    a_optimizer = adam([log_alpha], lr=args.alpha_lr, betas=(args.alpha_beta, 0.999))
     transition_model = latent_model(args.feature_dim, action_dim, args.feature_dim).to(device)
     reward_model = latent_model(args.feature_dim, action_dim, 1).to(device)
-    encoder_optimizer = optim.Adam(critic.encoder.parameters(), lr=args.encoder_lr)
-    model_optimizer = optim.Adam([*transition_model.parameters(), *reward_model.parameters()], lr=args.decoder_lr)
+    encoder_optimizer = adam(critic.encoder.parameters(), lr=args.encoder_lr)
+    model_optimizer = adam([*transition_model.parameters(), *reward_model.parameters()], lr=args.decoder_lr)
     # what a checkpoint saves of the algorithm (training_state adds the loop's counters, every RNG and the buffer)
     learner = {"critic": critic, "critic_target": critic_target, "actor": actor, "log_alpha": log_alpha,
                "critic_optimizer": critic_optimizer, "actor_optimizer": actor_optimizer, "a_optimizer": a_optimizer}
@@ -314,6 +326,7 @@ def update(batch, agent_steps, args, *, critic, critic_target, actor, log_alpha,
     # ALGO LOGIC: RAD's translate, the same random offset for o_{t-1}, o_t and o_{t+1} of a sample
     prev_obs, obs, next_obs = center_crop(batch.prev_obs, batch.obs, batch.next_obs, out_size=args.crop_size)
     prev_obs, obs, next_obs = random_translate(prev_obs, obs, next_obs, out_size=args.translate_size)
+    prev_obs, obs, next_obs = (scaled(x, args.channels_last) for x in (prev_obs, obs, next_obs))  # once each
     alpha = log_alpha.exp().detach()
     with torch.no_grad():
         # at t+1 the previous observation and action are o_t and the stored a_t
@@ -343,8 +356,10 @@ def update(batch, agent_steps, args, *, critic, critic_target, actor, log_alpha,
     losses.update({"losses/transition_loss": transition_loss.detach(), "losses/reward_loss": reward_loss.detach()})
 
     if agent_steps % args.policy_frequency == 0:  # TD 3 Delayed update support
-        pi, log_pi, _ = actor.get_action(obs, prev_obs, batch.prev_action, detach_encoder=True)
-        qf1_pi, qf2_pi = critic(obs, prev_obs, pi, detach_encoder=True)
+        with torch.no_grad():  # o_t's conv features, once for both heads: each detaches them
+            conv = critic.encoder.forward_conv(obs, prev_obs) if args.odl else critic.encoder.forward_conv(obs)
+        pi, log_pi, _ = actor.get_action(obs, prev_obs, batch.prev_action, detach_encoder=True, conv=conv)
+        qf1_pi, qf2_pi = critic(obs, prev_obs, pi, detach_encoder=True, conv=conv)
         actor_loss = (alpha * log_pi - torch.min(qf1_pi, qf2_pi)).mean()
         actor_optimizer.zero_grad()
         actor_loss.backward()
@@ -378,6 +393,7 @@ if __name__ == "__main__":
     actor = learner["actor"]
     fast = run.fast_path(learner)
     replay_buffer = run.replay_buffer()
+    update_step = run.compiled(update)  # torch.compile(update) with --compile, else update itself
 
     def act(obs, deterministic):
         """The action for one observation of the env: a policy sample, or the policy mean (evaluation)."""
@@ -396,7 +412,7 @@ if __name__ == "__main__":
     def learn(agent_steps):
         """One update, the `agent_steps`-th agent step's, on a batch sampled now (in --bf16's autocast)."""
         with fast.autocast():
-            return update(replay_buffer.sample(args.batch_size, device), agent_steps, args, **learner)
+            return update_step(replay_buffer.sample(args.batch_size, device), agent_steps, args, **learner)
 
     # TRY NOT TO MODIFY: start the game; --resume starts where the checkpoint was taken, between two episodes
     obs = run.start(learner, replay_buffer, act)  # evaluations use act(obs, deterministic=True)

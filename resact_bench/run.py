@@ -29,6 +29,7 @@ deterministic)`` returning one action for one observation, and ``learn(agent_ste
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Literal, Mapping, Optional
@@ -49,6 +50,7 @@ from resact_bench.checkpoint import (
     save_checkpoint,
     training_state,
 )
+from resact_bench.errors import ResactBenchError
 from resact_bench.evaluate import EvalResult, evaluate, make_eval_env
 from resact_bench.fastpath import FastPath, select_fast_path
 from resact_bench.overlap import BackgroundStepper
@@ -58,10 +60,14 @@ from resact_bench.runlog import RunLogger, run_dir_for
 from resact_bench.torch_utils import resolve_device, seed_everything
 from resact_bench.validate import check_args
 
-__all__ = ["LOG_EVERY_UPDATES", "RunArgs", "TrainingRun"]
+__all__ = ["LOG_EVERY_UPDATES", "DeferredLossCheck", "NonFiniteActionError", "RunArgs", "TrainingRun"]
 
 LOG_EVERY_UPDATES = 100
-"""Losses go to TensorBoard at the first update and then every this many."""
+"""Losses are read (checked finite, sent to TensorBoard) at the first update and then every this many."""
+
+class NonFiniteActionError(ResactBenchError, FloatingPointError):
+    """The policy gave a NaN or infinite action while its losses were still finite."""
+
 
 Act = Callable[[Any, bool], np.ndarray]
 """``act(obs, deterministic)``: one action for one observation (the policy mean when ``deterministic``)."""
@@ -115,6 +121,8 @@ class RunArgs:
     """side of the rendered frames in pixels; None: the task table's (84 for DMC)"""
     episode_env_steps: Optional[int] = None
     """episode length in environment steps (simulator steps); None: the task table's (1000 for DMC)"""
+    compile: bool = False
+    """torch.compile the update (graph breaks at each optimizer step; the first updates wait while it compiles)"""
     replay_on_device: bool = True
     """on a GPU, keep the replay frames in its memory too, so batches are gathered there (--no-replay-on-device)"""
 
@@ -126,6 +134,39 @@ def _start_wandb(args: Any) -> None:
         raise ImportError('--track needs wandb: pip install "resact-bench[track]"') from err
     wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True, config=vars(args),
                name=f"{args.env}__{args.exp_name}__{args.seed}", save_code=True)
+
+
+class DeferredLossCheck:
+    """The finite-loss check without a host-device sync per update: losses stay on the device and are read together.
+
+    ``add(losses, env_steps)`` keeps an update's losses (tensors, no read); ``flush()`` reads every kept loss in one
+    transfer and raises ``NonFiniteLossError`` for the first update with a NaN or infinite one, naming its env step.
+    The run flushes every ``every`` updates, before each checkpoint (so a checkpoint never holds a diverged learner)
+    and at the end; on a GPU that is one sync per ``every`` updates instead of one per loss per update.
+    """
+
+    def __init__(self, every: int, run_dir: str | os.PathLike | None = None):
+        self.every, self.run_dir = every, run_dir
+        self._pending: list[tuple[int, Mapping[str, Any]]] = []
+        self.reads = 0
+        """Transfers made so far (one per ``flush`` with something to read)."""
+
+    def add(self, losses: Mapping[str, Any], env_steps: int) -> None:
+        self._pending.append((env_steps, losses))
+        if len(self._pending) >= self.every:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._pending:
+            return
+        pending, self._pending = self._pending, []
+        values = [torch.as_tensor(v).detach().reshape(()).float() for _, losses in pending for v in losses.values()]
+        self.reads += 1
+        finite = torch.stack(values).isfinite().cpu().tolist()  # the one read
+        if all(finite):
+            return
+        for env_steps, losses in pending:  # the first update with a bad loss raises, naming it
+            check_finite({k: torch.as_tensor(v).detach().cpu() for k, v in losses.items()}, env_steps, self.run_dir)
 
 
 class TrainingRun:
@@ -156,7 +197,7 @@ class TrainingRun:
         self.task = task = rb.resolve(args.env, **overrides)
 
         def make_env() -> gym.Env:
-            rb.spec(args.env)  # a "module:suite/task" id imports its module, which registers its backend (in any process)
+            rb.spec(args.env)  # a "module:suite/task" id imports its module, which registers its backend (any process)
             return rb.make(task, previous_step=True)
 
         # the training env lives on a worker thread (resact_bench.overlap), which builds it: EGL contexts are per thread
@@ -180,6 +221,7 @@ class TrainingRun:
                              task_spec=self.task,
                              resume_state=None if self._checkpoint is None else self._checkpoint["log"])
         self.counters = Counters(env_steps=0, agent_steps=0, episodes=0, updates=0, next_eval=0)
+        self._loss_check = DeferredLossCheck(LOG_EVERY_UPDATES, self.run_dir)
         self._learner: Mapping[str, Any] = {}
         self._replay_buffer: ReplayBuffer | None = None
         self._act: Act | None = None
@@ -206,6 +248,10 @@ class TrainingRun:
         fast.prepare(*(module for module in learner.values() if isinstance(module, torch.nn.Module)))
         print(f"learner: {fast.name} on {self.device} ({fast.reason})", flush=True)
         return fast
+
+    def compiled(self, update: Callable[..., Any]) -> Callable[..., Any]:
+        """``torch.compile(update)`` with ``--compile``, else ``update`` itself."""
+        return torch.compile(update) if self.args.compile else update
 
     def replay_buffer(self) -> ReplayBuffer:
         """The run's replay buffer: memory-mapped in the run directory when checkpoints are on (a checkpoint then holds
@@ -246,6 +292,7 @@ class TrainingRun:
         self._looped = True
         c = self.counters
         if c.env_steps >= c.next_eval or c.env_steps >= self.total_env_steps:
+            self._loss_check.flush()  # a diverged learner stops before its policy is evaluated
             result = self._evaluate()
             self.progress.update(c.env_steps, eval_return=result.return_mean)
             self.counters = c._replace(next_eval=(c.env_steps // self.args.eval_every + 1) * self.args.eval_every)
@@ -260,6 +307,10 @@ class TrainingRun:
         ``losses`` is None and the agent updates after adding the transition.
         """
         c = self.counters
+        if not np.all(np.isfinite(action)):  # a learner gone NaN acts NaN: say which loss went first, where
+            self._loss_check.flush()
+            raise NonFiniteActionError(f"training stopped: the policy gave a non-finite action {action} at env step "
+                                       f"{c.env_steps} (its losses were finite so far)")
         overlapped = learn is not None and self.args.overlap and len(self._replay_buffer) > 0
         fit_to_budget(self.env, c.env_steps, self.total_env_steps, self.task.action_repeat)
         self.env.step_async(action)
@@ -270,21 +321,25 @@ class TrainingRun:
         return next_obs, reward, terminated, truncated, losses
 
     def updated(self, losses: Mapping[str, Any]) -> None:
-        """Count an update; a NaN or infinite loss stops the run, saying where; losses to TensorBoard on schedule."""
+        """Count an update. Its losses stay where they are (no host-device sync) until they are read, all together:
+        at the first update and every ``LOG_EVERY_UPDATES``, before an evaluation, a checkpoint and the end. A NaN or
+        infinite loss then stops the run, naming the update's env step; losses go to TensorBoard on that schedule."""
         c = self.counters
-        check_finite(losses, c.env_steps, self.run_dir)
+        self._loss_check.add(losses, c.env_steps)
         self.counters = c = c._replace(updates=c.updates + 1)
         if c.updates % LOG_EVERY_UPDATES == 1:  # the first update, then every LOG_EVERY_UPDATES
+            self._loss_check.flush()
             sps = int(c.env_steps / self.log.wall_time_s)  # environment steps per second
             self.log.scalars({**losses, "charts/updates": c.updates, "charts/SPS": sps}, c.env_steps)
 
     def next_episode(self) -> Any:
-        """End the episode (its return to TensorBoard; a checkpoint when one is due) and reset: the first observation."""
+        """End the episode (its return to TensorBoard; a checkpoint when one is due) and reset: the first obs."""
         c = self.counters
         self.log.scalars({"charts/episodic_return": self._episode_return, "charts/agent_steps": c.agent_steps},
                          c.env_steps)
         self.counters = c._replace(episodes=c.episodes + 1)
         if self._checkpoints.due(self.env_steps, episode_ended=True):
+            self._loss_check.flush()  # a checkpoint never holds a learner whose losses were not finite
             state = training_state(self.counters, self._learner, replay_buffer=self._replay_buffer, log=self.log,
                                    action_space=self.env.action_space)
             save_checkpoint(self.run_dir, state)
@@ -294,6 +349,7 @@ class TrainingRun:
     def close(self) -> None:
         """The run is over: close the envs and the records, delete the replay ring (checkpoint.pt stays), say where
         the results are."""
+        self._loss_check.flush()
         self.env.close()
         self.eval_env.close()
         self.log.close(finished=True)

@@ -9,6 +9,7 @@ them (so a fixed seed draws the same random numbers), and the agent's ``while`` 
     run = TrainingRun(args)                    # flags, seeds, device, task, envs, run directory, wandb, --resume
     learner = make_learner(args, input_shape, run.action_dim, run.device)
     fast = run.fast_path(learner)              # --channels-last, --bf16
+    update_step = run.compiled(update)         # --compile
     replay_buffer = run.replay_buffer()
     obs = run.start(learner, replay_buffer, act)   # restores a checkpoint; the first reset
     replay_buffer.reset(obs["pixels"])
@@ -17,7 +18,7 @@ them (so a fixed seed draws the same random numbers), and the agent's ``while`` 
         next_obs, reward, terminated, truncated, losses = run.step(action, learn if learning else None)
         replay_buffer.add(action, reward, next_obs["pixels"], terminated, truncated)
         ...                                    # the agent's update: losses = learn(run.agent_steps)
-        run.updated(losses)                    # finite check, TensorBoard
+        run.updated(losses)                    # counted; read together every 100 (finite check, TensorBoard)
         if terminated or truncated:
             obs = run.next_episode()           # checkpoint when due, the next episode's reset
             replay_buffer.reset(obs["pixels"])
@@ -64,6 +65,7 @@ __all__ = ["LOG_EVERY_UPDATES", "DeferredLossCheck", "NonFiniteActionError", "Ru
 
 LOG_EVERY_UPDATES = 100
 """Losses are read (checked finite, sent to TensorBoard) at the first update and then every this many."""
+
 
 class NonFiniteActionError(ResactBenchError, FloatingPointError):
     """The policy gave a NaN or infinite action while its losses were still finite."""

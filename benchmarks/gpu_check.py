@@ -522,8 +522,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--quick", action="store_true", help="a smoke run on CPU: tiny batches and runs (1-2 minutes)")
     p.add_argument("--parts", default=",".join(PARTS), help=f"comma list of {', '.join(PARTS)} (default: all)")
     p.add_argument("--agents", default=",".join(AGENTS), help="agent files (default: all eight)")
-    p.add_argument("--budget-s", type=float, default=450.0, help="wall-clock budget (default 450 s; parts past it are "
-                   "marked skipped)")
+    p.add_argument("--budget-s", type=float, default=420.0, help="wall-clock budget (default 420 s; what would start "
+                   "past it is marked skipped)")
     p.add_argument("--e2e-agent", default="deeprad_resact", help="agent of end_to_end and concurrency")
     p.add_argument("--e2e-learning-env-steps", type=int, default=None,
                    help="warm-up and learning phase of each run, env steps each (default 1000; quick 40)")
@@ -549,30 +549,42 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    budget = Budget(args.budget_s)
-    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    result: dict[str, Any] = {"schema": SCHEMA, "command": [Path(sys.executable).name, *sys.argv],
-                              "started_at": started, "quick": args.quick, "machine": machine()}
-    skipped = {"rows": [], "status": "skipped: not in --parts"}
-    result["numerics"] = check_numerics(args, budget) if "numerics" in args.parts else {**skipped, "passed": True}
-    print(f"numerics: {'passed' if result['numerics']['passed'] else 'FAILED'} ({budget.left():.0f} s left)", flush=True)
-    updates = time_updates(args, budget) if "updates" in args.parts else {**skipped, "_compile_inputs": {}}
-    print(f"updates (eager) done ({budget.left():.0f} s left)", flush=True)
-    counts = tuple(c for c in args.counts if (c == 1 and "end_to_end" in args.parts) or
-                   (c > 1 and "concurrency" in args.parts)) or ()
-    e2e, concurrency = end_to_end(args, budget, counts) if counts else ({"row": None, **skipped}, skipped)
-    result["end_to_end"], result["concurrency"] = e2e, concurrency
-    print(f"end_to_end and concurrency done ({budget.left():.0f} s left)", flush=True)
-    if "updates" in args.parts:
-        time_compiled(args, budget, updates)
-    updates.pop("_compile_inputs", None)
-    result["updates"] = updates
+def write(args: argparse.Namespace, result: dict[str, Any], budget: Budget) -> None:
+    """The JSON and markdown as they stand: written after every part, so a run stopped early leaves what it had."""
     result["wall_s"] = time.perf_counter() - budget.start
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "gpu_check.json").write_text(json.dumps(result, indent=1, default=str) + "\n")
     (args.out / "gpu_check.md").write_text(markdown(result))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    budget = Budget(args.budget_s)
+    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    skipped = {"rows": [], "status": "skipped: not in --parts"}
+    result: dict[str, Any] = {"schema": SCHEMA, "command": [Path(sys.executable).name, *sys.argv],
+                              "started_at": started, "quick": args.quick, "machine": machine(), "complete": False,
+                              "numerics": {**skipped, "passed": True}, "updates": dict(skipped),
+                              "end_to_end": {"row": None, **skipped}, "concurrency": dict(skipped)}
+    if "numerics" in args.parts:
+        result["numerics"] = check_numerics(args, budget)
+        write(args, result, budget)
+    print(f"numerics: {'passed' if result['numerics']['passed'] else 'FAILED'} ({budget.left():.0f} s left)", flush=True)
+    updates = time_updates(args, budget) if "updates" in args.parts else {**skipped, "_compile_inputs": {}}
+    result["updates"] = {k: v for k, v in updates.items() if k != "_compile_inputs"}
+    write(args, result, budget)
+    print(f"updates (eager) done ({budget.left():.0f} s left)", flush=True)
+    counts = tuple(c for c in args.counts if (c == 1 and "end_to_end" in args.parts) or
+                   (c > 1 and "concurrency" in args.parts))
+    if counts:
+        result["end_to_end"], result["concurrency"] = end_to_end(args, budget, counts)
+        write(args, result, budget)
+    print(f"end_to_end and concurrency done ({budget.left():.0f} s left)", flush=True)
+    if "updates" in args.parts:
+        time_compiled(args, budget, updates)
+        result["updates"] = {k: v for k, v in updates.items() if k != "_compile_inputs"}
+    result["complete"] = True
+    write(args, result, budget)
     print(markdown(result))
     print(f"wrote {args.out / 'gpu_check.json'} and {args.out / 'gpu_check.md'}")
     return 0 if result["numerics"]["passed"] else 1

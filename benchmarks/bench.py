@@ -285,9 +285,10 @@ def bench_augment(args: argparse.Namespace) -> dict[str, Any]:
                                  "ours_timing": t_ours, "reference_timing": t_ref, "memcpy_timing": t_copy})
     return {
         "reference": "RAD's per-sample numpy loop (data_augs.random_crop / random_translate), uint8 (B, 9, 100, 100)",
-        "notes": "ours: resact_bench.augment on a uint8 CPU tensor, one offset per sample, one numpy gather (crop) or scatter into the canvas (translate) for the batch, in one thread; "
-                 "the reference is single-threaded numpy whatever the torch threads; memcpy = numpy copy of the "
-                 "input batch (a bandwidth bound for both)",
+        "notes": "ours: resact_bench.augment on a uint8 CPU tensor, one offset per sample, one numpy gather (crop) "
+                 "or scatter into the canvas (translate) for the batch, in one thread; the reference is "
+                 "single-threaded numpy whatever the torch threads; memcpy = numpy copy of the input batch (a "
+                 "bandwidth bound for both)",
         "rows": rows,
     }
 

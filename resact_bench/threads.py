@@ -6,8 +6,8 @@ parallel region waits for a descheduled thread while its partner spins out the s
 (``benchmarks/README.md``, "Shared cores"): two short training runs started together took 3.6x the wall time of one
 alone with torch's default (9.9x on the machine otherwise idle; fair sharing costs 2x), 2.3x with one thread each and
 1.6x with ``OMP_WAIT_POLICY=PASSIVE`` and both threads; a lone batch-128 update took the same time passive as spinning
-on a quiet machine (1.89 s), 1.7x that with one thread, and beside other jobs passive was the fastest of the three; the
-batch-1 policy forward beside a busy process took 8.5x its one-thread time spinning, 1.0x passive.
+at the lowest load measured (1.89 s), 1.7x that with one thread, and beside other jobs passive was the fastest of the
+three; the batch-1 policy forward beside a busy process took 8.5x its one-thread time spinning, 1.0x passive.
 
 The policy, two calls:
 

@@ -97,3 +97,52 @@ def test_quick_end_to_end_section_runs_the_agent(tmp_path):
         assert row["max_ms"] == pytest.approx(max(row["env_ms"], row["learner_ms"]))
         assert row["over_max"] == pytest.approx(row["ms_per_agent_step"] / row["max_ms"])
         assert row["env_steps_per_s"] == pytest.approx(row["action_repeat"] * 1e3 / row["ms_per_agent_step"])
+
+
+# benchmarks/shared_cores.py: training runs side by side, host work beside a busy process (benchmarks/README.md,
+# "Shared cores"). Smoke runs: no timing is asserted.
+
+SHARED = BENCH.parent / "shared_cores.py"
+
+
+def run_shared(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SHARED), *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_shared_cores_quick_loaded_section(tmp_path):
+    out = tmp_path / "shared.json"
+    proc = run_shared("--quick", "--sections", "loaded", "--loaded-policies", "policy,1-thread", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "## loaded" in proc.stdout
+    section = json.loads(out.read_text())["sections"]["loaded"]
+    assert "still busy at the end: True" in section["notes"]  # the busy helper kept running throughout
+    rows = {(row["op"], row["policy"]): row for row in section["rows"]}
+    for policy in ("policy", "1-thread"):
+        for op in ("sample", "augment", "sample+augment", "batch-1 forward"):
+            row = rows[(op, policy)]
+            assert row["ms"] > 0 and row["over_1_thread"] == pytest.approx(
+                row["ms"] / rows[(op, "1-thread")]["ms"])
+    assert rows[("batch-1 forward", "policy")]["batch"] == 1 and rows[("augment", "policy")]["batch"] == 16
+    assert rows[("numpy translate loop (REFERENCE)", "policy")]["over_numpy_loop"] == 1
+    assert rows[("augment", "1-thread")]["torch_threads"] == 1
+
+
+@pytest.mark.slow
+def test_shared_cores_quick_pair_and_lone_sections(tmp_path):
+    out = tmp_path / "shared.json"
+    proc = run_shared("--quick", "--sections", "pair,lone", "--policies", "policy,1-thread", "--out", str(out),
+                      timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    sections = json.loads(out.read_text())["sections"]
+    for row in sections["pair"]["rows"]:
+        assert len(row["together_s"]) == 2 and row["alone_s"] > 0
+        assert row["worst_ratio"] == pytest.approx(max(row["together_s"]) / row["alone_s"])
+    assert [row["policy"] for row in sections["lone"]["rows"]] == ["policy", "1-thread"]
+    assert min(row["over_fastest"] for row in sections["lone"]["rows"]) == 1
+
+
+def test_shared_cores_refuses_unknown_sections_and_policies():
+    proc = run_shared("--sections", "pair,gpu", "--out", "-", timeout=60)
+    assert proc.returncode == 2 and "--sections: unknown ['gpu']" in proc.stderr
+    proc = run_shared("--policies", "spin,lazy", "--out", "-", timeout=60)
+    assert proc.returncode == 2 and "unknown thread policy 'lazy'" in proc.stderr

@@ -24,6 +24,9 @@ import functools
 import os
 from dataclasses import dataclass
 
+from resact_bench.threads import set_openmp_env
+
+set_openmp_env()  # before torch loads OpenMP: idle threads then sleep, so runs sharing cores do not collapse
 import numpy as np
 import torch
 import torch.nn as nn

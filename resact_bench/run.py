@@ -58,6 +58,7 @@ from resact_bench.overlap import BackgroundStepper
 from resact_bench.progress import TrainingProgress
 from resact_bench.replay import ReplayBuffer
 from resact_bench.runlog import RunLogger, run_dir_for
+from resact_bench.threads import configure_threads
 from resact_bench.torch_utils import resolve_device, seed_everything
 from resact_bench.validate import check_args
 
@@ -123,6 +124,8 @@ class RunArgs:
     """side of the rendered frames in pixels; None: the task table's (84 for DMC)"""
     episode_env_steps: Optional[int] = None
     """episode length in environment steps (simulator steps); None: the task table's (1000 for DMC)"""
+    threads: Optional[int] = None
+    """torch's intra-op threads; None: OMP_NUM_THREADS if set, else every core (OpenMP waits passively), 1 on CUDA"""
     compile: bool = False
     """torch.compile the update (graph breaks at each optimizer step; the first updates wait while it compiles)"""
     replay_on_device: bool = True
@@ -192,6 +195,7 @@ class TrainingRun:
         seed_everything(args.seed, deterministic=True)
         self.args = args
         self.device = resolve_device(args.device)
+        print(configure_threads(self.device, args.threads), flush=True)  # resact_bench.threads: the policy and why
         overrides = {"image_size": args.image_size, "episode_env_steps": args.episode_env_steps}
         overrides = {key: value for key, value in overrides.items() if value is not None}
 

@@ -44,7 +44,7 @@ _MIN_INT = {
     "seed": 0,  # Gymnasium's reset takes no negative seed
     "total_timesteps": 1, "eval_every": 1, "eval_episodes": 1, "eval_envs": 1, "batch_size": 1, "episode_env_steps": 1,
     "learning_starts": 0, "checkpoint_every": 0, "policy_frequency": 1, "target_network_frequency": 1,
-    "feature_dim": 1, "hidden_dim": 1, "crop_size": 1, "translate_size": 1,
+    "feature_dim": 1, "hidden_dim": 1, "crop_size": 1, "translate_size": 1, "threads": 1,
 }
 # field -> (test, what is allowed)
 _FLOATS: dict[str, tuple[Callable[[float], bool], str]] = {

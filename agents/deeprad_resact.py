@@ -28,6 +28,7 @@ Parent file: deeprad.py; this file adds ResAct (RAL, ODL and their flags), nothi
 
     python agents/deeprad_resact.py --env dmc/finger_spin
 """
+
 import functools
 import os
 from dataclasses import dataclass
@@ -315,15 +316,41 @@ def make_learner(args, input_shape, action_dim, device):
     encoder_optimizer = adam(critic.encoder.parameters(), lr=args.encoder_lr)
     model_optimizer = adam([*transition_model.parameters(), *reward_model.parameters()], lr=args.decoder_lr)
     # what a checkpoint saves of the algorithm (training_state adds the loop's counters, every RNG and the buffer)
-    learner = {"critic": critic, "critic_target": critic_target, "actor": actor, "log_alpha": log_alpha,
-               "critic_optimizer": critic_optimizer, "actor_optimizer": actor_optimizer, "a_optimizer": a_optimizer}
-    learner.update(transition_model=transition_model, reward_model=reward_model, encoder_optimizer=encoder_optimizer,
-                   model_optimizer=model_optimizer)
+    learner = {
+        "critic": critic,
+        "critic_target": critic_target,
+        "actor": actor,
+        "log_alpha": log_alpha,
+        "critic_optimizer": critic_optimizer,
+        "actor_optimizer": actor_optimizer,
+        "a_optimizer": a_optimizer,
+    }
+    learner.update(
+        transition_model=transition_model,
+        reward_model=reward_model,
+        encoder_optimizer=encoder_optimizer,
+        model_optimizer=model_optimizer,
+    )
     return learner
 
 
-def update(batch, agent_steps, args, *, critic, critic_target, actor, log_alpha, critic_optimizer, actor_optimizer,
-           a_optimizer, transition_model, reward_model, encoder_optimizer, model_optimizer):
+def update(
+    batch,
+    agent_steps,
+    args,
+    *,
+    critic,
+    critic_target,
+    actor,
+    log_alpha,
+    critic_optimizer,
+    actor_optimizer,
+    a_optimizer,
+    transition_model,
+    reward_model,
+    encoder_optimizer,
+    model_optimizer,
+):
     """One gradient step of the critic; of the actor and temperature, and the targets, at their frequencies."""
     target_entropy = -float(batch.action.shape[1])  # -|A|
     # ALGO LOGIC: RAD's translate, the same random offset for o_{t-1}, o_t and o_{t+1} of a sample

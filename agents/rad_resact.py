@@ -22,6 +22,7 @@ Parent file: rad.py; this file adds ResAct (RAL, ODL and their flags), nothing e
 
     python agents/rad_resact.py --env dmc/finger_spin
 """
+
 import functools
 import os
 from dataclasses import dataclass
@@ -287,13 +288,21 @@ def make_learner(args, input_shape, action_dim, device):
     log_alpha = torch.tensor(np.log(args.init_temperature), dtype=torch.float32, device=device, requires_grad=True)
     a_optimizer = adam([log_alpha], lr=args.alpha_lr, betas=(args.alpha_beta, 0.999))
     # what a checkpoint saves of the algorithm (training_state adds the loop's counters, every RNG and the buffer)
-    learner = {"critic": critic, "critic_target": critic_target, "actor": actor, "log_alpha": log_alpha,
-               "critic_optimizer": critic_optimizer, "actor_optimizer": actor_optimizer, "a_optimizer": a_optimizer}
+    learner = {
+        "critic": critic,
+        "critic_target": critic_target,
+        "actor": actor,
+        "log_alpha": log_alpha,
+        "critic_optimizer": critic_optimizer,
+        "actor_optimizer": actor_optimizer,
+        "a_optimizer": a_optimizer,
+    }
     return learner
 
 
-def update(batch, agent_steps, args, *, critic, critic_target, actor, log_alpha, critic_optimizer, actor_optimizer,
-           a_optimizer):
+def update(
+    batch, agent_steps, args, *, critic, critic_target, actor, log_alpha, critic_optimizer, actor_optimizer, a_optimizer
+):
     """One gradient step of the critic; of the actor and temperature, and the targets, at their frequencies."""
     target_entropy = -float(batch.action.shape[1])  # -|A|
     # ALGO LOGIC: RAD's translate, the same random offset for o_{t-1}, o_t and o_{t+1} of a sample

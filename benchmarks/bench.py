@@ -53,8 +53,12 @@ SECTIONS = ("replay", "augment", "env", "overlap", "learner", "end_to_end")
 ENV_TASKS = ("dmc/cheetah_run", "highway/carla_highway", "metaworld/reach", "pybullet/half_cheetah_run")
 OVERLAP_TASK = "dmc/cheetah_run"
 # What draws the frames, per backend (MuJoCo's GL backend is filled in at run time).
-RENDERERS = {"dmc": "MuJoCo {gl}", "metaworld": "MuJoCo {gl}", "highway": "pygame offscreen",
-             "pybullet": "pybullet TinyRenderer"}
+RENDERERS = {
+    "dmc": "MuJoCo {gl}",
+    "metaworld": "MuJoCo {gl}",
+    "highway": "pygame offscreen",
+    "pybullet": "pybullet TinyRenderer",
+}
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -80,12 +84,18 @@ def measure(fn: Callable[[], Any], repeats: int, number: int | None = None, targ
         blocks.append((time.perf_counter() - start) / number)
         cpu.append((time.process_time() - start_cpu) / number)
     best = int(np.argmin(blocks))
-    return {"best_s": blocks[best], "median_s": float(np.median(blocks)), "repeats": repeats, "number": number,
-            "cores_used": cpu[best] / blocks[best]}  # process CPU time (all threads) / wall time, in the best block
+    return {
+        "best_s": blocks[best],
+        "median_s": float(np.median(blocks)),
+        "repeats": repeats,
+        "number": number,
+        "cores_used": cpu[best] / blocks[best],
+    }  # process CPU time (all threads) / wall time, in the best block
 
 
-def measure_interleaved(fns: dict[str, Callable[[], Any]], repeats: int, number: int | None = None,
-                        target_s: float = 0.2) -> dict[str, dict[str, Any]]:
+def measure_interleaved(
+    fns: dict[str, Callable[[], Any]], repeats: int, number: int | None = None, target_s: float = 0.2
+) -> dict[str, dict[str, Any]]:
     """``measure`` for several functions compared with each other, their blocks taken in turn (a, b, c, a, b, c ...):
     on a shared machine the load drifts, and interleaving spreads the drift over all of them alike."""
     numbers = {}
@@ -106,8 +116,13 @@ def measure_interleaved(fns: dict[str, Callable[[], Any]], repeats: int, number:
     out = {}
     for name in fns:
         best = int(np.argmin(blocks[name]))
-        out[name] = {"best_s": blocks[name][best], "median_s": float(np.median(blocks[name])), "repeats": repeats,
-                     "number": numbers[name], "cores_used": cpu[name][best] / blocks[name][best]}
+        out[name] = {
+            "best_s": blocks[name][best],
+            "median_s": float(np.median(blocks[name])),
+            "repeats": repeats,
+            "number": numbers[name],
+            "cores_used": cpu[name][best] / blocks[name][best],
+        }
     return out
 
 
@@ -165,9 +180,19 @@ def machine() -> dict[str, Any]:
         "gpu": provenance.gpu_names() or None,
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
         "platform": platform.platform(),
-        "packages": {p: provenance.package_version(p) for p in ("numpy", "gymnasium", "mujoco", "dm-control",
-                                                                 "highway-env", "metaworld", "pybullet",
-                                                                 "resact-bench")},
+        "packages": {
+            p: provenance.package_version(p)
+            for p in (
+                "numpy",
+                "gymnasium",
+                "mujoco",
+                "dm-control",
+                "highway-env",
+                "metaworld",
+                "pybullet",
+                "resact-bench",
+            )
+        },
         **provenance.git_state(REPO),
         "loadavg_at_start": loadavg(),
     }
@@ -183,9 +208,17 @@ def official_bytes_per_transition(image_size: int, frame_stack: int, action_dim:
     ``3k x H x W`` at the rendered size (108 px in its cheetah run), float32 actions and previous actions, and float32
     rewards, curr_rewards and not_dones. (The scalars are our reading of its fields; they are < 0.02% of the total.)"""
     stack = 3 * frame_stack * image_size * image_size
-    fields = {"obses": stack, "prev_obses": stack, "next_obses": stack, "k_obses": stack,
-              "actions": 4 * action_dim, "prev_actions": 4 * action_dim, "rewards": 4, "curr_rewards": 4,
-              "not_dones": 4}
+    fields = {
+        "obses": stack,
+        "prev_obses": stack,
+        "next_obses": stack,
+        "k_obses": stack,
+        "actions": 4 * action_dim,
+        "prev_actions": 4 * action_dim,
+        "rewards": 4,
+        "curr_rewards": 4,
+        "not_dones": 4,
+    }
     return sum(fields.values()), fields
 
 
@@ -203,11 +236,18 @@ def bench_replay(args: argparse.Namespace) -> dict[str, Any]:
         assert buf.nbytes == ours * buf.capacity  # the ring is exactly slots x bytes per slot
         official, fields = official_bytes_per_transition(size, task.frame_stack, action_dim)
         frame = 3 * size * size
-        row = {"image_size": size, "frame_stack": task.frame_stack, "action_dim": action_dim,
-               "ours_bytes_per_transition": ours, "official_bytes_per_transition": official,
-               "ratio": official / ours, "frame_bytes": frame, "ours_over_one_frame_bytes": ours - frame,
-               "frame_only_ratio": (official - sum(v for k, v in fields.items() if not k.endswith("obses"))) / frame,
-               "official_fields": fields}
+        row = {
+            "image_size": size,
+            "frame_stack": task.frame_stack,
+            "action_dim": action_dim,
+            "ours_bytes_per_transition": ours,
+            "official_bytes_per_transition": official,
+            "ratio": official / ours,
+            "frame_bytes": frame,
+            "ours_over_one_frame_bytes": ours - frame,
+            "frame_only_ratio": (official - sum(v for k, v in fields.items() if not k.endswith("obses"))) / frame,
+            "official_fields": fields,
+        }
         for n, label in ((100_000, "100k"), (1_000_000, "1M")):
             slots = n + math.ceil(n / agent_steps_per_episode)  # + one reset frame per episode
             row[f"ours_bytes_{label}"] = slots * ours
@@ -216,9 +256,9 @@ def bench_replay(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "reference": "official ResAct replay layout, computed from its fields (4 full frame stacks per transition)",
         "notes": "ours: one uint8 frame + action, reward, terminated, step per slot "
-                 f"(ReplayBuffer.bytes_per_transition); "
-                 f"the N-transition figures add one reset slot per episode ({agent_steps_per_episode} agent steps "
-                 f"for {OVERLAP_TASK})",
+        f"(ReplayBuffer.bytes_per_transition); "
+        f"the N-transition figures add one reset slot per episode ({agent_steps_per_episode} agent steps "
+        f"for {OVERLAP_TASK})",
         "rows": rows,
     }
 
@@ -237,7 +277,7 @@ def reference_rad_crop(imgs: np.ndarray, out: int, rng: np.random.Generator) -> 
     tops, lefts = rng.integers(0, h - out + 1, n), rng.integers(0, w - out + 1, n)
     result = np.empty((n, c, out, out), dtype=imgs.dtype)
     for i in range(n):
-        result[i] = imgs[i, :, tops[i]:tops[i] + out, lefts[i]:lefts[i] + out]
+        result[i] = imgs[i, :, tops[i] : tops[i] + out, lefts[i] : lefts[i] + out]
     return result
 
 
@@ -248,7 +288,7 @@ def reference_rad_translate(imgs: np.ndarray, size: int, rng: np.random.Generato
     tops, lefts = rng.integers(0, size - h + 1, n), rng.integers(0, size - w + 1, n)
     result = np.zeros((n, c, size, size), dtype=imgs.dtype)
     for i in range(n):
-        result[i, :, tops[i]:tops[i] + h, lefts[i]:lefts[i] + w] = imgs[i]
+        result[i, :, tops[i] : tops[i] + h, lefts[i] : lefts[i] + w] = imgs[i]
     return result
 
 
@@ -259,10 +299,14 @@ def bench_augment(args: argparse.Namespace) -> dict[str, Any]:
     gen = torch.Generator().manual_seed(0)
     source = 100  # RAD renders 100 px: crop to 84 (RAD "crop"), translate into 108 (ResAct's cheetah setting)
     ops = {
-        "crop 100->84": (lambda x: random_crop(x, out_size=84, generator=gen),
-                         lambda x: reference_rad_crop(x, 84, rng)),
-        "translate 100->108": (lambda x: random_translate(x, out_size=108, generator=gen),
-                               lambda x: reference_rad_translate(x, 108, rng)),
+        "crop 100->84": (
+            lambda x: random_crop(x, out_size=84, generator=gen),
+            lambda x: reference_rad_crop(x, 84, rng),
+        ),
+        "translate 100->108": (
+            lambda x: random_translate(x, out_size=108, generator=gen),
+            lambda x: reference_rad_translate(x, 108, rng),
+        ),
     }
     images = {batch: rng.integers(0, 256, (batch, 9, source, source), dtype=np.uint8) for batch in (128, 512)}
     rows = []
@@ -273,22 +317,33 @@ def bench_augment(args: argparse.Namespace) -> dict[str, Any]:
                     tensor = torch.from_numpy(array)
                     timings = measure_interleaved(
                         {"ours": lambda: ours(tensor), "reference": lambda: reference(array), "memcpy": array.copy},
-                        args.repeats, target_s=args.target_s)
+                        args.repeats,
+                        target_s=args.target_s,
+                    )
                     t_ours, t_ref, t_copy = timings["ours"], timings["reference"], timings["memcpy"]
-                    rows.append({"op": op, "batch": batch, "channels": 9, "torch_threads": threads,
-                                 "ours_images_per_s": batch / t_ours["best_s"],
-                                 "reference_images_per_s": batch / t_ref["best_s"],
-                                 "ratio": t_ref["best_s"] / t_ours["best_s"],
-                                 "memcpy_images_per_s": batch / t_copy["best_s"],
-                                 "ours_ms_per_batch": 1e3 * t_ours["best_s"],
-                                 "reference_ms_per_batch": 1e3 * t_ref["best_s"],
-                                 "ours_timing": t_ours, "reference_timing": t_ref, "memcpy_timing": t_copy})
+                    rows.append(
+                        {
+                            "op": op,
+                            "batch": batch,
+                            "channels": 9,
+                            "torch_threads": threads,
+                            "ours_images_per_s": batch / t_ours["best_s"],
+                            "reference_images_per_s": batch / t_ref["best_s"],
+                            "ratio": t_ref["best_s"] / t_ours["best_s"],
+                            "memcpy_images_per_s": batch / t_copy["best_s"],
+                            "ours_ms_per_batch": 1e3 * t_ours["best_s"],
+                            "reference_ms_per_batch": 1e3 * t_ref["best_s"],
+                            "ours_timing": t_ours,
+                            "reference_timing": t_ref,
+                            "memcpy_timing": t_copy,
+                        }
+                    )
     return {
         "reference": "RAD's per-sample numpy loop (data_augs.random_crop / random_translate), uint8 (B, 9, 100, 100)",
         "notes": "ours: resact_bench.augment on a uint8 CPU tensor, one offset per sample, one numpy gather (crop) "
-                 "or scatter into the canvas (translate) for the batch, in one thread; the reference is "
-                 "single-threaded numpy whatever the torch threads; memcpy = numpy copy of the input batch (a "
-                 "bandwidth bound for both)",
+        "or scatter into the canvas (translate) for the batch, in one thread; the reference is "
+        "single-threaded numpy whatever the torch threads; memcpy = numpy copy of the input batch (a "
+        "bandwidth bound for both)",
         "rows": rows,
     }
 
@@ -343,17 +398,26 @@ def bench_env(args: argparse.Namespace) -> dict[str, Any]:
         physics = measure(physics_only, args.repeats, number=args.env_steps)
         render = measure(pixels.env.render, args.repeats, number=args.env_steps)
         env.close()
-        rows.append({"task": name, "backend": task.backend, "image_size": task.image_size,
-                     "action_repeat": task.action_repeat, "rendering": RENDERERS.get(task.backend, "?").format(gl=gl),
-                     "ms_per_agent_step": 1e3 * full["best_s"], "ms_per_agent_step_median": 1e3 * full["median_s"],
-                     "physics_ms": 1e3 * physics["best_s"], "render_ms": 1e3 * render["best_s"],
-                     "agent_steps_per_s": 1 / full["best_s"],
-                     "env_steps_per_s": task.action_repeat / full["best_s"],
-                     "timing": full})
+        rows.append(
+            {
+                "task": name,
+                "backend": task.backend,
+                "image_size": task.image_size,
+                "action_repeat": task.action_repeat,
+                "rendering": RENDERERS.get(task.backend, "?").format(gl=gl),
+                "ms_per_agent_step": 1e3 * full["best_s"],
+                "ms_per_agent_step_median": 1e3 * full["median_s"],
+                "physics_ms": 1e3 * physics["best_s"],
+                "render_ms": 1e3 * render["best_s"],
+                "agent_steps_per_s": 1 / full["best_s"],
+                "env_steps_per_s": task.action_repeat / full["best_s"],
+                "timing": full,
+            }
+        )
     return {
         "reference": "none: absolute cost of one agent step (the env half of the end-to-end budget)",
         "notes": f"MUJOCO_GL={gl}; default visuals; random actions; physics = the action-repeated simulator steps "
-                 "without rendering, render = one frame",
+        "without rendering, render = one frame",
         "rows": rows,
     }
 
@@ -378,8 +442,13 @@ def _critic_update(batch: int, image_size: int = 84, frame_stack: int = 3, actio
     encoder = torch.nn.Sequential(encoder, torch.nn.Linear(flat, 50), torch.nn.LayerNorm(50))
 
     def q():
-        return torch.nn.Sequential(torch.nn.Linear(50 + action_dim, 1024), torch.nn.ReLU(),
-                                   torch.nn.Linear(1024, 1024), torch.nn.ReLU(), torch.nn.Linear(1024, 1))
+        return torch.nn.Sequential(
+            torch.nn.Linear(50 + action_dim, 1024),
+            torch.nn.ReLU(),
+            torch.nn.Linear(1024, 1024),
+            torch.nn.ReLU(),
+            torch.nn.Linear(1024, 1),
+        )
 
     q1, q2 = q(), q()
     params = [*encoder.parameters(), *q1.parameters(), *q2.parameters()]
@@ -454,8 +523,9 @@ def _gil_probe(task: str, seconds: float) -> dict[str, Any]:
     result["thread_over_process"] = thread / process
     result["verdict"] = (
         "render releases the GIL: a Python thread runs as fast beside a render thread as beside a render process "
-        "(the slowdown is CPU contention)" if thread >= 0.8 * process else
-        "render holds the GIL for part of its time: a Python thread runs slower beside a render thread than beside a "
+        "(the slowdown is CPU contention)"
+        if thread >= 0.8 * process
+        else "render holds the GIL for part of its time: a Python thread runs slower beside a render thread than beside a "
         "render process"
     )
     return result
@@ -488,9 +558,12 @@ def bench_overlap(args: argparse.Namespace) -> dict[str, Any]:
 
         env_s = measure(env_only, args.repeats, number=args.overlap_iters)["best_s"]
         # Learners: a sleep as long as the env step (no CPU, no GIL: checks the mechanism), then the torch stand-in.
-        learners = [("sleep (no CPU)", None, lambda: (lambda: time.sleep(env_s)))]
-        learners += [(f"critic update B={b}", threads, lambda b=b: _critic_update(b))
-                     for threads in thread_counts(args) for b in batches]
+        learners = [("sleep (no CPU)", None, lambda: lambda: time.sleep(env_s))]
+        learners += [
+            (f"critic update B={b}", threads, lambda b=b: _critic_update(b))
+            for threads in thread_counts(args)
+            for b in batches
+        ]
         for name, threads, build in learners:
             with torch_threads(threads or torch.get_num_threads()):
                 update = build()
@@ -507,26 +580,36 @@ def bench_overlap(args: argparse.Namespace) -> dict[str, Any]:
 
                 timings = measure_interleaved(
                     {"env": env_only, "learner": update, "sequential": sequential, "overlapped": overlapped},
-                    args.repeats, number=number)
+                    args.repeats,
+                    number=number,
+                )
             t_env, t_learner, t_seq, t_ov = (timings[k] for k in ("env", "learner", "sequential", "overlapped"))
             env_s, learner_s = t_env["best_s"], t_learner["best_s"]
-            rows.append({
-                "task": OVERLAP_TASK, "learner": name, "torch_threads": threads,
-                "env_ms": 1e3 * env_s, "learner_ms": 1e3 * learner_s,
-                "sequential_ms": 1e3 * t_seq["best_s"], "overlapped_ms": 1e3 * t_ov["best_s"],
-                "sum_ms": 1e3 * (env_s + learner_s), "max_ms": 1e3 * max(env_s, learner_s),
-                "speedup": t_seq["best_s"] / t_ov["best_s"],
-                "ideal_speedup": t_seq["best_s"] / max(env_s, learner_s),
-                "overlapped_over_max": t_ov["best_s"] / max(env_s, learner_s),
-                "cores_used_sequential": t_seq["cores_used"], "cores_used_overlapped": t_ov["cores_used"],
-                "timings": {"env": t_env, "learner": t_learner, "sequential": t_seq, "overlapped": t_ov},
-            })
+            rows.append(
+                {
+                    "task": OVERLAP_TASK,
+                    "learner": name,
+                    "torch_threads": threads,
+                    "env_ms": 1e3 * env_s,
+                    "learner_ms": 1e3 * learner_s,
+                    "sequential_ms": 1e3 * t_seq["best_s"],
+                    "overlapped_ms": 1e3 * t_ov["best_s"],
+                    "sum_ms": 1e3 * (env_s + learner_s),
+                    "max_ms": 1e3 * max(env_s, learner_s),
+                    "speedup": t_seq["best_s"] / t_ov["best_s"],
+                    "ideal_speedup": t_seq["best_s"] / max(env_s, learner_s),
+                    "overlapped_over_max": t_ov["best_s"] / max(env_s, learner_s),
+                    "cores_used_sequential": t_seq["cores_used"],
+                    "cores_used_overlapped": t_ov["cores_used"],
+                    "timings": {"env": t_env, "learner": t_learner, "sequential": t_seq, "overlapped": t_ov},
+                }
+            )
     probe = None if args.quick else _gil_probe(OVERLAP_TASK, args.probe_s)
     return {
         "reference": "the same env step and torch update run one after the other (sequential)",
         "notes": f"MUJOCO_GL={gl}; learner = a sleep as long as the env step (checks the mechanism), or the critic "
-                 "half of a pixel-SAC update (stand-in, see _critic_update); overlapped = step_async, update, "
-                 "step_wait on resact_bench.overlap.BackgroundStepper; ideal = sequential / max(env, learner)",
+        "half of a pixel-SAC update (stand-in, see _critic_update); overlapped = step_async, update, "
+        "step_wait on resact_bench.overlap.BackgroundStepper; ideal = sequential / max(env, learner)",
         "rows": rows,
         "gil_probe": probe,
     }
@@ -554,8 +637,9 @@ def fast_path_tolerance(fast: Any) -> tuple[float, float]:
     return (1e-3, 1e-5) if fast.dtype == torch.float32 else (5e-2, 1e-2)
 
 
-def check_agent_fast_path(module: Any, agent_args: Any, fast: Any, batch_size: int, updates: int = 2,
-                          seed: int = 0) -> Any:
+def check_agent_fast_path(
+    module: Any, agent_args: Any, fast: Any, batch_size: int, updates: int = 2, seed: int = 0
+) -> Any:
     """``check_against_fp32`` on an agent's losses: ``updates`` updates (the first critic-only, the second with the
     actor and temperature: RAD's delayed actor) from the same weights on the same fixed batches, fp32 against
     ``fast``; every loss of every update is compared."""
@@ -590,7 +674,7 @@ def matmul_gflop_per_s(repeats: int, n: int = 2048) -> float:
     """GFLOP/s of an ``n x n`` fp32 matrix product (``2 n^3`` FLOPs): what this CPU's BLAS reaches with the current
     threads, the practical ceiling of any fp32 learner on it."""
     a, b = torch.rand(n, n), torch.rand(n, n)
-    return 2 * n ** 3 / 1e9 / measure(lambda: torch.mm(a, b), repeats, target_s=0.2)["best_s"]
+    return 2 * n**3 / 1e9 / measure(lambda: torch.mm(a, b), repeats, target_s=0.2)["best_s"]
 
 
 def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
@@ -616,6 +700,7 @@ def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
             def fn() -> None:
                 with settings[label].autocast():
                     module.update(buffer.sample(batch), next(steps[label]), agent_args, **learners[label])
+
             return fn
 
         # two updates per block: one critic-only, one with the actor (policy_frequency 2), so a block's mean is the
@@ -624,28 +709,42 @@ def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
         flops = update_flops(module, agent_args, learners["fp32"], buffer, batch)
         check = check_agent_fast_path(module, agent_args, settings["fast"], batch)
         t_ref, t_fast = timings["fp32"], timings["fast"]
-        rows.append({
-            "agent": name, "batch": batch, "image_size": size,
-            "input_size": getattr(agent_args, "translate_size", size),
-            "odl": bool(getattr(agent_args, "odl", False)), "torch_threads": torch.get_num_threads(),
-            "fast_setting": settings["fast"].name, "fp32_ms": 1e3 * t_ref["best_s"], "fast_ms": 1e3 * t_fast["best_s"],
-            "speedup": t_ref["best_s"] / t_fast["best_s"], "gflop_per_update": flops / 1e9,
-            "fp32_gflop_per_s": flops / 1e9 / t_ref["best_s"], "fast_gflop_per_s": flops / 1e9 / t_fast["best_s"],
-            "matmul_gflop_per_s": peak, "fp32_of_matmul": flops / 1e9 / t_ref["best_s"] / peak,
-            "fast_of_matmul": flops / 1e9 / t_fast["best_s"] / peak,
-            "check_passed": check.passed, "check_max_rel_diff": check.max_rel_diff,
-            "check_max_abs_diff": check.max_abs_diff, "check_rtol": check.rtol, "check_atol": check.atol,
-            "check": check.to_dict(), "timings": {"fp32": t_ref, "fast": t_fast},
-        })
+        rows.append(
+            {
+                "agent": name,
+                "batch": batch,
+                "image_size": size,
+                "input_size": getattr(agent_args, "translate_size", size),
+                "odl": bool(getattr(agent_args, "odl", False)),
+                "torch_threads": torch.get_num_threads(),
+                "fast_setting": settings["fast"].name,
+                "fp32_ms": 1e3 * t_ref["best_s"],
+                "fast_ms": 1e3 * t_fast["best_s"],
+                "speedup": t_ref["best_s"] / t_fast["best_s"],
+                "gflop_per_update": flops / 1e9,
+                "fp32_gflop_per_s": flops / 1e9 / t_ref["best_s"],
+                "fast_gflop_per_s": flops / 1e9 / t_fast["best_s"],
+                "matmul_gflop_per_s": peak,
+                "fp32_of_matmul": flops / 1e9 / t_ref["best_s"] / peak,
+                "fast_of_matmul": flops / 1e9 / t_fast["best_s"] / peak,
+                "check_passed": check.passed,
+                "check_max_rel_diff": check.max_rel_diff,
+                "check_max_abs_diff": check.max_abs_diff,
+                "check_rtol": check.rtol,
+                "check_atol": check.atol,
+                "check": check.to_dict(),
+                "timings": {"fp32": t_ref, "fast": t_fast},
+            }
+        )
     fast = settings["fast"]
     return {
         "reference": "the same agent update in plain fp32 (contiguous layout, no autocast)",
         "notes": f"agents/<agent>.py make_learner + update, batch {batch}, action dim {LEARNER_ACTION_DIM} (cheetah), "
-                 f"random frames from a ReplayBuffer (sampling and augmentation included); a block = 2 updates (one "
-                 f"with the delayed actor); fast = {fast.name} ({fast.reason}); check = check_against_fp32 on the "
-                 "losses of 2 updates from the same weights on fixed batches; FLOPs = torch.utils.flop_counter "
-                 f"(conv + matmul, forward + backward); matmul = a {matmul_n} x {matmul_n} fp32 matrix product, "
-                 f"{peak:.1f} GFLOP/s here (the BLAS ceiling; 'of matmul' = the update's GFLOP/s over it)",
+        f"random frames from a ReplayBuffer (sampling and augmentation included); a block = 2 updates (one "
+        f"with the delayed actor); fast = {fast.name} ({fast.reason}); check = check_against_fp32 on the "
+        "losses of 2 updates from the same weights on fixed batches; FLOPs = torch.utils.flop_counter "
+        f"(conv + matmul, forward + backward); matmul = a {matmul_n} x {matmul_n} fp32 matrix product, "
+        f"{peak:.1f} GFLOP/s here (the BLAS ceiling; 'of matmul' = the update's GFLOP/s over it)",
         "rows": rows,
     }
 
@@ -663,8 +762,9 @@ def _timed_agent_run(name: str, flags: list[str], threads: int | None) -> float:
     if threads is not None:  # torch reads it at start
         env["OMP_NUM_THREADS"] = str(threads)
     start = time.perf_counter()
-    proc = subprocess.run([sys.executable, str(REPO / "agents" / f"{name}.py"), *flags], cwd=REPO, env=env,
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "agents" / f"{name}.py"), *flags], cwd=REPO, env=env, capture_output=True, text=True
+    )
     seconds = time.perf_counter() - start
     if proc.returncode != 0:
         raise RuntimeError(f"end_to_end: {name} {' '.join(flags)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
@@ -720,29 +820,59 @@ def bench_end_to_end(args: argparse.Namespace) -> dict[str, Any]:
         for mode in ("--overlap", "--no-overlap"):
             seconds = {}
             for n in (short, long):
-                flags = ["--env", E2E_TASK, "--seed", "1", "--batch-size", str(batch),
-                         "--learning-starts", str(warmup * repeat), "--total-timesteps", str((warmup + n) * repeat),
-                         "--eval-every", str(10 ** 6 * repeat), "--eval-episodes", "1", "--checkpoint-every", "0",
-                         "--out-dir", str(Path(out_dir) / f"{mode[2:]}-{n}"), mode]
+                flags = [
+                    "--env",
+                    E2E_TASK,
+                    "--seed",
+                    "1",
+                    "--batch-size",
+                    str(batch),
+                    "--learning-starts",
+                    str(warmup * repeat),
+                    "--total-timesteps",
+                    str((warmup + n) * repeat),
+                    "--eval-every",
+                    str(10**6 * repeat),
+                    "--eval-episodes",
+                    "1",
+                    "--checkpoint-every",
+                    "0",
+                    "--out-dir",
+                    str(Path(out_dir) / f"{mode[2:]}-{n}"),
+                    mode,
+                ]
                 if args.quick:  # short episodes: the two evaluations take seconds, not minutes
                     flags += ["--episode-env-steps", str(10 * repeat)]
                 seconds[n] = _timed_agent_run(E2E_AGENT, flags, args.threads)
             step_s = (seconds[long] - seconds[short]) / (long - short)
-            rows.append({
-                "agent": E2E_AGENT, "task": E2E_TASK, "mode": mode[2:], "batch": batch, "image_size": size,
-                "action_repeat": repeat, "ms_per_agent_step": 1e3 * step_s, "env_steps_per_s": repeat / step_s,
-                "env_ms": 1e3 * env_s, "learner_ms": 1e3 * learner_s, "sum_ms": 1e3 * (env_s + learner_s),
-                "max_ms": 1e3 * max(env_s, learner_s), "over_max": step_s / max(env_s, learner_s),
-                "over_sum": step_s / (env_s + learner_s), "run_seconds": seconds, "learning_steps": [short, long],
-                "timings": {"env": env_timing, "learner": learner_timing},
-            })
+            rows.append(
+                {
+                    "agent": E2E_AGENT,
+                    "task": E2E_TASK,
+                    "mode": mode[2:],
+                    "batch": batch,
+                    "image_size": size,
+                    "action_repeat": repeat,
+                    "ms_per_agent_step": 1e3 * step_s,
+                    "env_steps_per_s": repeat / step_s,
+                    "env_ms": 1e3 * env_s,
+                    "learner_ms": 1e3 * learner_s,
+                    "sum_ms": 1e3 * (env_s + learner_s),
+                    "max_ms": 1e3 * max(env_s, learner_s),
+                    "over_max": step_s / max(env_s, learner_s),
+                    "over_sum": step_s / (env_s + learner_s),
+                    "run_seconds": seconds,
+                    "learning_steps": [short, long],
+                    "timings": {"env": env_timing, "learner": learner_timing},
+                }
+            )
     return {
         "reference": "max(env, learner) and env + learner, measured in this section: the env step as the agent's "
-                     "loop makes it (previous_step=True), and the agent's update in its fast setting",
+        "loop makes it (previous_step=True), and the agent's update in its fast setting",
         "notes": f"MUJOCO_GL={gl}; ms/agent step = (wall time of a run with {long} learning steps - one with {short}) "
-                 f"/ {long - short}, both after {warmup} random steps, so start-up, the two evaluations and the "
-                 f"warm-up cancel; env and learner = median blocks (best in timings); learner = {fast.name}; "
-                 "env steps/s = action repeat / s per agent step",
+        f"/ {long - short}, both after {warmup} random steps, so start-up, the two evaluations and the "
+        f"warm-up cancel; env and learner = median blocks (best in timings); learner = {fast.name}; "
+        "env steps/s = action repeat / s per agent step",
         "rows": rows,
     }
 
@@ -785,12 +915,15 @@ def format_table(name: str, section: dict[str, Any]) -> str:
     lines += ["| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |" for r in body]
     probe = section.get("gil_probe")
     if probe:
-        lines += ["", f"GIL probe ({OVERLAP_TASK} render): Python loop {probe['python_rate_alone']:.3g}/s alone, "
-                      f"{probe['python_rate_with_render_thread']:.3g}/s beside a render thread "
-                      f"({probe['renders_per_s_thread']:.1f} frames/s), "
-                      f"{probe['python_rate_with_render_process']:.3g}/s beside a render process "
-                      f"({probe['renders_per_s_process']:.1f} frames/s): thread/process = "
-                      f"{probe['thread_over_process']:.2f}. {probe['verdict']}."]
+        lines += [
+            "",
+            f"GIL probe ({OVERLAP_TASK} render): Python loop {probe['python_rate_alone']:.3g}/s alone, "
+            f"{probe['python_rate_with_render_thread']:.3g}/s beside a render thread "
+            f"({probe['renders_per_s_thread']:.1f} frames/s), "
+            f"{probe['python_rate_with_render_process']:.3g}/s beside a render process "
+            f"({probe['renders_per_s_process']:.1f} frames/s): thread/process = "
+            f"{probe['thread_over_process']:.2f}. {probe['verdict']}.",
+        ]
     return "\n".join(lines)
 
 
@@ -807,21 +940,40 @@ def _jsonable(obj: Any) -> Any:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sections", default=",".join(SECTIONS),
-                        help=f"comma-separated sections to run, of {', '.join(SECTIONS)} (default: all)")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="JSON file to write (default: benchmarks/results/<hostname>.json; '-' for none)")
-    parser.add_argument("--quick", action="store_true",
-                        help="a smoke run: 2 repeats, short blocks, 2 env steps, batch 8 overlap only, no GIL probe")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--sections",
+        default=",".join(SECTIONS),
+        help=f"comma-separated sections to run, of {', '.join(SECTIONS)} (default: all)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="JSON file to write (default: benchmarks/results/<hostname>.json; '-' for none)",
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="a smoke run: 2 repeats, short blocks, 2 env steps, batch 8 overlap only, no GIL probe",
+    )
     parser.add_argument("--repeats", type=int, default=None, help="blocks per figure, best taken (default 5; quick 2)")
     parser.add_argument("--tasks", default=",".join(ENV_TASKS), help="tasks of the env section")
-    parser.add_argument("--learner-agents", default=",".join(LEARNER_AGENTS),
-                        help="agent files of the learner section (default: %(default)s)")
+    parser.add_argument(
+        "--learner-agents",
+        default=",".join(LEARNER_AGENTS),
+        help="agent files of the learner section (default: %(default)s)",
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
-    parser.add_argument("--show", type=Path, default=None, metavar="JSON",
-                        help="print the tables of a results file written before, and exit (measures nothing)")
+    parser.add_argument(
+        "--show",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="print the tables of a results file written before, and exit (measures nothing)",
+    )
     args = parser.parse_args(argv)
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
     unknown = [s for s in sections if s not in SECTIONS]
@@ -845,43 +997,101 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 # The table of each section: (row key, column label).
 COLUMNS = {
-    "replay": [("image_size", "px"), ("ours_bytes_per_transition", "ours B/tr"),
-               ("official_bytes_per_transition", "official B/tr"), ("ratio", "ratio"),
-               ("frame_only_ratio", "frames only"), ("ours_bytes_100k", "ours 100k"),
-               ("official_bytes_100k", "official 100k"), ("ours_bytes_1M", "ours 1M"),
-               ("official_bytes_1M", "official 1M")],
-    "augment": [("torch_threads", "threads"), ("op", "op"), ("batch", "batch"), ("ours_images_per_s", "ours img/s"),
-                ("reference_images_per_s", "RAD loop img/s"), ("ratio", "ratio"),
-                ("memcpy_images_per_s", "memcpy img/s")],
-    "env": [("task", "task"), ("image_size", "px"), ("action_repeat", "repeat"), ("rendering", "renderer"),
-            ("ms_per_agent_step", "ms/agent step"), ("ms_per_agent_step_median", "median"),
-            ("physics_ms", "physics ms"), ("render_ms", "render ms")],
-    "overlap": [("learner", "learner"), ("torch_threads", "threads"), ("env_ms", "env ms"),
-                ("learner_ms", "learner ms"), ("sequential_ms", "sequential ms"), ("overlapped_ms", "overlapped ms"),
-                ("speedup", "speedup"), ("ideal_speedup", "ideal"), ("overlapped_over_max", "overlapped/max"),
-                ("cores_used_sequential", "cores seq"), ("cores_used_overlapped", "cores overl.")],
-    "learner": [("agent", "agent"), ("input_size", "px"), ("batch", "batch"), ("torch_threads", "threads"),
-                ("fp32_ms", "fp32 ms"), ("fast_setting", "fast"), ("fast_ms", "fast ms"), ("speedup", "speedup"),
-                ("gflop_per_update", "GFLOP/update"), ("fp32_gflop_per_s", "fp32 GFLOP/s"),
-                ("fast_gflop_per_s", "fast GFLOP/s"), ("fast_of_matmul", "of matmul"), ("check_passed", "check"),
-                ("check_max_rel_diff", "max rel diff"), ("check_rtol", "rtol")],
-    "end_to_end": [("agent", "agent"), ("task", "task"), ("mode", "mode"), ("batch", "batch"),
-                   ("ms_per_agent_step", "ms/agent step"), ("env_steps_per_s", "env steps/s"), ("env_ms", "env ms"),
-                   ("learner_ms", "learner ms"), ("sum_ms", "sum ms"), ("max_ms", "max ms"),
-                   ("over_max", "/max"), ("over_sum", "/sum")],
+    "replay": [
+        ("image_size", "px"),
+        ("ours_bytes_per_transition", "ours B/tr"),
+        ("official_bytes_per_transition", "official B/tr"),
+        ("ratio", "ratio"),
+        ("frame_only_ratio", "frames only"),
+        ("ours_bytes_100k", "ours 100k"),
+        ("official_bytes_100k", "official 100k"),
+        ("ours_bytes_1M", "ours 1M"),
+        ("official_bytes_1M", "official 1M"),
+    ],
+    "augment": [
+        ("torch_threads", "threads"),
+        ("op", "op"),
+        ("batch", "batch"),
+        ("ours_images_per_s", "ours img/s"),
+        ("reference_images_per_s", "RAD loop img/s"),
+        ("ratio", "ratio"),
+        ("memcpy_images_per_s", "memcpy img/s"),
+    ],
+    "env": [
+        ("task", "task"),
+        ("image_size", "px"),
+        ("action_repeat", "repeat"),
+        ("rendering", "renderer"),
+        ("ms_per_agent_step", "ms/agent step"),
+        ("ms_per_agent_step_median", "median"),
+        ("physics_ms", "physics ms"),
+        ("render_ms", "render ms"),
+    ],
+    "overlap": [
+        ("learner", "learner"),
+        ("torch_threads", "threads"),
+        ("env_ms", "env ms"),
+        ("learner_ms", "learner ms"),
+        ("sequential_ms", "sequential ms"),
+        ("overlapped_ms", "overlapped ms"),
+        ("speedup", "speedup"),
+        ("ideal_speedup", "ideal"),
+        ("overlapped_over_max", "overlapped/max"),
+        ("cores_used_sequential", "cores seq"),
+        ("cores_used_overlapped", "cores overl."),
+    ],
+    "learner": [
+        ("agent", "agent"),
+        ("input_size", "px"),
+        ("batch", "batch"),
+        ("torch_threads", "threads"),
+        ("fp32_ms", "fp32 ms"),
+        ("fast_setting", "fast"),
+        ("fast_ms", "fast ms"),
+        ("speedup", "speedup"),
+        ("gflop_per_update", "GFLOP/update"),
+        ("fp32_gflop_per_s", "fp32 GFLOP/s"),
+        ("fast_gflop_per_s", "fast GFLOP/s"),
+        ("fast_of_matmul", "of matmul"),
+        ("check_passed", "check"),
+        ("check_max_rel_diff", "max rel diff"),
+        ("check_rtol", "rtol"),
+    ],
+    "end_to_end": [
+        ("agent", "agent"),
+        ("task", "task"),
+        ("mode", "mode"),
+        ("batch", "batch"),
+        ("ms_per_agent_step", "ms/agent step"),
+        ("env_steps_per_s", "env steps/s"),
+        ("env_ms", "env ms"),
+        ("learner_ms", "learner ms"),
+        ("sum_ms", "sum ms"),
+        ("max_ms", "max ms"),
+        ("over_max", "/max"),
+        ("over_sum", "/sum"),
+    ],
 }
 
 
-RUNNERS = {"replay": bench_replay, "augment": bench_augment, "env": bench_env, "overlap": bench_overlap,
-           "learner": bench_learner, "end_to_end": bench_end_to_end}
+RUNNERS = {
+    "replay": bench_replay,
+    "augment": bench_augment,
+    "env": bench_env,
+    "overlap": bench_overlap,
+    "learner": bench_learner,
+    "end_to_end": bench_end_to_end,
+}
 
 
 def show(path: Path) -> None:
     result = json.loads(path.read_text())
     m = result["machine"]
-    print(f"{path}: {' '.join(result['command'])} at {result['started_at']} on {m['cpu']} "
-          f"({m['available_cores']} cores, torch {m['torch_version']}, {m['torch_threads']} threads, "
-          f"OMP_WAIT_POLICY={m['thread_env']['OMP_WAIT_POLICY']}, load average at start {m['loadavg_at_start']})\n")
+    print(
+        f"{path}: {' '.join(result['command'])} at {result['started_at']} on {m['cpu']} "
+        f"({m['available_cores']} cores, torch {m['torch_version']}, {m['torch_threads']} threads, "
+        f"OMP_WAIT_POLICY={m['thread_env']['OMP_WAIT_POLICY']}, load average at start {m['loadavg_at_start']})\n"
+    )
     for name, section in result["sections"].items():
         print(format_table(name, section) + "\n")
 
@@ -900,8 +1110,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
 
         ensure_mujoco_gl()  # before machine() records MUJOCO_GL
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    result = {"schema": SCHEMA, "command": [Path(sys.executable).name, *sys.argv], "started_at": started,
-              "quick": args.quick, "repeats": args.repeats, "machine": machine(), "sections": {}}
+    result = {
+        "schema": SCHEMA,
+        "command": [Path(sys.executable).name, *sys.argv],
+        "started_at": started,
+        "quick": args.quick,
+        "repeats": args.repeats,
+        "machine": machine(),
+        "sections": {},
+    }
     for name in args.sections:
         start, load_before = time.perf_counter(), loadavg()
         section = RUNNERS[name](args)

@@ -32,18 +32,51 @@ FIELDS = ("env_steps", "agent_steps", "returns", "return_mean", "mad_mean", "met
 
 
 def flags(agent: str, out_dir: Path, extra: list[str]) -> list[str]:
-    sizes = ["--image-size", "36", "--crop-size", "32", "--translate-size", "36"] if "rad" in agent else [
-        "--image-size", "32"]
-    return ["--env", TASK, "--seed", "7", "--total-timesteps", "160", "--learning-starts", "40",
-            "--episode-env-steps", "80", "--eval-every", "80", "--eval-episodes", "2", "--batch-size", "16",
-            "--buffer-size", "1000", "--device", "cpu", "--checkpoint-every", "0", "--out-dir", str(out_dir),
-            *sizes, *extra]
+    sizes = (
+        ["--image-size", "36", "--crop-size", "32", "--translate-size", "36"]
+        if "rad" in agent
+        else ["--image-size", "32"]
+    )
+    return [
+        "--env",
+        TASK,
+        "--seed",
+        "7",
+        "--total-timesteps",
+        "160",
+        "--learning-starts",
+        "40",
+        "--episode-env-steps",
+        "80",
+        "--eval-every",
+        "80",
+        "--eval-episodes",
+        "2",
+        "--batch-size",
+        "16",
+        "--buffer-size",
+        "1000",
+        "--device",
+        "cpu",
+        "--checkpoint-every",
+        "0",
+        "--out-dir",
+        str(out_dir),
+        *sizes,
+        *extra,
+    ]
 
 
 def run(agent: str, out_dir: Path, extra: list[str]) -> list[dict]:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, str(REPO / "agents" / f"{agent}.py"), *flags(agent, out_dir, extra)],
-                          cwd=REPO, env=env, capture_output=True, text=True, timeout=1800)
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "agents" / f"{agent}.py"), *flags(agent, out_dir, extra)],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
     if proc.returncode != 0:
         raise RuntimeError(f"{agent} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
     evals = out_dir / agent / TASK.replace("/", "__") / "seed7" / "evals.jsonl"
@@ -68,9 +101,13 @@ def main(argv: list[str] | None = None) -> int:
     before = json.loads(args.compare.read_text())
     differ = [a for a in agents if before.get(a) != prints[a]]
     for a in agents:
-        print(f"  {a:16s} {'DIFFERS' if a in differ else 'identical'}"
-              f"  final return {prints[a][-1]['return_mean']!r} (before: "
-              f"{before[a][-1]['return_mean']!r})" if a in before else f"  {a:16s} not in {args.compare}")
+        print(
+            f"  {a:16s} {'DIFFERS' if a in differ else 'identical'}"
+            f"  final return {prints[a][-1]['return_mean']!r} (before: "
+            f"{before[a][-1]['return_mean']!r})"
+            if a in before
+            else f"  {a:16s} not in {args.compare}"
+        )
     return 1 if differ else 0
 
 

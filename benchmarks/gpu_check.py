@@ -136,8 +136,9 @@ def to_device(batch: Any, device: str) -> Any:
     return type(batch)(*[t.to(device) for t in batch])
 
 
-def update_losses(module: Any, agent_args: Any, batches: list[Any], device: str, kind: str, channels_last: bool,
-                  seed: int = 0) -> dict[str, float]:
+def update_losses(
+    module: Any, agent_args: Any, batches: list[Any], device: str, kind: str, channels_last: bool, seed: int = 0
+) -> dict[str, float]:
     """Every loss of ``len(batches)`` updates from the weights of ``seed``, on ``device`` in precision ``kind``."""
     from resact_bench.fastpath import select_fast_path
 
@@ -161,9 +162,14 @@ def compare(ref: dict[str, float], got: dict[str, float], rtol: float, atol: flo
     diffs = {k: abs(got[k] - ref[k]) for k in ref}
     rels = {k: (0.0 if diffs[k] == 0 else diffs[k] / abs(ref[k]) if ref[k] else math.inf) for k in ref}
     ok = all(math.isfinite(got[k]) and diffs[k] <= atol + rtol * abs(ref[k]) for k in ref)
-    return {"status": "passed" if ok else "failed", "max_abs_diff": max(diffs.values()),
-            "max_rel_diff": max(rels.values()), "rtol": rtol, "atol": atol,
-            "losses": {k: {"ref": ref[k], "got": got[k], "rel_diff": rels[k]} for k in ref}}
+    return {
+        "status": "passed" if ok else "failed",
+        "max_abs_diff": max(diffs.values()),
+        "max_rel_diff": max(rels.values()),
+        "rtol": rtol,
+        "atol": atol,
+        "losses": {k: {"ref": ref[k], "got": got[k], "rel_diff": rels[k]} for k in ref},
+    }
 
 
 def _row(agent: str, comparison: str, required: bool, **fields: Any) -> dict[str, Any]:
@@ -186,20 +192,34 @@ def check_numerics(args: argparse.Namespace, budget: Budget) -> dict[str, Any]:
             got = update_losses(module, agent_args, batches, "cuda", "bf16", channels_last=True)
             rows.append(_row(agent, "cuda bf16 vs cuda fp32", False, **compare(ref, got, *TOLERANCES["bf16"])))
         else:
-            for comparison, required in (("cuda fp32 vs cpu fp32", True), ("cuda tf32 vs cpu fp32", True),
-                                         ("cuda bf16 vs cuda fp32", False)):
+            for comparison, required in (
+                ("cuda fp32 vs cpu fp32", True),
+                ("cuda tf32 vs cpu fp32", True),
+                ("cuda bf16 vs cuda fp32", False),
+            ):
                 rows.append(_row(agent, comparison, required, status=NO_CUDA))
             got = update_losses(module, agent_args, batches, "cpu", "fp32", channels_last=True)
-            rows.append(_row(agent, "cpu channels_last vs cpu fp32 (substitute)", True,
-                             **compare(cpu_ref, got, *TOLERANCES["fp32"])))
+            rows.append(
+                _row(
+                    agent,
+                    "cpu channels_last vs cpu fp32 (substitute)",
+                    True,
+                    **compare(cpu_ref, got, *TOLERANCES["fp32"]),
+                )
+            )
         if budget.left() < args.reserve_s:
             rows.append(_row("-", "remaining agents", False, status="skipped: time budget"))
             break
     rows.append(check_replay_on_device(args))
     rows.append(check_augment_on_device())
     required = [r for r in rows if r["required"] and not r["status"].startswith("skipped")]
-    return {"cuda": cuda, "tolerances": {k: {"rtol": v[0], "atol": v[1]} for k, v in TOLERANCES.items()},
-            "batch": args.numerics_batch, "rows": rows, "passed": all(r["status"] == "passed" for r in required)}
+    return {
+        "cuda": cuda,
+        "tolerances": {k: {"rtol": v[0], "atol": v[1]} for k, v in TOLERANCES.items()},
+        "batch": args.numerics_batch,
+        "rows": rows,
+        "passed": all(r["status"] == "passed" for r in required),
+    }
 
 
 def fill(buffer: Any, image_size: int, steps: int = 120, episode: int = 40, seed: int = 0) -> Any:
@@ -211,8 +231,9 @@ def fill(buffer: Any, image_size: int, steps: int = 120, episode: int = 40, seed
             stack = np.concatenate([rng.integers(0, 256, frame, dtype=np.uint8)] * FRAME_STACK)
             buffer.reset(stack)
         stack = np.concatenate([stack[3:], rng.integers(0, 256, frame, dtype=np.uint8)])
-        buffer.add(rng.uniform(-1, 1, 6).astype(np.float32), float(rng.standard_normal()), stack, False,
-                   (t + 1) % episode == 0)
+        buffer.add(
+            rng.uniform(-1, 1, 6).astype(np.float32), float(rng.standard_normal()), stack, False, (t + 1) % episode == 0
+        )
     return buffer
 
 
@@ -230,8 +251,7 @@ def check_replay_on_device(args: argparse.Namespace) -> dict[str, Any]:
         for name, x, y in zip(a._fields, a, b):
             fields[name] = fields.get(name, True) and bool(torch.equal(x, y)) and y.is_cuda
     ok = all(fields.values())
-    return _row("-", "device replay vs host replay", True, status="passed" if ok else "failed",
-                fields_identical=fields)
+    return _row("-", "device replay vs host replay", True, status="passed" if ok else "failed", fields_identical=fields)
 
 
 def check_augment_on_device() -> dict[str, Any]:
@@ -241,15 +261,22 @@ def check_augment_on_device() -> dict[str, Any]:
 
     x = torch.randint(0, 256, (64, 9, 100, 100), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
     results = {}
-    for name, fn in (("crop", lambda t, g: random_crop(t, out_size=84, generator=g)),
-                     ("translate", lambda t, g: random_translate(t, out_size=108, generator=g)),
-                     ("shift", lambda t, g: random_shift(t, pad=4, generator=g)),
-                     ("center_translate", lambda t, g: (center_translate(t, out_size=108),))):
+    for name, fn in (
+        ("crop", lambda t, g: random_crop(t, out_size=84, generator=g)),
+        ("translate", lambda t, g: random_translate(t, out_size=108, generator=g)),
+        ("shift", lambda t, g: random_shift(t, pad=4, generator=g)),
+        ("center_translate", lambda t, g: (center_translate(t, out_size=108),)),
+    ):
         host = fn(x, torch.Generator().manual_seed(1))[0]
         dev = fn(x.cuda(), torch.Generator().manual_seed(1))[0]
         results[name] = bool(dev.is_cuda and torch.equal(dev.cpu(), host))
-    return _row("-", "augment on cuda vs host", True, status="passed" if all(results.values()) else "failed",
-                ops_identical=results)
+    return _row(
+        "-",
+        "augment on cuda vs host",
+        True,
+        status="passed" if all(results.values()) else "failed",
+        ops_identical=results,
+    )
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -301,8 +328,12 @@ def time_updates(args: argparse.Namespace, budget: Budget) -> dict[str, Any]:
         fast = select_fast_path(device, bf16="off", channels_last=True)
         learner = make_agent_learner(module, agent_args, device=device)
         fast.prepare(*[m for m in learner.values() if isinstance(m, torch.nn.Module)])
-        buffer = fill(ReplayBuffer(400, (3, size, size), FRAME_STACK, 6, seed=0,
-                                   device=device if device != "cpu" else None), size, steps=300, episode=50)
+        buffer = fill(
+            ReplayBuffer(400, (3, size, size), FRAME_STACK, 6, seed=0, device=device if device != "cpu" else None),
+            size,
+            steps=300,
+            episode=50,
+        )
 
         def eager(batch, step, module=module, agent_args=agent_args, learner=learner, fast=fast):
             with fast.autocast():
@@ -310,8 +341,14 @@ def time_updates(args: argparse.Namespace, budget: Budget) -> dict[str, Any]:
 
         _time_updates(eager, buffer, agent_args, device, 1, args.warmup)
         eager_s = _time_updates(eager, buffer, agent_args, device, 1 + args.warmup, args.timed_updates)
-        row = {"agent": agent, "device": device, "batch": agent_args.batch_size, "image_size": size,
-               "eager_ms": 1e3 * eager_s, "sync_free": sync_free(module, agent_args, learner, buffer, fast, device)}
+        row = {
+            "agent": agent,
+            "device": device,
+            "batch": agent_args.batch_size,
+            "image_size": size,
+            "eager_ms": 1e3 * eager_s,
+            "sync_free": sync_free(module, agent_args, learner, buffer, fast, device),
+        }
         rows.append(row)
         compiled_fns[agent] = (module, agent_args, learner, fast, buffer)
     return {"device": device, "rows": rows, "_compile_inputs": compiled_fns}
@@ -350,7 +387,9 @@ def time_compiled(args: argparse.Namespace, budget: Budget, updates: dict[str, A
             row["graph_breaks"] = int(sum(counters["graph_break"].values()))
             row["compile_status"] = f"compiled ({args.compile_backend})"
         except Exception as err:  # noqa: BLE001 (a compiler failure is a result, recorded)
-            row["compile_status"] = f"failed: {type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}"
+            row["compile_status"] = (
+                f"failed: {type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}"
+            )
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -370,10 +409,31 @@ def run_flags(args: argparse.Namespace, device: str, seed: int, out_dir: Path) -
         episode = 40
     else:
         sizes, episode = [], 200
-    return ["--env", E2E_TASK, "--device", device, "--seed", str(seed), "--total-timesteps", str(2 * steps),
-            "--learning-starts", str(steps), "--eval-every", str(steps), "--eval-episodes", "1",
-            "--episode-env-steps", str(episode), "--buffer-size", "10000", "--checkpoint-every", "0",
-            "--out-dir", str(out_dir), *sizes]
+    return [
+        "--env",
+        E2E_TASK,
+        "--device",
+        device,
+        "--seed",
+        str(seed),
+        "--total-timesteps",
+        str(2 * steps),
+        "--learning-starts",
+        str(steps),
+        "--eval-every",
+        str(steps),
+        "--eval-episodes",
+        "1",
+        "--episode-env-steps",
+        str(episode),
+        "--buffer-size",
+        "10000",
+        "--checkpoint-every",
+        "0",
+        "--out-dir",
+        str(out_dir),
+        *sizes,
+    ]
 
 
 def start_runs(args: argparse.Namespace, device: str, n: int, base: Path) -> list[dict[str, Any]]:
@@ -387,8 +447,15 @@ def start_runs(args: argparse.Namespace, device: str, n: int, base: Path) -> lis
         out_dir = base / f"n{n}-seed{seed}"
         log = open(base / f"n{n}-seed{seed}.log", "w")  # noqa: SIM115 (closed in wait_runs)
         cmd = [sys.executable, str(REPO / "agents" / f"{args.e2e_agent}.py"), *run_flags(args, device, seed, out_dir)]
-        runs.append({"proc": subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT),
-                     "log": log, "out_dir": out_dir, "seed": seed, "start": time.perf_counter()})
+        runs.append(
+            {
+                "proc": subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT),
+                "log": log,
+                "out_dir": out_dir,
+                "seed": seed,
+                "start": time.perf_counter(),
+            }
+        )
     return runs
 
 
@@ -406,15 +473,19 @@ def wait_runs(args: argparse.Namespace, runs: list[dict[str, Any]], timeout: flo
         result = {"seed": run["seed"], "returncode": run["proc"].returncode, "wall_s": wall}
         evals = run["out_dir"] / args.e2e_agent / E2E_TASK.replace("/", "__") / f"seed{run['seed']}" / "evals.jsonl"
         if run["proc"].returncode != 0 or not evals.is_file():
-            result["status"] = f"failed: exit {run['proc'].returncode}: " + \
-                Path(run["log"].name).read_text()[-600:].replace("\n", " | ")
+            result["status"] = f"failed: exit {run['proc'].returncode}: " + Path(run["log"].name).read_text()[
+                -600:
+            ].replace("\n", " | ")
         else:
             records = [json.loads(line) for line in evals.read_text().splitlines()]
             learn = [r for r in records if r["env_steps"] >= args.e2e_learning_env_steps]
             first, last = learn[0], learn[-1]
-            result.update(status="passed", evals=[(r["env_steps"], r["wall_time_s"]) for r in records],
-                          learning_env_steps=last["env_steps"] - first["env_steps"],
-                          learning_s=last["wall_time_s"] - first["wall_time_s"])
+            result.update(
+                status="passed",
+                evals=[(r["env_steps"], r["wall_time_s"]) for r in records],
+                learning_env_steps=last["env_steps"] - first["env_steps"],
+                learning_s=last["wall_time_s"] - first["wall_time_s"],
+            )
             result["sps"] = result["learning_env_steps"] / result["learning_s"] if result["learning_s"] > 0 else None
         results.append(result)
     return results
@@ -432,9 +503,16 @@ def end_to_end(args: argparse.Namespace, budget: Budget, counts: tuple[int, ...]
             results = wait_runs(args, start_runs(args, device, n, Path(tmp)), timeout=max(30.0, budget.left()))
             sps = [r.get("sps") for r in results]
             ok = all(r["status"] == "passed" and r.get("sps") for r in results)
-            rows.append({"processes": n, "status": "passed" if ok else "failed", "runs": results,
-                         "sps": sps, "mean_sps": float(np.mean(sps)) if ok else None,
-                         "wall_s": [r["wall_s"] for r in results]})
+            rows.append(
+                {
+                    "processes": n,
+                    "status": "passed" if ok else "failed",
+                    "runs": results,
+                    "sps": sps,
+                    "mean_sps": float(np.mean(sps)) if ok else None,
+                    "wall_s": [r["wall_s"] for r in results],
+                }
+            )
     solo = rows[0].get("mean_sps") if rows and rows[0].get("processes") == 1 else None
     for row in rows:
         if row.get("mean_sps") and solo:
@@ -442,10 +520,23 @@ def end_to_end(args: argparse.Namespace, budget: Budget, counts: tuple[int, ...]
             row["worst_over_solo"] = min(row["each_over_solo"])
             row["total_over_solo"] = sum(row["sps"]) / solo
     flags = run_flags(args, device, 1, Path("OUT"))
-    e2e = {"agent": args.e2e_agent, "task": E2E_TASK, "device": device, "flags": flags, "mujoco_gl": "egl",
-           **({"substitute": substitute} if substitute else {}), "row": rows[0] if rows else None}
-    concurrency = {"agent": args.e2e_agent, "device": device, "flags": flags, "counts": list(counts),
-                   **({"substitute": substitute} if substitute else {}), "rows": rows}
+    e2e = {
+        "agent": args.e2e_agent,
+        "task": E2E_TASK,
+        "device": device,
+        "flags": flags,
+        "mujoco_gl": "egl",
+        **({"substitute": substitute} if substitute else {}),
+        "row": rows[0] if rows else None,
+    }
+    concurrency = {
+        "agent": args.e2e_agent,
+        "device": device,
+        "flags": flags,
+        "counts": list(counts),
+        **({"substitute": substitute} if substitute else {}),
+        "rows": rows,
+    }
     return e2e, concurrency
 
 
@@ -454,13 +545,23 @@ def end_to_end(args: argparse.Namespace, budget: Budget, counts: tuple[int, ...]
 
 
 def machine() -> dict[str, Any]:
-    info = {"torch_version": torch.__version__, "cuda": torch.cuda.is_available(), "python": platform.python_version(),
-            "platform": platform.platform(), "cpu_cores": os.cpu_count(), "torch_cuda_version": torch.version.cuda,
-            "cudnn": torch.backends.cudnn.version() if torch.backends.cudnn.is_available() else None}
+    info = {
+        "torch_version": torch.__version__,
+        "cuda": torch.cuda.is_available(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpu_cores": os.cpu_count(),
+        "torch_cuda_version": torch.version.cuda,
+        "cudnn": torch.backends.cudnn.version() if torch.backends.cudnn.is_available() else None,
+    }
     if torch.cuda.is_available():
         props = torch.cuda.get_device_properties(0)
-        info.update(gpu=props.name, gpu_memory_gb=props.total_memory / 1e9, capability=f"{props.major}.{props.minor}",
-                    gpu_count=torch.cuda.device_count())
+        info.update(
+            gpu=props.name,
+            gpu_memory_gb=props.total_memory / 1e9,
+            capability=f"{props.major}.{props.minor}",
+            gpu_count=torch.cuda.device_count(),
+        )
     commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
     info["git_commit"] = commit.strip() or None
     return info
@@ -486,47 +587,104 @@ def table(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -> list[st
 
 def markdown(result: dict[str, Any]) -> str:
     m = result["machine"]
-    lines = [f"# GPU check ({'quick, ' if result['quick'] else ''}{m.get('gpu', 'no GPU')}, torch {m['torch_version']}, "
-             f"commit {(m['git_commit'] or '?')[:10]})", "", f"`{' '.join(result['command'])}`, {result['wall_s']:.0f} s; "
-             f"numerics {'passed' if result['numerics']['passed'] else 'FAILED'}", "", "## numerics", ""]
-    lines += table(result["numerics"]["rows"], [("agent", "agent"), ("comparison", "comparison"),
-                                                ("required", "required"), ("status", "status"),
-                                                ("max_rel_diff", "max rel diff"), ("max_abs_diff", "max abs diff"),
-                                                ("rtol", "rtol"), ("atol", "atol")])
-    lines += ["", "## updates", ""] + table(result["updates"]["rows"], [
-        ("agent", "agent"), ("device", "device"), ("batch", "batch"), ("image_size", "px"), ("eager_ms", "eager ms"),
-        ("compiled_ms", "compiled ms"), ("speedup", "speedup"), ("compile_s", "compile s"), ("graphs", "graphs"),
-        ("graph_breaks", "breaks"), ("compile_status", "compile"), ("sync_free", "no host sync")])
+    lines = [
+        f"# GPU check ({'quick, ' if result['quick'] else ''}{m.get('gpu', 'no GPU')}, torch {m['torch_version']}, "
+        f"commit {(m['git_commit'] or '?')[:10]})",
+        "",
+        f"`{' '.join(result['command'])}`, {result['wall_s']:.0f} s; "
+        f"numerics {'passed' if result['numerics']['passed'] else 'FAILED'}",
+        "",
+        "## numerics",
+        "",
+    ]
+    lines += table(
+        result["numerics"]["rows"],
+        [
+            ("agent", "agent"),
+            ("comparison", "comparison"),
+            ("required", "required"),
+            ("status", "status"),
+            ("max_rel_diff", "max rel diff"),
+            ("max_abs_diff", "max abs diff"),
+            ("rtol", "rtol"),
+            ("atol", "atol"),
+        ],
+    )
+    lines += ["", "## updates", ""] + table(
+        result["updates"]["rows"],
+        [
+            ("agent", "agent"),
+            ("device", "device"),
+            ("batch", "batch"),
+            ("image_size", "px"),
+            ("eager_ms", "eager ms"),
+            ("compiled_ms", "compiled ms"),
+            ("speedup", "speedup"),
+            ("compile_s", "compile s"),
+            ("graphs", "graphs"),
+            ("graph_breaks", "breaks"),
+            ("compile_status", "compile"),
+            ("sync_free", "no host sync"),
+        ],
+    )
     e2e = result["end_to_end"]
     if "agent" in e2e:
-        lines += ["", f"## end_to_end: {e2e['agent']} on {e2e['task']} ({e2e['device']}"
-                      f"{', ' + e2e['substitute'] if e2e.get('substitute') else ''})", "",
-                  "`" + " ".join(e2e["flags"]) + "`", ""]
+        lines += [
+            "",
+            f"## end_to_end: {e2e['agent']} on {e2e['task']} ({e2e['device']}"
+            f"{', ' + e2e['substitute'] if e2e.get('substitute') else ''})",
+            "",
+            "`" + " ".join(e2e["flags"]) + "`",
+            "",
+        ]
         row = e2e["row"] or {}
-        lines += table([{**(row.get("runs") or [{}])[0], "status": row.get("status")}],
-                       [("status", "status"), ("sps", "learning env steps/s"), ("learning_s", "learning s"),
-                        ("wall_s", "process wall s")])
+        lines += table(
+            [{**(row.get("runs") or [{}])[0], "status": row.get("status")}],
+            [
+                ("status", "status"),
+                ("sps", "learning env steps/s"),
+                ("learning_s", "learning s"),
+                ("wall_s", "process wall s"),
+            ],
+        )
     else:
         lines += ["", "## end_to_end", "", e2e.get("status", "-")]
-    lines += ["", "## concurrency", ""] + table(result["concurrency"]["rows"], [
-        ("processes", "processes"), ("status", "status"), ("sps", "each env steps/s"),
-        ("each_over_solo", "each / solo"), ("worst_over_solo", "worst / solo"), ("total_over_solo", "total / solo"),
-        ("wall_s", "wall s")])
+    lines += ["", "## concurrency", ""] + table(
+        result["concurrency"]["rows"],
+        [
+            ("processes", "processes"),
+            ("status", "status"),
+            ("sps", "each env steps/s"),
+            ("each_over_solo", "each / solo"),
+            ("worst_over_solo", "worst / solo"),
+            ("total_over_solo", "total / solo"),
+            ("wall_s", "wall s"),
+        ],
+    )
     return "\n".join(lines) + "\n"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--out", type=Path, required=True, help="directory for gpu_check.json and gpu_check.md")
     p.add_argument("--quick", action="store_true", help="a smoke run on CPU: tiny batches and runs (1-2 minutes)")
     p.add_argument("--parts", default=",".join(PARTS), help=f"comma list of {', '.join(PARTS)} (default: all)")
     p.add_argument("--agents", default=",".join(AGENTS), help="agent files (default: all eight)")
-    p.add_argument("--budget-s", type=float, default=420.0, help="wall-clock budget (default 420 s; what would start "
-                   "past it is marked skipped)")
+    p.add_argument(
+        "--budget-s",
+        type=float,
+        default=420.0,
+        help="wall-clock budget (default 420 s; what would start past it is marked skipped)",
+    )
     p.add_argument("--e2e-agent", default="deeprad_resact", help="agent of end_to_end and concurrency")
-    p.add_argument("--e2e-learning-env-steps", type=int, default=None,
-                   help="warm-up and learning phase of each run, env steps each (default 1000; quick 40)")
+    p.add_argument(
+        "--e2e-learning-env-steps",
+        type=int,
+        default=None,
+        help="warm-up and learning phase of each run, env steps each (default 1000; quick 40)",
+    )
     p.add_argument("--counts", default="1,2,4,8", help="concurrent runs per round (default 1,2,4,8; quick 1,2)")
     p.add_argument("--compile-backend", default="inductor", help="torch.compile backend (default inductor)")
     p.add_argument("--compile-on-cpu", action="store_true", help="also compile without CUDA (slow)")
@@ -562,20 +720,31 @@ def main(argv: list[str] | None = None) -> int:
     budget = Budget(args.budget_s)
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     skipped = {"rows": [], "status": "skipped: not in --parts"}
-    result: dict[str, Any] = {"schema": SCHEMA, "command": [Path(sys.executable).name, *sys.argv],
-                              "started_at": started, "quick": args.quick, "machine": machine(), "complete": False,
-                              "numerics": {**skipped, "passed": True}, "updates": dict(skipped),
-                              "end_to_end": {"row": None, **skipped}, "concurrency": dict(skipped)}
+    result: dict[str, Any] = {
+        "schema": SCHEMA,
+        "command": [Path(sys.executable).name, *sys.argv],
+        "started_at": started,
+        "quick": args.quick,
+        "machine": machine(),
+        "complete": False,
+        "numerics": {**skipped, "passed": True},
+        "updates": dict(skipped),
+        "end_to_end": {"row": None, **skipped},
+        "concurrency": dict(skipped),
+    }
     if "numerics" in args.parts:
         result["numerics"] = check_numerics(args, budget)
         write(args, result, budget)
-    print(f"numerics: {'passed' if result['numerics']['passed'] else 'FAILED'} ({budget.left():.0f} s left)", flush=True)
+    print(
+        f"numerics: {'passed' if result['numerics']['passed'] else 'FAILED'} ({budget.left():.0f} s left)", flush=True
+    )
     updates = time_updates(args, budget) if "updates" in args.parts else {**skipped, "_compile_inputs": {}}
     result["updates"] = {k: v for k, v in updates.items() if k != "_compile_inputs"}
     write(args, result, budget)
     print(f"updates (eager) done ({budget.left():.0f} s left)", flush=True)
-    counts = tuple(c for c in args.counts if (c == 1 and "end_to_end" in args.parts) or
-                   (c > 1 and "concurrency" in args.parts))
+    counts = tuple(
+        c for c in args.counts if (c == 1 and "end_to_end" in args.parts) or (c > 1 and "concurrency" in args.parts)
+    )
     if counts:
         result["end_to_end"], result["concurrency"] = end_to_end(args, budget, counts)
         write(args, result, budget)

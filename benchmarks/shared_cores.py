@@ -99,12 +99,35 @@ def pair_flags(args: argparse.Namespace, seed: int, out_dir: Path) -> list[str]:
     """The short run: the agent's defaults but the budget (800 env steps, learning from 400), 64 px, batch 32, one
     evaluation episode, no checkpoints (in --quick: 80 steps from 40, 32 px, batch 8, 10-step episodes)."""
     if args.quick:
-        budget = ["--total-timesteps", "80", "--learning-starts", "40", "--image-size", "32", "--batch-size", "8",
-                  "--episode-env-steps", "80"]
+        budget = [
+            "--total-timesteps",
+            "80",
+            "--learning-starts",
+            "40",
+            "--image-size",
+            "32",
+            "--batch-size",
+            "8",
+            "--episode-env-steps",
+            "80",
+        ]
     else:
         budget = ["--total-timesteps", "800", "--learning-starts", "400", "--image-size", "64", "--batch-size", "32"]
-    return ["--env", PAIR_TASK, "--seed", str(seed), *budget, "--eval-episodes", "1", "--checkpoint-every", "0",
-            "--device", "cpu", "--out-dir", str(out_dir)]
+    return [
+        "--env",
+        PAIR_TASK,
+        "--seed",
+        str(seed),
+        *budget,
+        "--eval-episodes",
+        "1",
+        "--checkpoint-every",
+        "0",
+        "--device",
+        "cpu",
+        "--out-dir",
+        str(out_dir),
+    ]
 
 
 def _start_run(args: argparse.Namespace, policy: str, seed: int, out_dir: Path) -> tuple[subprocess.Popen, float]:
@@ -134,18 +157,26 @@ def bench_pair(args: argparse.Namespace) -> dict[str, Any]:
             alone = _wait_run(*_start_run(args, policy, 1, base / "alone"))
             procs = [_start_run(args, policy, seed, base / f"together{seed}") for seed in (1, 2)]
             together = [_wait_run(*p) for p in procs]
-            rows.append({"policy": policy, "thread_vars": policy_vars(policy), "agent": args.pair_agent,
-                         "alone_s": alone, "together_s": together,
-                         "ratio": [t / alone for t in together], "worst_ratio": max(together) / alone,
-                         "mean_ratio": float(np.mean(together)) / alone})
+            rows.append(
+                {
+                    "policy": policy,
+                    "thread_vars": policy_vars(policy),
+                    "agent": args.pair_agent,
+                    "alone_s": alone,
+                    "together_s": together,
+                    "ratio": [t / alone for t in together],
+                    "worst_ratio": max(together) / alone,
+                    "mean_ratio": float(np.mean(together)) / alone,
+                }
+            )
     best_alone = min(row["alone_s"] for row in rows)
     for row in rows:
         row["worst_over_best_alone"] = max(row["together_s"]) / best_alone
     return {
         "reference": "the same run alone (ratio 2.0 = a fair share of the cores; the target is <= 2.4)",
         "notes": f"{args.pair_agent} {' '.join(pair_flags(args, 1, Path('OUT'))[:-2])}; wall time of the whole "
-                 f"process (start-up and evaluations included); seeds 1 and 2 together, seed 1 alone; "
-                 f"'over best alone' divides by the fastest lone run of any policy",
+        f"process (start-up and evaluations included); seeds 1 and 2 together, seed 1 alone; "
+        f"'over best alone' divides by the fastest lone run of any policy",
         "rows": rows,
     }
 
@@ -172,8 +203,13 @@ def _timings(fn, repeats: int, number: int) -> dict[str, Any]:
             fn()
         blocks.append((time.perf_counter() - start) / number)
         cpu.append((time.process_time() - start_cpu) / number)
-    return {"median_s": float(np.median(blocks)), "best_s": float(min(blocks)), "blocks_s": blocks,
-            "cores_used": float(np.sum(cpu) / np.sum(blocks)), "number": number}
+    return {
+        "median_s": float(np.median(blocks)),
+        "best_s": float(min(blocks)),
+        "blocks_s": blocks,
+        "cores_used": float(np.sum(cpu) / np.sum(blocks)),
+        "number": number,
+    }
 
 
 def worker_lone(config: dict[str, Any]) -> dict[str, Any]:
@@ -182,12 +218,18 @@ def worker_lone(config: dict[str, Any]) -> dict[str, Any]:
     from resact_bench.agent_files import load_agent, seconds_per_update
 
     module = load_agent(config["agent"])
-    agent_args = module.Args(batch_size=config["batch"], **({"image_size": config["image_size"]}
-                                                               if config.get("image_size") else {}))
-    seconds = [seconds_per_update(module, agent_args, "cpu", updates=config["updates"])
-               for _ in range(config["repeats"])]
-    return {"seconds": seconds, "median_s": float(np.median(seconds)), "best_s": min(seconds),
-            "torch_threads": torch.get_num_threads()}
+    agent_args = module.Args(
+        batch_size=config["batch"], **({"image_size": config["image_size"]} if config.get("image_size") else {})
+    )
+    seconds = [
+        seconds_per_update(module, agent_args, "cpu", updates=config["updates"]) for _ in range(config["repeats"])
+    ]
+    return {
+        "seconds": seconds,
+        "median_s": float(np.median(seconds)),
+        "best_s": min(seconds),
+        "torch_threads": torch.get_num_threads(),
+    }
 
 
 # REFERENCE: the official code's translate (RAD's data_augs.random_translate, which ResAct's code uses), numpy, one
@@ -199,7 +241,7 @@ def reference_translate_loop(imgs: list[np.ndarray], size: int, rng: np.random.G
     outs = [np.zeros((n, c, size, size), dtype=x.dtype) for x in imgs]
     for out, x in zip(outs, imgs):
         for i in range(n):
-            out[i, :, tops[i]:tops[i] + h, lefts[i]:lefts[i] + w] = x[i]
+            out[i, :, tops[i] : tops[i] + h, lefts[i] : lefts[i] + w] = x[i]
     return outs
 
 
@@ -243,8 +285,11 @@ def worker_loaded(config: dict[str, Any]) -> dict[str, Any]:
     fast = select_fast_path("cpu", bf16="off", channels_last=agent_args.channels_last)
     fast.prepare(*[m for m in learner.values() if isinstance(m, torch.nn.Module)])
     actor = learner["actor"]
-    obs = {"pixels": batch.obs[0].numpy(), "prev_pixels": batch.prev_obs[0].numpy(),
-           "prev_action": batch.prev_action[0].numpy()}
+    obs = {
+        "pixels": batch.obs[0].numpy(),
+        "prev_pixels": batch.prev_obs[0].numpy(),
+        "prev_action": batch.prev_action[0].numpy(),
+    }
 
     def sample_augment():
         b = buffer.sample(config["batch"])
@@ -285,8 +330,13 @@ WORKERS = {"lone": worker_lone, "loaded": worker_loaded}
 
 def bench_lone(args: argparse.Namespace) -> dict[str, Any]:
     batch = 8 if args.quick else 128
-    config = {"agent": args.lone_agent, "batch": batch, "updates": 2, "repeats": 1 if args.quick else 3,
-              "image_size": 32 if args.quick else None}
+    config = {
+        "agent": args.lone_agent,
+        "batch": batch,
+        "updates": 2,
+        "repeats": 1 if args.quick else 3,
+        "image_size": 32 if args.quick else None,
+    }
     results: dict[str, list[dict[str, Any]]] = {policy: [] for policy in args.policies}
     for _ in range(args.rounds):  # the policies in turn, so a drifting load hits them alike
         for policy in args.policies:
@@ -294,18 +344,27 @@ def bench_lone(args: argparse.Namespace) -> dict[str, Any]:
     rows = []
     for policy, runs in results.items():
         medians = [run["median_s"] for run in runs]
-        rows.append({"policy": policy, "thread_vars": policy_vars(policy), "agent": args.lone_agent, "batch": batch,
-                     "torch_threads": runs[0]["torch_threads"], "ms_per_update": 1e3 * float(np.median(medians)),
-                     "rounds_ms": [1e3 * m for m in medians], "seconds": [run["seconds"] for run in runs]})
+        rows.append(
+            {
+                "policy": policy,
+                "thread_vars": policy_vars(policy),
+                "agent": args.lone_agent,
+                "batch": batch,
+                "torch_threads": runs[0]["torch_threads"],
+                "ms_per_update": 1e3 * float(np.median(medians)),
+                "rounds_ms": [1e3 * m for m in medians],
+                "seconds": [run["seconds"] for run in runs],
+            }
+        )
     fastest = min(row["ms_per_update"] for row in rows)
     for row in rows:
         row["over_fastest"] = row["ms_per_update"] / fastest
     return {
         "reference": "the fastest policy's update (over fastest = 1.0)",
         "notes": f"{args.lone_agent}'s update (agent_files.seconds_per_update: fast path, a synthetic replay, "
-                 f"sampling included) at batch {batch}, its default image size, one process at a time; per round "
-                 f"the median of {config['repeats']} means of {config['updates']} updates; the median over "
-                 f"{args.rounds} rounds, the policies taking turns",
+        f"sampling included) at batch {batch}, its default image size, one process at a time; per round "
+        f"the median of {config['repeats']} means of {config['updates']} updates; the median over "
+        f"{args.rounds} rounds, the policies taking turns",
         "rows": rows,
     }
 
@@ -336,8 +395,12 @@ class BusyHelper:
 
 def bench_loaded(args: argparse.Namespace) -> dict[str, Any]:
     batch = 16 if args.quick else 128
-    config = {"agent": LOADED_AGENT, "batch": batch, "repeats": 2 if args.quick else 5,
-              "number": 2 if args.quick else 8}
+    config = {
+        "agent": LOADED_AGENT,
+        "batch": batch,
+        "repeats": 2 if args.quick else 5,
+        "number": 2 if args.quick else 8,
+    }
     policies = args.loaded_policies
     results = {}
     with BusyHelper(cores()) as helper:
@@ -349,10 +412,17 @@ def bench_loaded(args: argparse.Namespace) -> dict[str, Any]:
     for policy in policies:
         ref = results[policy]["ops"]["numpy translate loop (REFERENCE)"]["median_s"]  # in the same process
         for op, timing in results[policy]["ops"].items():
-            row = {"op": op, "policy": policy, "thread_vars": policy_vars(policy),
-                   "torch_threads": results[policy]["torch_threads"], "batch": 1 if "forward" in op else batch,
-                   "ms": 1e3 * timing["median_s"], "best_ms": 1e3 * timing["best_s"],
-                   "cores_used": timing["cores_used"], "timing": timing}
+            row = {
+                "op": op,
+                "policy": policy,
+                "thread_vars": policy_vars(policy),
+                "torch_threads": results[policy]["torch_threads"],
+                "batch": 1 if "forward" in op else batch,
+                "ms": 1e3 * timing["median_s"],
+                "best_ms": 1e3 * timing["best_s"],
+                "cores_used": timing["cores_used"],
+                "timing": timing,
+            }
             if one is not None and op in one["ops"]:
                 row["over_1_thread"] = timing["median_s"] / one["ops"][op]["median_s"]
             if op in ("augment", "previous augment", "numpy translate loop (REFERENCE)"):
@@ -360,14 +430,14 @@ def bench_loaded(args: argparse.Namespace) -> dict[str, Any]:
             rows.append(row)
     return {
         "reference": "the same op with 1 torch thread (over 1 thread), and the numpy translate loop (over loop), "
-                     "under the same load",
+        "under the same load",
         "notes": f"{cores()} busy-loop processes (one per core, started by the bench, still busy at the end: "
-                 f"{all(busy)}) beside {LOADED_AGENT}'s host work: sample = ReplayBuffer.sample({batch}) of 108 px "
-                 f"frame stacks; augment = RAD's translate 100->108 of o_(t-1), o_t, o_(t+1) (after the central "
-                 f"crop); batch-1 forward = the agent's act(): crop, canvas, actor mean (channels_last); medians of "
-                 f"{config['repeats']} blocks of {config['number']} calls (previous augment: of "
-                 f"{max(1, config['number'] // 4)}); 'previous augment' = resact_bench.augment before its host path "
-                 f"(same pixels); 'over loop' divides by the numpy loop timed in the same process",
+        f"{all(busy)}) beside {LOADED_AGENT}'s host work: sample = ReplayBuffer.sample({batch}) of 108 px "
+        f"frame stacks; augment = RAD's translate 100->108 of o_(t-1), o_t, o_(t+1) (after the central "
+        f"crop); batch-1 forward = the agent's act(): crop, canvas, actor mean (channels_last); medians of "
+        f"{config['repeats']} blocks of {config['number']} calls (previous augment: of "
+        f"{max(1, config['number'] // 4)}); 'previous augment' = resact_bench.augment before its host path "
+        f"(same pixels); 'over loop' divides by the numpy loop timed in the same process",
         "rows": rows,
     }
 
@@ -377,13 +447,34 @@ def bench_loaded(args: argparse.Namespace) -> dict[str, Any]:
 
 
 COLUMNS = {
-    "pair": [("policy", "policy"), ("thread_vars", "variables"), ("alone_s", "alone s"), ("together_s", "together s"),
-             ("worst_ratio", "together/alone (worst)"), ("worst_over_best_alone", "over best alone")],
-    "lone": [("policy", "policy"), ("thread_vars", "variables"), ("batch", "batch"), ("torch_threads", "threads"),
-             ("ms_per_update", "ms/update"), ("rounds_ms", "each round"), ("over_fastest", "over fastest")],
-    "loaded": [("op", "op"), ("policy", "policy"), ("torch_threads", "threads"), ("batch", "batch"), ("ms", "ms"),
-               ("best_ms", "best ms"), ("over_1_thread", "over 1 thread"), ("over_numpy_loop", "over loop"),
-               ("cores_used", "cores used")],
+    "pair": [
+        ("policy", "policy"),
+        ("thread_vars", "variables"),
+        ("alone_s", "alone s"),
+        ("together_s", "together s"),
+        ("worst_ratio", "together/alone (worst)"),
+        ("worst_over_best_alone", "over best alone"),
+    ],
+    "lone": [
+        ("policy", "policy"),
+        ("thread_vars", "variables"),
+        ("batch", "batch"),
+        ("torch_threads", "threads"),
+        ("ms_per_update", "ms/update"),
+        ("rounds_ms", "each round"),
+        ("over_fastest", "over fastest"),
+    ],
+    "loaded": [
+        ("op", "op"),
+        ("policy", "policy"),
+        ("torch_threads", "threads"),
+        ("batch", "batch"),
+        ("ms", "ms"),
+        ("best_ms", "best ms"),
+        ("over_1_thread", "over 1 thread"),
+        ("over_numpy_loop", "over loop"),
+        ("cores_used", "cores used"),
+    ],
 }
 
 
@@ -408,9 +499,14 @@ def format_table(name: str, section: dict[str, Any]) -> str:
     header = [label for _, label in columns]
     body = [[_cell(row.get(key)) for key, _ in columns] for row in section["rows"]]
     widths = [max(len(h), *(len(r[i]) for r in body)) if body else len(h) for i, h in enumerate(header)]
-    lines = [f"## {name}", f"reference: {section['reference']}", f"notes: {section['notes']}", "",
-             "| " + " | ".join(h.ljust(w) for h, w in zip(header, widths)) + " |",
-             "|" + "|".join("-" * (w + 2) for w in widths) + "|"]
+    lines = [
+        f"## {name}",
+        f"reference: {section['reference']}",
+        f"notes: {section['notes']}",
+        "",
+        "| " + " | ".join(h.ljust(w) for h, w in zip(header, widths)) + " |",
+        "|" + "|".join("-" * (w + 2) for w in widths) + "|",
+    ]
     lines += ["| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |" for r in body]
     return "\n".join(lines)
 
@@ -423,31 +519,56 @@ def machine() -> dict[str, Any]:
 
     cpu = None
     try:
-        cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                    if line.startswith("model name")), None)
+        cpu = next(
+            (
+                line.split(":", 1)[1].strip()
+                for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")
+            ),
+            None,
+        )
     except OSError:  # pragma: no cover
         pass
     commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
-    return {"cpu": cpu or platform.processor(), "cores": cores(), "torch_version": torch.__version__,
-            "python": platform.python_version(), "thread_env": {k: os.environ.get(k) for k in THREAD_VARS},
-            "git_commit": commit.strip() or None, "loadavg_at_start": loadavg()}
+    return {
+        "cpu": cpu or platform.processor(),
+        "cores": cores(),
+        "torch_version": torch.__version__,
+        "python": platform.python_version(),
+        "thread_env": {k: os.environ.get(k) for k in THREAD_VARS},
+        "git_commit": commit.strip() or None,
+        "loadavg_at_start": loadavg(),
+    }
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sections", default=",".join(SECTIONS),
-                        help=f"comma-separated, of {', '.join(SECTIONS)} (default: all)")
-    parser.add_argument("--policies", default="spin,1-thread,passive,policy",
-                        help="thread policies of pair and lone (default: %(default)s)")
-    parser.add_argument("--loaded-policies", default="spin,policy,1-thread",
-                        help="thread policies of loaded (default: %(default)s; its 'over 1 thread' needs 1-thread)")
-    parser.add_argument("--rounds", type=int, default=None,
-                        help="rounds of lone, the policies taking turns (default 2; quick 1)")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--sections", default=",".join(SECTIONS), help=f"comma-separated, of {', '.join(SECTIONS)} (default: all)"
+    )
+    parser.add_argument(
+        "--policies",
+        default="spin,1-thread,passive,policy",
+        help="thread policies of pair and lone (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--loaded-policies",
+        default="spin,policy,1-thread",
+        help="thread policies of loaded (default: %(default)s; its 'over 1 thread' needs 1-thread)",
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=None, help="rounds of lone, the policies taking turns (default 2; quick 1)"
+    )
     parser.add_argument("--pair-agent", default=PAIR_AGENT, help="agent file of pair (default: %(default)s)")
     parser.add_argument("--lone-agent", default=LONE_AGENT, help="agent file of lone (default: %(default)s)")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="JSON file (default: benchmarks/results/<hostname>-shared-cores.json; '-': none)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="JSON file (default: benchmarks/results/<hostname>-shared-cores.json; '-': none)",
+    )
     parser.add_argument("--quick", action="store_true", help="a smoke run: tiny runs, batches and blocks")
     parser.add_argument("--show", type=Path, default=None, metavar="JSON", help="print a results file's tables")
     parser.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
@@ -480,14 +601,22 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
         return None
     if args.show is not None:
         result = json.loads(args.show.read_text())
-        print(f"{args.show}: {' '.join(result['command'])} at {result['started_at']} on {result['machine']['cpu']} "
-              f"({result['machine']['cores']} cores), load average at start {result['machine']['loadavg_at_start']}\n")
+        print(
+            f"{args.show}: {' '.join(result['command'])} at {result['started_at']} on {result['machine']['cpu']} "
+            f"({result['machine']['cores']} cores), load average at start {result['machine']['loadavg_at_start']}\n"
+        )
         for name, section in result["sections"].items():
             print(format_table(name, section) + "\n")
         return None
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    result = {"schema": SCHEMA, "command": [Path(sys.executable).name, *sys.argv], "started_at": started,
-              "quick": args.quick, "machine": machine(), "sections": {}}
+    result = {
+        "schema": SCHEMA,
+        "command": [Path(sys.executable).name, *sys.argv],
+        "started_at": started,
+        "quick": args.quick,
+        "machine": machine(),
+        "sections": {},
+    }
     for name in args.sections:
         start, before = time.perf_counter(), loadavg()
         section = RUNNERS[name](args)

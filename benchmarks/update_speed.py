@@ -36,8 +36,7 @@ REPO = Path(__file__).resolve().parent.parent
 def reference_agents(commit: str, names: list[str], into: Path) -> Path:
     """The agent files of ``commit`` written into ``into`` (``git show``; the checkout is not touched)."""
     for name in names:
-        source = subprocess.run(["git", "show", f"{commit}:agents/{name}.py"], cwd=REPO, capture_output=True,
-                                text=True)
+        source = subprocess.run(["git", "show", f"{commit}:agents/{name}.py"], cwd=REPO, capture_output=True, text=True)
         if source.returncode != 0:
             raise SystemExit(f"--reference {commit}: no agents/{name}.py there ({source.stderr.strip()})")
         (into / f"{name}.py").write_text(source.stdout)
@@ -91,22 +90,35 @@ def compare_agent(name: str, reference_dir: Path, batch_size: int, updates: int,
             times[label].append((time.perf_counter() - start) / len(batches))
         step += len(batches)
     ref_s, new_s = statistics.median(times["reference"]), statistics.median(times["current"])
-    return {"agent": name, "batch_size": batch_size, "image_size": new.args.image_size or 84,
-            "reference_s": ref_s, "current_s": new_s, "speedup": ref_s / new_s,
-            "losses_max_rel_diff": worst, "losses_equal": worst == 0.0, "parameters_equal": params_equal,
-            "times": times}
+    return {
+        "agent": name,
+        "batch_size": batch_size,
+        "image_size": new.args.image_size or 84,
+        "reference_s": ref_s,
+        "current_s": new_s,
+        "speedup": ref_s / new_s,
+        "losses_max_rel_diff": worst,
+        "losses_equal": worst == 0.0,
+        "parameters_equal": params_equal,
+        "times": times,
+    }
 
 
 def format_table(rows: list[dict[str, Any]], commit: str) -> str:
-    lines = [f"update speed: agents/ of {commit} (reference) vs this checkout, CPU fp32, "
-             f"{torch.get_num_threads()} thread(s)", "",
-             "| agent | batch | px | reference s/update | current s/update | speed-up | losses equal | params equal |",
-             "|---|---:|---:|---:|---:|---:|:---:|:---:|"]
+    lines = [
+        f"update speed: agents/ of {commit} (reference) vs this checkout, CPU fp32, "
+        f"{torch.get_num_threads()} thread(s)",
+        "",
+        "| agent | batch | px | reference s/update | current s/update | speed-up | losses equal | params equal |",
+        "|---|---:|---:|---:|---:|---:|:---:|:---:|",
+    ]
     for r in rows:
-        lines.append(f"| {r['agent']} | {r['batch_size']} | {r['image_size']} | {r['reference_s']:.3f} | "
-                     f"{r['current_s']:.3f} | {r['speedup']:.2f}x | "
-                     f"{'yes' if r['losses_equal'] else 'max rel ' + format(r['losses_max_rel_diff'], '.1e')} | "
-                     f"{'yes' if r['parameters_equal'] else 'no'} |")
+        lines.append(
+            f"| {r['agent']} | {r['batch_size']} | {r['image_size']} | {r['reference_s']:.3f} | "
+            f"{r['current_s']:.3f} | {r['speedup']:.2f}x | "
+            f"{'yes' if r['losses_equal'] else 'max rel ' + format(r['losses_max_rel_diff'], '.1e')} | "
+            f"{'yes' if r['parameters_equal'] else 'no'} |"
+        )
     return "\n".join(lines)
 
 
@@ -134,12 +146,16 @@ def main(argv: list[str] | None = None) -> int:
         for name in names:
             rows.append(compare_agent(name, reference_dir, batch_size, updates, rounds))
             r = rows[-1]
-            print(f"{name}: {r['reference_s']:.3f} -> {r['current_s']:.3f} s/update ({r['speedup']:.2f}x), "
-                  f"losses equal: {r['losses_equal']}", flush=True)
+            print(
+                f"{name}: {r['reference_s']:.3f} -> {r['current_s']:.3f} s/update ({r['speedup']:.2f}x), "
+                f"losses equal: {r['losses_equal']}",
+                flush=True,
+            )
     print(format_table(rows, args.reference))
     if args.out:
-        args.out.write_text(json.dumps({"reference": args.reference, "threads": args.threads, "rows": rows},
-                                       indent=1) + "\n")
+        args.out.write_text(
+            json.dumps({"reference": args.reference, "threads": args.threads, "rows": rows}, indent=1) + "\n"
+        )
     return 0 if all(r["losses_equal"] and r["parameters_equal"] for r in rows) else 1
 
 

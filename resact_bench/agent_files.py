@@ -22,8 +22,17 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["AGENTS_DIR", "BASELINES", "AGENTS", "ACTION_DIM", "FRAME_STACK", "load_agent", "make_agent_learner",
-           "synthetic_replay", "seconds_per_update"]
+__all__ = [
+    "AGENTS_DIR",
+    "BASELINES",
+    "AGENTS",
+    "ACTION_DIM",
+    "FRAME_STACK",
+    "load_agent",
+    "make_agent_learner",
+    "synthetic_replay",
+    "seconds_per_update",
+]
 
 AGENTS_DIR = Path(__file__).resolve().parent.parent / "agents"
 BASELINES = ("sac_pixel", "deepmdp", "rad", "deeprad")
@@ -46,8 +55,9 @@ def load_agent(name: str, agents_dir: str | Path | None = None) -> Any:
     return module
 
 
-def make_agent_learner(module: Any, agent_args: Any, seed: int = 0, device: str = "cpu",
-                       action_dim: int = ACTION_DIM) -> dict[str, Any]:
+def make_agent_learner(
+    module: Any, agent_args: Any, seed: int = 0, device: str = "cpu", action_dim: int = ACTION_DIM
+) -> dict[str, Any]:
     """``module.make_learner`` for frames of ``agent_args.image_size`` (84 where None), seeded: the same weights for
     the same seed. The networks' input is what the agent's loop gives them: the translate canvas where the agent has
     one (RAD's translate), else the frame stack."""
@@ -55,14 +65,18 @@ def make_agent_learner(module: Any, agent_args: Any, seed: int = 0, device: str 
 
     size = agent_args.image_size or 84
     obs_shape = (3 * FRAME_STACK, size, size)
-    input_shape = ((obs_shape[0], agent_args.translate_size, agent_args.translate_size)
-                   if hasattr(agent_args, "translate_size") else obs_shape)
+    input_shape = (
+        (obs_shape[0], agent_args.translate_size, agent_args.translate_size)
+        if hasattr(agent_args, "translate_size")
+        else obs_shape
+    )
     torch.manual_seed(seed)
     return module.make_learner(agent_args, input_shape, action_dim, device)
 
 
-def synthetic_replay(image_size: int, steps: int = 300, episode: int = 50, seed: int = 0,
-                     action_dim: int = ACTION_DIM) -> Any:
+def synthetic_replay(
+    image_size: int, steps: int = 300, episode: int = 50, seed: int = 0, action_dim: int = ACTION_DIM
+) -> Any:
     """A ``ReplayBuffer`` holding ``steps`` agent steps of random frames, actions and rewards, episodes of
     ``episode`` steps."""
     from resact_bench.replay import ReplayBuffer
@@ -75,8 +89,13 @@ def synthetic_replay(image_size: int, steps: int = 300, episode: int = 50, seed:
             stack = np.concatenate([rng.integers(0, 256, frame, dtype=np.uint8)] * FRAME_STACK)
             buffer.reset(stack)  # a reset stack: k copies of its frame
         stack = np.concatenate([stack[3:], rng.integers(0, 256, frame, dtype=np.uint8)])  # the next frame stack
-        buffer.add(rng.uniform(-1, 1, action_dim).astype(np.float32), float(rng.standard_normal()), stack,
-                   False, (t + 1) % episode == 0)
+        buffer.add(
+            rng.uniform(-1, 1, action_dim).astype(np.float32),
+            float(rng.standard_normal()),
+            stack,
+            False,
+            (t + 1) % episode == 0,
+        )
     return buffer
 
 
@@ -87,8 +106,9 @@ def seconds_per_update(module: Any, agent_args: Any, device: str = "cpu", update
 
     from resact_bench.fastpath import select_fast_path
 
-    fast = select_fast_path(device, bf16=getattr(agent_args, "bf16", "off"),
-                            channels_last=getattr(agent_args, "channels_last", True))
+    fast = select_fast_path(
+        device, bf16=getattr(agent_args, "bf16", "off"), channels_last=getattr(agent_args, "channels_last", True)
+    )
     learner = make_agent_learner(module, agent_args, device=device)
     fast.prepare(*[m for m in learner.values() if isinstance(m, torch.nn.Module)])
     buffer = synthetic_replay(agent_args.image_size or 84, steps=max(60, 2 * agent_args.batch_size // 3))

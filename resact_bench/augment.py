@@ -70,8 +70,19 @@ def _offsets(n: int, high: int, generator: torch.Generator | None, device: torch
 
 
 # dtypes the host path hands to numpy (torch.Tensor.numpy() shares their memory)
-_HOST_DTYPES = frozenset({torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64, torch.float16,
-                          torch.float32, torch.float64, torch.bool})
+_HOST_DTYPES = frozenset(
+    {
+        torch.uint8,
+        torch.int8,
+        torch.int16,
+        torch.int32,
+        torch.int64,
+        torch.float16,
+        torch.float32,
+        torch.float64,
+        torch.bool,
+    }
+)
 
 
 def _on_host(x: torch.Tensor) -> bool:
@@ -84,8 +95,9 @@ def _windows(a: np.ndarray, out_h: int, out_w: int, writeable: bool = False) -> 
     of every sample, for any strides of ``a`` (a view: no copy)."""
     b, c, h, w = a.shape
     sb, sc, sh, sw = a.strides
-    return as_strided(a, (b, h - out_h + 1, w - out_w + 1, c, out_h, out_w), (sb, sh, sw, sc, sh, sw),
-                      writeable=writeable)
+    return as_strided(
+        a, (b, h - out_h + 1, w - out_w + 1, c, out_h, out_w), (sb, sh, sw, sc, sh, sw), writeable=writeable
+    )
 
 
 def _crop_host(x: torch.Tensor, top: torch.Tensor, left: torch.Tensor, out_h: int, out_w: int) -> torch.Tensor:
@@ -161,8 +173,10 @@ def random_translate(
     dy = _offsets(b, ph, generator, imgs[0].device)  # where each image's top-left corner lands in the canvas
     dx = _offsets(b, pw, generator, imgs[0].device)
     return tuple(
-        _translate_host(x, dy, dx, out_size) if _on_host(x) else
-        _crop(F.pad(x, (pw, pw, ph, ph)), ph - dy, pw - dx, out_size, out_size) for x in imgs
+        _translate_host(x, dy, dx, out_size)
+        if _on_host(x)
+        else _crop(F.pad(x, (pw, pw, ph, ph)), ph - dy, pw - dx, out_size, out_size)
+        for x in imgs
     )
 
 
@@ -204,7 +218,7 @@ def center_crop(*imgs: torch.Tensor, out_size: int) -> torch.Tensor | tuple[torc
     _, h, w = _check("center_crop", imgs)
     _check_size("center_crop", "out_size", out_size, 1, min(h, w), h, w)
     top, left = (h - out_size) // 2, (w - out_size) // 2
-    return _one_or_tuple(tuple(x[:, :, top:top + out_size, left:left + out_size] for x in imgs))
+    return _one_or_tuple(tuple(x[:, :, top : top + out_size, left : left + out_size] for x in imgs))
 
 
 def center_translate(*imgs: torch.Tensor, out_size: int) -> torch.Tensor | tuple[torch.Tensor, ...]:
@@ -220,10 +234,10 @@ def center_translate(*imgs: torch.Tensor, out_size: int) -> torch.Tensor | tuple
     for x in imgs:  # one iteration per tensor passed, not per sample
         if _on_host(x):  # numpy, in this thread: acting runs this at batch 1 every step
             canvas = np.zeros((x.shape[0], x.shape[1], out_size, out_size), dtype=x.numpy().dtype)
-            canvas[:, :, top:top + h, left:left + w] = x.numpy()
+            canvas[:, :, top : top + h, left : left + w] = x.numpy()
             out.append(torch.from_numpy(canvas))
             continue
         canvas = x.new_zeros((x.shape[0], x.shape[1], out_size, out_size))
-        canvas[:, :, top:top + h, left:left + w] = x
+        canvas[:, :, top : top + h, left : left + w] = x
         out.append(canvas)
     return _one_or_tuple(tuple(out))

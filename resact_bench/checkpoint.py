@@ -43,10 +43,26 @@ import torch
 from resact_bench.errors import CheckpointError, ResactBenchError
 from resact_bench.runlock import lock_run_dir
 
-__all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "PREVIOUS_CHECKPOINT_NAME", "CheckpointError", "CheckpointSchedule",
-           "Counters", "NonFiniteLossError", "ResumeError", "check_finite", "episode_seed", "load_checkpoint",
-           "restore_training_state", "resume_checkpoint", "rng_state", "save_checkpoint", "set_rng_state",
-           "training_state", "verify_checkpoint"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_NAME",
+    "PREVIOUS_CHECKPOINT_NAME",
+    "CheckpointError",
+    "CheckpointSchedule",
+    "Counters",
+    "NonFiniteLossError",
+    "ResumeError",
+    "check_finite",
+    "episode_seed",
+    "load_checkpoint",
+    "restore_training_state",
+    "resume_checkpoint",
+    "rng_state",
+    "save_checkpoint",
+    "set_rng_state",
+    "training_state",
+    "verify_checkpoint",
+]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 PREVIOUS_CHECKPOINT_NAME = "checkpoint.prev.pt"
@@ -127,8 +143,16 @@ def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Pat
         writer = _HashingWriter(f)
         torch.save(dict(state), writer)
         f.seek(0)
-        f.write(_header({"format": CHECKPOINT_FORMAT, "bytes": writer.bytes, "sha256": writer.sha256.hexdigest(),
-                         "env_steps": state.get("env_steps")}))
+        f.write(
+            _header(
+                {
+                    "format": CHECKPOINT_FORMAT,
+                    "bytes": writer.bytes,
+                    "sha256": writer.sha256.hexdigest(),
+                    "env_steps": state.get("env_steps"),
+                }
+            )
+        )
         f.flush()
         os.fsync(f.fileno())
     if path.is_file() and _problem(path) is None:
@@ -154,14 +178,15 @@ def _read_header(path: Path, file: Any) -> dict[str, Any] | None:
     if not start.startswith(_MAGIC):
         raise _damaged(path, f"it is not a resact-bench checkpoint (it starts with {start[:16]!r})")
     try:
-        meta = json.loads(start[len(_MAGIC):].decode())
+        meta = json.loads(start[len(_MAGIC) :].decode())
         int(meta["format"]), int(meta["bytes"]), str(meta["sha256"])
     except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError):
         raise _damaged(path, "its header is damaged or cut short") from None
     if meta["format"] > CHECKPOINT_FORMAT:
         raise CheckpointError(
             f"{path} is of checkpoint format {meta['format']}, newer than this resact-bench reads "
-            f"({CHECKPOINT_FORMAT}): resume it with the version that wrote it")
+            f"({CHECKPOINT_FORMAT}): resume it with the version that wrote it"
+        )
     return meta
 
 
@@ -201,16 +226,20 @@ def _fallback(run_dir: Path) -> str:
     """Whether ``checkpoint.prev.pt`` can stand in for a damaged ``checkpoint.pt``, and how."""
     previous = run_dir / PREVIOUS_CHECKPOINT_NAME
     if not previous.is_file():
-        return (f"There is no previous checkpoint ({PREVIOUS_CHECKPOINT_NAME}) to fall back to: move {run_dir} away "
-                "and start the run again.")
+        return (
+            f"There is no previous checkpoint ({PREVIOUS_CHECKPOINT_NAME}) to fall back to: move {run_dir} away "
+            "and start the run again."
+        )
     problem = _problem(previous)
     if problem is not None:
         return f"The previous checkpoint is damaged too ({problem}): move {run_dir} away and start the run again."
     steps = verify_checkpoint(previous).get("env_steps")
     at = f" (env step {steps})" if steps is not None else ""
-    return (f"The previous checkpoint {previous}{at} is intact: to resume from it, move {CHECKPOINT_NAME} away, rename "
-            f"{PREVIOUS_CHECKPOINT_NAME} to {CHECKPOINT_NAME} and run with --resume again; the run repeats the steps "
-            "since then (a replay ring on disk, replay/, is put back to that checkpoint too).")
+    return (
+        f"The previous checkpoint {previous}{at} is intact: to resume from it, move {CHECKPOINT_NAME} away, rename "
+        f"{PREVIOUS_CHECKPOINT_NAME} to {CHECKPOINT_NAME} and run with --resume again; the run repeats the steps "
+        "since then (a replay ring on disk, replay/, is put back to that checkpoint too)."
+    )
 
 
 def _damaged(path: Path, what: str) -> CheckpointError:
@@ -333,12 +362,14 @@ class Counters(NamedTuple):
 
 
 def _states(objects: Mapping[str, Any]) -> dict[str, Any]:
-    return {name: obj.state_dict() if hasattr(obj, "state_dict") else obj.detach().clone()
-            for name, obj in objects.items()}
+    return {
+        name: obj.state_dict() if hasattr(obj, "state_dict") else obj.detach().clone() for name, obj in objects.items()
+    }
 
 
-def training_state(counters: Counters, learner: Mapping[str, Any], *, replay_buffer: Any, log: Any,
-                   action_space: Any) -> dict[str, Any]:
+def training_state(
+    counters: Counters, learner: Mapping[str, Any], *, replay_buffer: Any, log: Any, action_space: Any
+) -> dict[str, Any]:
     """Everything a checkpoint holds, for ``save_checkpoint``; take it between two episodes (``CheckpointSchedule``).
 
     Args:
@@ -361,8 +392,9 @@ def training_state(counters: Counters, learner: Mapping[str, Any], *, replay_buf
     }
 
 
-def restore_training_state(checkpoint: Mapping[str, Any], learner: Mapping[str, Any], *, replay_buffer: Any,
-                           action_space: Any) -> Counters:
+def restore_training_state(
+    checkpoint: Mapping[str, Any], learner: Mapping[str, Any], *, replay_buffer: Any, action_space: Any
+) -> Counters:
     """Put ``learner``, the replay buffer and every RNG back as ``training_state`` found them; return the counters.
 
     Call it after building the networks, optimisers and buffer as a fresh run does (their construction draws from

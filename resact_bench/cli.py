@@ -97,8 +97,7 @@ def _analyze(argv: list[str]) -> int:
     return analyze_main(argv)
 
 
-COMMANDS = {"tasks": _tasks, "leaderboard": _leaderboard, "sweep": _sweep, "reproduce": _reproduce,
-            "analyze": _analyze}
+COMMANDS = {"tasks": _tasks, "leaderboard": _leaderboard, "sweep": _sweep, "reproduce": _reproduce, "analyze": _analyze}
 
 
 def main(argv: list[str] | None = None) -> int:

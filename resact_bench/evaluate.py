@@ -143,8 +143,13 @@ def eval_envs_problems(num_envs: int, episodes: int | None = None, record_first_
     return problems
 
 
-def make_eval_env(make_env: Callable[[], gym.Env], num_envs: int = 1, *, episodes: int | None = None,
-                  record_first_episode: bool = False) -> gym.Env | VectorEnv:
+def make_eval_env(
+    make_env: Callable[[], gym.Env],
+    num_envs: int = 1,
+    *,
+    episodes: int | None = None,
+    record_first_episode: bool = False,
+) -> gym.Env | VectorEnv:
     """An agent's evaluation env: ``make_env()`` for ``num_envs`` 1, else an ``AsyncVectorEnv`` of ``num_envs`` of them.
 
     ``episodes`` (the episodes per evaluation) bounds ``num_envs``; ``record_first_episode`` (the agents'
@@ -203,10 +208,7 @@ def _sub_info(infos: dict[str, Any], j: int) -> dict[str, Any]:
 
 
 def evaluate_vector(
-    policy: Callable[[Any], Any],
-    envs: VectorEnv | Sequence[Callable[[], gym.Env]],
-    episodes: int,
-    seed: int,
+    policy: Callable[[Any], Any], envs: VectorEnv | Sequence[Callable[[], gym.Env]], episodes: int, seed: int
 ) -> EvalResult:
     """``evaluate``'s episodes, several at a time: each step calls ``policy`` once on the batch of observations.
 

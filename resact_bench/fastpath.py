@@ -220,8 +220,14 @@ def available_cores() -> int:
 
 
 # Environment variables that steer CPU threads, read by libraries at load time (OpenMP, MKL, Mesa's llvmpipe).
-_THREAD_ENV = ("OMP_NUM_THREADS", "OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "KMP_BLOCKTIME", "MKL_NUM_THREADS",
-               "LP_NUM_THREADS")
+_THREAD_ENV = (
+    "OMP_NUM_THREADS",
+    "OMP_WAIT_POLICY",
+    "GOMP_SPINCOUNT",
+    "KMP_BLOCKTIME",
+    "MKL_NUM_THREADS",
+    "LP_NUM_THREADS",
+)
 
 
 def thread_settings() -> dict[str, Any]:
@@ -305,8 +311,9 @@ def precision(bf16: str, device: str | torch.device = "cpu") -> tuple[torch.dtyp
         return torch.float32, f"fp32 (bf16='off', the default); for reference: {why}"
     if bf16 == "on":
         return torch.bfloat16, f"bf16 forced (bf16='on'); {why}"
-    return (torch.bfloat16, f"bf16 (bf16='auto'): {why}") if supported else (
-        torch.float32, f"fp32 (bf16='auto'): {why}")
+    return (
+        (torch.bfloat16, f"bf16 (bf16='auto'): {why}") if supported else (torch.float32, f"fp32 (bf16='auto'): {why}")
+    )
 
 
 def allow_tf32(device: str | torch.device) -> bool:
@@ -352,7 +359,6 @@ def select_fast_path(
     return FastPath(device, channels_last, dtype, reason, threads, interop)
 
 
-
 # ---------------------------------------------------------------------------------------------------------------------
 # The check
 
@@ -383,9 +389,11 @@ class FastPathCheck:
             f"{k}: rel {v['max_rel_diff']:.2e}, norm rel {v['norm_rel_diff']:.2e}" for k, v in self.outputs.items()
         )
         verdict = "passed" if self.passed else "FAILED"
-        return (f"{self.setting} vs fp32 {verdict} (rtol {self.rtol:g}, atol {self.atol:g}): max rel diff "
-                f"{self.max_rel_diff:.2e}, max abs diff {self.max_abs_diff:.2e}, max norm rel diff "
-                f"{self.max_norm_rel_diff:.2e} [{rows}]")
+        return (
+            f"{self.setting} vs fp32 {verdict} (rtol {self.rtol:g}, atol {self.atol:g}): max rel diff "
+            f"{self.max_rel_diff:.2e}, max abs diff {self.max_abs_diff:.2e}, max norm rel diff "
+            f"{self.max_norm_rel_diff:.2e} [{rows}]"
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

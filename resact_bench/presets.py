@@ -63,19 +63,45 @@ class Preset:
 # What run_cheetah.sh and the README command agree on (given, or train.py's defaults), in the agents' fields: equal to
 # the Args defaults today, spelt out so that a preset stays its reading whatever the defaults become.
 _OFFICIAL_COMMON = {
-    "batch_size": 128, "buffer_size": 100_000, "actor_lr": 2e-4, "critic_lr": 2e-4, "alpha_lr": 1e-4,
-    "alpha_beta": 0.5, "init_temperature": 0.1, "critic_tau": 0.01, "encoder_tau": 0.05, "gamma": 0.99,
-    "hidden_dim": 1024, "policy_frequency": 2, "target_network_frequency": 2, "decoder_lr": 1e-3,
-    "eval_episodes": 10, "bf16": "off", "overlap": False,
+    "batch_size": 128,
+    "buffer_size": 100_000,
+    "actor_lr": 2e-4,
+    "critic_lr": 2e-4,
+    "alpha_lr": 1e-4,
+    "alpha_beta": 0.5,
+    "init_temperature": 0.1,
+    "critic_tau": 0.01,
+    "encoder_tau": 0.05,
+    "gamma": 0.99,
+    "hidden_dim": 1024,
+    "policy_frequency": 2,
+    "target_network_frequency": 2,
+    "decoder_lr": 1e-3,
+    "eval_episodes": 10,
+    "bf16": "off",
+    "overlap": False,
 }
 
-PRESETS: Mapping[str, Preset] = MappingProxyType({p.name: p for p in (
-    Preset("ours", "the Args defaults: run_cheetah.sh's settings, its warm-up read as 10K environment steps"),
-    Preset("official-script", "run_cheetah.sh: warm-up 10000 agent steps, feature dim 64, encoder lr 2e-4",
-           {**_OFFICIAL_COMMON, "feature_dim": 64, "encoder_lr": 2e-4}, warmup_agent_steps=10_000),
-    Preset("official-readme", "the README command: warm-up 1000 agent steps, feature dim 50, encoder lr 1e-3",
-           {**_OFFICIAL_COMMON, "feature_dim": 50, "encoder_lr": 1e-3}, warmup_agent_steps=1_000),
-)})
+PRESETS: Mapping[str, Preset] = MappingProxyType(
+    {
+        p.name: p
+        for p in (
+            Preset("ours", "the Args defaults: run_cheetah.sh's settings, its warm-up read as 10K environment steps"),
+            Preset(
+                "official-script",
+                "run_cheetah.sh: warm-up 10000 agent steps, feature dim 64, encoder lr 2e-4",
+                {**_OFFICIAL_COMMON, "feature_dim": 64, "encoder_lr": 2e-4},
+                warmup_agent_steps=10_000,
+            ),
+            Preset(
+                "official-readme",
+                "the README command: warm-up 1000 agent steps, feature dim 50, encoder lr 1e-3",
+                {**_OFFICIAL_COMMON, "feature_dim": 50, "encoder_lr": 1e-3},
+                warmup_agent_steps=1_000,
+            ),
+        )
+    }
+)
 """Every preset, by name. ``docs/protocol.md`` documents each value."""
 
 
@@ -83,8 +109,9 @@ def _preset(name: str) -> Preset:
     try:
         return PRESETS[name]
     except KeyError:
-        raise UnknownPresetError(f"unknown preset {name!r}; the presets are: {', '.join(PRESETS)} "
-                                 "(docs/protocol.md)") from None
+        raise UnknownPresetError(
+            f"unknown preset {name!r}; the presets are: {', '.join(PRESETS)} (docs/protocol.md)"
+        ) from None
 
 
 def resolve(name: str, env: str) -> dict[str, Any]:

@@ -92,11 +92,25 @@ class TrainingProgress:
     """
 
     def __init__(
-        self, total_env_steps: int, desc: str = "", *, action_repeat: int = 1, learning_starts: int = 0,
-        eval_every: int | None = None, eval_episodes: int = 1, eval_envs: int = 1, env_steps: int = 0,
-        device: Any = None, disable: bool = False, mininterval: float | None = None,
+        self,
+        total_env_steps: int,
+        desc: str = "",
+        *,
+        action_repeat: int = 1,
+        learning_starts: int = 0,
+        eval_every: int | None = None,
+        eval_episodes: int = 1,
+        eval_envs: int = 1,
+        env_steps: int = 0,
+        device: Any = None,
+        disable: bool = False,
+        mininterval: float | None = None,
     ) -> None:
-        if isinstance(total_env_steps, bool) or not isinstance(total_env_steps, numbers.Integral) or total_env_steps < 1:
+        if (
+            isinstance(total_env_steps, bool)
+            or not isinstance(total_env_steps, numbers.Integral)
+            or total_env_steps < 1
+        ):
             raise ValueError(f"total_env_steps must be an int >= 1, got {total_env_steps!r}")
         if mininterval is None:
             mininterval = _TTY_REFRESH_S if sys.stderr.isatty() else _LOG_REFRESH_S
@@ -137,18 +151,34 @@ class TrainingProgress:
         self._previous_hook: Callable[..., Any] | None = None
 
     @classmethod
-    def for_run(cls, args: Any, task: Any, total_env_steps: int, run_dir: str | Path, device: Any, *,
-                env_steps: int = 0, resumed: bool = False) -> TrainingProgress:
+    def for_run(
+        cls,
+        args: Any,
+        task: Any,
+        total_env_steps: int,
+        run_dir: str | Path,
+        device: Any,
+        *,
+        env_steps: int = 0,
+        resumed: bool = False,
+    ) -> TrainingProgress:
         """The bar of an agent's run, from its ``Args`` and ``TaskSpec``; prints the budget.
 
         At ``close()`` it names ``run_dir`` and the leaderboard command for ``args.out_dir``. A run that is not
         ``resumed`` and stops with an exception before its first update has its ``run_dir`` removed (it holds at most
         the step-0 evaluation, and would block the same command's rerun): ``discard_on_early_failure``.
         """
-        bar = cls(total_env_steps, f"{args.exp_name} {args.env} seed {args.seed}", action_repeat=task.action_repeat,
-                  learning_starts=args.learning_starts, eval_every=args.eval_every,
-                  eval_episodes=args.eval_episodes, eval_envs=getattr(args, "eval_envs", 1), env_steps=env_steps,
-                  device=device)
+        bar = cls(
+            total_env_steps,
+            f"{args.exp_name} {args.env} seed {args.seed}",
+            action_repeat=task.action_repeat,
+            learning_starts=args.learning_starts,
+            eval_every=args.eval_every,
+            eval_episodes=args.eval_episodes,
+            eval_envs=getattr(args, "eval_envs", 1),
+            env_steps=env_steps,
+            device=device,
+        )
         bar._results = (Path(run_dir), Path(args.out_dir))
         bar.write(bar.budget_text(batch_size=getattr(args, "batch_size", None)))
         if not resumed:
@@ -185,11 +215,13 @@ class TrainingProgress:
         start = f" from env step {self.env_steps:,} (resumed)" if self.env_steps else ""
         batch = f" at batch {batch_size}" if batch_size else ""
         every = f" (every {self.eval_every:,} env steps)" if self.eval_every else ""
-        return (f"budget: {self.total_env_steps:,} env steps = {_plural(warmup + learning, 'agent step')}{start} "
-                f"(action repeat {self.action_repeat}): {self._random_steps():,} of random actions (--learning-starts "
-                f"{self.learning_starts:,}) and {_plural(learning, 'update')}{batch}; "
-                f"{_plural(self._evals_left(), 'evaluation')} of {_plural(self.eval_episodes, 'episode')}{every}. "
-                f"A wall-time estimate follows the first {ESTIMATE_AFTER_UPDATES} updates.")
+        return (
+            f"budget: {self.total_env_steps:,} env steps = {_plural(warmup + learning, 'agent step')}{start} "
+            f"(action repeat {self.action_repeat}): {self._random_steps():,} of random actions (--learning-starts "
+            f"{self.learning_starts:,}) and {_plural(learning, 'update')}{batch}; "
+            f"{_plural(self._evals_left(), 'evaluation')} of {_plural(self.eval_episodes, 'episode')}{every}. "
+            f"A wall-time estimate follows the first {ESTIMATE_AFTER_UPDATES} updates."
+        )
 
     def _remaining_s(self, learn_s: float) -> float:
         """Seconds left: warm-up steps, steps with an update and evaluations, each at its measured time."""
@@ -275,8 +307,11 @@ class TrainingProgress:
         self._bar.update(int(env_steps) - self.env_steps)
         self.env_steps = int(env_steps)
         _, learning_left = self._agent_steps(self.env_steps, self.total_env_steps)
-        if not self._estimated and self._learn_times and (
-                len(self._learn_times) == ESTIMATE_AFTER_UPDATES or not learning_left):
+        if (
+            not self._estimated
+            and self._learn_times
+            and (len(self._learn_times) == ESTIMATE_AFTER_UPDATES or not learning_left)
+        ):
             self._estimated = True
             self.write(self.estimate_text())
         self._show(force=eval_return is not None)
@@ -290,13 +325,20 @@ class TrainingProgress:
         parts = [f"{learn_s:.3g} s per agent step with its update"]
         if not math.isnan(self._step_s["warmup"]):
             parts.append(f"{self._step_s['warmup']:.3g} s per warm-up step")
-        parts.append("evaluations not measured yet" if math.isnan(self._eval_s)
-                     else f"{format_duration(self._eval_s)} per evaluation")
-        text = (f"estimate: this run takes about {format_duration(total_s)}{on} ({format_duration(now_s)} so far; "
-                f"{', '.join(parts)})")
+        parts.append(
+            "evaluations not measured yet"
+            if math.isnan(self._eval_s)
+            else f"{format_duration(self._eval_s)} per evaluation"
+        )
+        text = (
+            f"estimate: this run takes about {format_duration(total_s)}{on} ({format_duration(now_s)} so far; "
+            f"{', '.join(parts)})"
+        )
         if total_s >= _DAY_S:
-            text += (". That is days on this device: use a GPU (--device cuda) or a smaller --total-timesteps "
-                     "for a first try")
+            text += (
+                ". That is days on this device: use a GPU (--device cuda) or a smaller --total-timesteps "
+                "for a first try"
+            )
         return text
 
     # ---- the end -------------------------------------------------------------------------------------------------
@@ -317,8 +359,11 @@ class TrainingProgress:
                 self._bar.close()
                 shutil.rmtree(run_dir, ignore_errors=True)
                 previous(exc_type, exc, tb)
-                print(f"The run stopped before its first update: removed {run_dir} (it held at most the step-0 "
-                      "evaluation); the same command starts it again.", file=sys.stderr)
+                print(
+                    f"The run stopped before its first update: removed {run_dir} (it held at most the step-0 "
+                    "evaluation); the same command starts it again.",
+                    file=sys.stderr,
+                )
             else:
                 previous(exc_type, exc, tb)
 
@@ -335,9 +380,11 @@ class TrainingProgress:
         if self._results is not None:
             run_dir, out_dir = self._results
             took = format_duration(time.perf_counter() - self._start)
-            self.write(f"done in {took}: results in {run_dir} (evals.jsonl, summary.json; TensorBoard: "
-                       f"tensorboard --logdir {run_dir / 'tb'})\n"
-                       f"aggregate them: resact-bench leaderboard {out_dir} --out {out_dir / 'leaderboard.md'}")
+            self.write(
+                f"done in {took}: results in {run_dir} (evals.jsonl, summary.json; TensorBoard: "
+                f"tensorboard --logdir {run_dir / 'tb'})\n"
+                f"aggregate them: resact-bench leaderboard {out_dir} --out {out_dir / 'leaderboard.md'}"
+            )
 
     def __enter__(self) -> TrainingProgress:
         return self

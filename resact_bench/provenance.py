@@ -30,8 +30,18 @@ from resact_bench.records import SCHEMA_VERSION
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["git_state", "package_version", "resact_bench_version", "host", "gpu_names", "device_facts", "threads",
-           "precision_of", "run_provenance", "utc_now"]
+__all__ = [
+    "git_state",
+    "package_version",
+    "resact_bench_version",
+    "host",
+    "gpu_names",
+    "device_facts",
+    "threads",
+    "precision_of",
+    "run_provenance",
+    "utc_now",
+]
 
 
 def utc_now() -> str:
@@ -84,8 +94,9 @@ def gpu_names() -> list[str]:
     """The names of the CUDA devices torch sees (empty without CUDA)."""
     import torch
 
-    return [torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count())] if torch.cuda.is_available() \
-        else []
+    return (
+        [torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count())] if torch.cuda.is_available() else []
+    )
 
 
 def device_facts(device: str | torch.device) -> dict[str, Any]:

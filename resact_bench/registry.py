@@ -30,12 +30,7 @@ from typing import Any
 import gymnasium as gym
 from gymnasium.wrappers import FrameStackObservation, ReshapeObservation, TimeLimit
 
-from resact_bench.errors import (
-    DuplicateTaskError,
-    InvalidOverrideError,
-    SimulatorNotInstalledError,
-    UnknownTaskError,
-)
+from resact_bench.errors import DuplicateTaskError, InvalidOverrideError, SimulatorNotInstalledError, UnknownTaskError
 from resact_bench.wrappers import (
     ActionRepeat,
     CheckAction,
@@ -118,8 +113,14 @@ class TaskSpec:
 
 def _spec_from_dict(fields: dict[str, Any]) -> TaskSpec:
     """The inverse of ``TaskSpec.to_dict`` for specs that were valid (unpickling)."""
-    return TaskSpec(**{**fields, "kwargs": MappingProxyType(dict(fields["kwargs"])),
-                       "budgets": tuple(fields["budgets"]), "paper_tables": tuple(fields["paper_tables"])})
+    return TaskSpec(
+        **{
+            **fields,
+            "kwargs": MappingProxyType(dict(fields["kwargs"])),
+            "budgets": tuple(fields["budgets"]),
+            "paper_tables": tuple(fields["paper_tables"]),
+        }
+    )
 
 
 _FIELDS = {f.name: f for f in dataclasses.fields(TaskSpec)}
@@ -208,8 +209,13 @@ def gym_id(name: str) -> str:
     return f"{GYM_NAMESPACE}/{suite}-{task}-v0"
 
 
-def register_backend(name: str, factory: str | Callable[[TaskSpec], gym.Env], extra: str | None = None,
-                     override: bool = False, episode_metrics: Callable[[gym.Env], gym.Env] | None = None) -> None:
+def register_backend(
+    name: str,
+    factory: str | Callable[[TaskSpec], gym.Env],
+    extra: str | None = None,
+    override: bool = False,
+    episode_metrics: Callable[[gym.Env], gym.Env] | None = None,
+) -> None:
     """Add a simulator backend: ``factory(spec)`` returns a Gymnasium env rendering rgb_array frames.
 
     ``factory`` may also be a module path whose module defines ``make_env(spec)`` (and optionally
@@ -282,7 +288,9 @@ def load_table(path: str | os.PathLike, override: bool = False) -> list[str]:
         )
     suite = table["suite"]
     if set(suite) - {"name", "backend", "description"} or "name" not in suite or "backend" not in suite:
-        raise InvalidOverrideError(f"task table {path}: [suite] takes name, backend and description, got {sorted(suite)}")
+        raise InvalidOverrideError(
+            f"task table {path}: [suite] takes name, backend and description, got {sorted(suite)}"
+        )
     defaults = table.get("defaults", {})
     names = []
     for key, entry in table["tasks"].items():
@@ -385,8 +393,9 @@ def _given(task: str | TaskSpec) -> TaskSpec:
     """The spec a name stands for, or a spec given directly, checked as ``register`` checks one: a spec built by hand
     fails here with a sentence, not inside a backend."""
     if not isinstance(task, (str, TaskSpec)):
-        raise TypeError(f"task must be a name like 'dmc/finger_spin' or a TaskSpec (from resact_bench.resolve), "
-                        f"got {task!r}")
+        raise TypeError(
+            f"task must be a name like 'dmc/finger_spin' or a TaskSpec (from resact_bench.resolve), got {task!r}"
+        )
     if isinstance(task, str):
         return spec(task)
     _check_name(task.name)
@@ -432,8 +441,9 @@ def resolve(name: str | TaskSpec, **overrides: Any) -> TaskSpec:
     return _resolve(name, overrides, "resolve")
 
 
-def make(name: str | TaskSpec, *, previous_step: bool = False, render_mode: str | None = "rgb_array",
-         **overrides: Any) -> gym.Env:
+def make(
+    name: str | TaskSpec, *, previous_step: bool = False, render_mode: str | None = "rgb_array", **overrides: Any
+) -> gym.Env:
     """Build task ``name`` (a task name, or a ``TaskSpec`` from ``resolve``) as a Gymnasium env of stacked uint8
     channel-first frames.
 
@@ -465,14 +475,17 @@ def make(name: str | TaskSpec, *, previous_step: bool = False, render_mode: str 
         shown = name.name if isinstance(name, TaskSpec) else name
         raise InvalidOverrideError(
             f"make({shown!r}): render_mode must be 'rgb_array' (or None, the same), got {render_mode!r}: a pixel task "
-            "renders its observations offscreen; show env.render()'s frames yourself to watch it")
+            "renders its observations offscreen; show env.render()'s frames yourself to watch it"
+        )
     task = _resolve(name, overrides, "make", " and previous_step")
 
     factory, episode_metrics = _backend(task)
     try:
         env = factory(task)
     except TypeError as err:
-        raise TypeError(f"backend {task.backend!r} failed to build {task.name} with kwargs {dict(task.kwargs)}: {err}") from err
+        raise TypeError(
+            f"backend {task.backend!r} failed to build {task.name} with kwargs {dict(task.kwargs)}: {err}"
+        ) from err
     env = TimeLimit(env, max_episode_steps=task.episode_env_steps)
     if episode_metrics is not None:
         env = episode_metrics(env)

@@ -25,10 +25,7 @@ __all__ = ["ensure_mujoco_gl", "SYSTEM_PACKAGES", "HEADLESS_BACKENDS"]
 # Tried in this order when MUJOCO_GL is unset: EGL is faster than OSMesa (OSMesa measured 5-20% slower on CPU-only machines).
 HEADLESS_BACKENDS = ("egl", "osmesa")
 
-SYSTEM_PACKAGES = {
-    "egl": "libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0",
-    "osmesa": "libosmesa6",
-}
+SYSTEM_PACKAGES = {"egl": "libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0", "osmesa": "libosmesa6"}
 
 _PROBE = "import mujoco; ctx = mujoco.GLContext(8, 8); ctx.make_current(); ctx.free()"
 _chosen: str | None = None
@@ -38,9 +35,7 @@ def _probe(backend: str) -> str | None:
     """Return None if ``backend`` can make a GL context in a fresh process, else the tail of its error."""
     env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
     try:
-        proc = subprocess.run(
-            [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=60
-        )
+        proc = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=60)
     except subprocess.TimeoutExpired:
         return "timed out after 60 s"
     if proc.returncode == 0:

@@ -188,7 +188,7 @@ class ReplayBuffer:
         obs = self._check_obs("obs", obs)
         c = self.frame_shape[0]
         frame = obs[-c:]
-        if any(not np.array_equal(obs[j * c:(j + 1) * c], frame) for j in range(self.frame_stack - 1)):
+        if any(not np.array_equal(obs[j * c : (j + 1) * c], frame) for j in range(self.frame_stack - 1)):
             raise ValueError(
                 "obs must be a reset observation: its frame_stack frames must all equal the reset frame "
                 "(FrameStackObservation with padding_type='reset'), but they differ"
@@ -239,10 +239,15 @@ class ReplayBuffer:
         """
         timeline = self._timeline.state_dict()
         state: dict[str, Any] = {
-            "capacity": self.capacity, "frame_shape": self.frame_shape, "frame_stack": self.frame_stack,
-            "action_dim": self.action_dim, "next_g": timeline["next_g"],
-            "num_anchors_live": timeline["num_anchors_live"], "episode_open": self._episode_open,
-            "last_obs": None if self._last_obs is None else self._last_obs.copy(), "rng": timeline["rng"],
+            "capacity": self.capacity,
+            "frame_shape": self.frame_shape,
+            "frame_stack": self.frame_stack,
+            "action_dim": self.action_dim,
+            "next_g": timeline["next_g"],
+            "num_anchors_live": timeline["num_anchors_live"],
+            "episode_open": self._episode_open,
+            "last_obs": None if self._last_obs is None else self._last_obs.copy(),
+            "rng": timeline["rng"],
         }
         return {**state, **self._storage.state_dict(self._timeline.next_g)}
 
@@ -308,8 +313,8 @@ class ReplayBuffer:
         prev_action = store.actions[at.previous] * (~at.first)[:, None]
         return Batch(
             prev_obs=frames[:, 0:k].reshape(shape) * not_first[:, None, None, None],
-            obs=frames[:, 1:k + 1].reshape(shape).contiguous(),
-            next_obs=frames[:, 2:k + 2].reshape(shape).contiguous(),
+            obs=frames[:, 1 : k + 1].reshape(shape).contiguous(),
+            next_obs=frames[:, 2 : k + 2].reshape(shape).contiguous(),
             prev_action=torch.from_numpy(prev_action).to(device),
             action=torch.from_numpy(store.actions[at.anchor]).to(device),
             reward=torch.from_numpy(store.rewards[at.anchor][:, None]).to(device),

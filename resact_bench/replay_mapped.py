@@ -73,8 +73,9 @@ class MappedStorage(Storage):
                 stacklevel=3,
             )
 
-    def write(self, g: int, frame: np.ndarray, action: np.ndarray | None, reward: float, terminated: bool,
-              step: int) -> None:
+    def write(
+        self, g: int, frame: np.ndarray, action: np.ndarray | None, reward: float, terminated: bool, step: int
+    ) -> None:
         self.undo.before_write(g)
         super().write(g, frame, action, reward, terminated, step)
 

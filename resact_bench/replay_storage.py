@@ -73,8 +73,9 @@ class Storage:
     def bytes_per_slot(self) -> int:
         return sum(a[0].nbytes for a in self.arrays)
 
-    def write(self, g: int, frame: np.ndarray, action: np.ndarray | None, reward: float, terminated: bool,
-              step: int) -> None:
+    def write(
+        self, g: int, frame: np.ndarray, action: np.ndarray | None, reward: float, terminated: bool, step: int
+    ) -> None:
         """Write global slot ``g`` (ring position ``g % capacity``)."""
         i = g % len(self.step)
         self.frames[i] = frame

@@ -25,8 +25,13 @@ from resact_bench.replay_storage import Storage
 
 __all__ = ["UndoLog"]
 
-_FIELDS = (("frame", "frames"), ("action", "actions"), ("reward", "rewards"), ("terminated", "terminated"),
-           ("step", "step"))  # record field, storage array
+_FIELDS = (
+    ("frame", "frames"),
+    ("action", "actions"),
+    ("reward", "rewards"),
+    ("terminated", "terminated"),
+    ("step", "step"),
+)  # record field, storage array
 
 
 class UndoLog:
@@ -128,7 +133,7 @@ class UndoLog:
         """The ``since`` of every log in the directory, ascending."""
         found = []
         for path in self.directory.glob("undo-*.bin"):
-            number = path.name[len("undo-"):-len(".bin")]
+            number = path.name[len("undo-") : -len(".bin")]
             if number.isdigit():
                 found.append(int(number))
         return sorted(found)

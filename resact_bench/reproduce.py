@@ -42,12 +42,17 @@ class PaperTable:
 
 TABLES = {
     "table1": PaperTable("Table 1: each baseline with and without ResAct, 6 DMControl tasks", AGENTS, "dmc/common6"),
-    "table2": PaperTable("Table 2: ResAct beside the paper-reported peers, 6 DMControl tasks", ("deeprad_resact",),
-                         "dmc/common6"),
-    "table3": PaperTable("Table 3: DeepRAD and ResAct on 5 hard DMControl tasks", ("deeprad", "deeprad_resact"),
-                         "dmc/hard5"),
-    "table4": PaperTable("Table 4: driving metrics on the highway (highway-env for the paper's CARLA)",
-                         ("sac_pixel", "deepmdp", "rad", "deeprad", "deeprad_resact"), "highway/carla_highway"),
+    "table2": PaperTable(
+        "Table 2: ResAct beside the paper-reported peers, 6 DMControl tasks", ("deeprad_resact",), "dmc/common6"
+    ),
+    "table3": PaperTable(
+        "Table 3: DeepRAD and ResAct on 5 hard DMControl tasks", ("deeprad", "deeprad_resact"), "dmc/hard5"
+    ),
+    "table4": PaperTable(
+        "Table 4: driving metrics on the highway (highway-env for the paper's CARLA)",
+        ("sac_pixel", "deepmdp", "rad", "deeprad", "deeprad_resact"),
+        "highway/carla_highway",
+    ),
 }
 
 
@@ -80,8 +85,13 @@ class Plan:
         return max(0, self.budget - learning_starts) // rb.spec(task).action_repeat
 
 
-def plan(table: str, budget: int | None = None, seeds: Sequence[int] = (1, 2, 3, 4, 5),
-         agents: Sequence[str] | None = None, tasks: Sequence[str] | None = None) -> Plan:
+def plan(
+    table: str,
+    budget: int | None = None,
+    seeds: Sequence[int] = (1, 2, 3, 4, 5),
+    agents: Sequence[str] | None = None,
+    tasks: Sequence[str] | None = None,
+) -> Plan:
     """The runs of ``table``: its agents and tasks (or the given subsets of them), at ``budget`` (default: the largest
     of the tasks' budgets)."""
     from resact_bench.sweep import expand_envs
@@ -108,8 +118,9 @@ def _fmt_duration(seconds: float) -> str:
     return f"{hours:,.1f} device-hours" if hours >= 1 else f"{seconds / 60:,.1f} device-minutes"
 
 
-def estimate(p: Plan, update_seconds: dict[str, float],
-             learning_starts: dict[tuple[str, str], int]) -> tuple[list[str], float]:
+def estimate(
+    p: Plan, update_seconds: dict[str, float], learning_starts: dict[tuple[str, str], int]
+) -> tuple[list[str], float]:
     """Lines of the cost table (per agent: runs, updates, seconds per update, hours) and the total in seconds;
     ``learning_starts`` per (agent, task): a preset counting the warm-up in agent steps makes it the task's."""
     lines = ["| agent | runs | updates | s/update | cost |", "|---|---:|---:|---:|---:|"]
@@ -118,8 +129,10 @@ def estimate(p: Plan, update_seconds: dict[str, float],
         updates = len(p.seeds) * sum(p.updates_per_run(t, learning_starts[agent, t]) for t in p.tasks)
         cost = updates * update_seconds[agent]
         total += cost
-        lines.append(f"| `{agent}` | {len(p.tasks) * len(p.seeds)} | {updates:,} | {update_seconds[agent]:.4g} | "
-                     f"{_fmt_duration(cost)} |")
+        lines.append(
+            f"| `{agent}` | {len(p.tasks) * len(p.seeds)} | {updates:,} | {update_seconds[agent]:.4g} | "
+            f"{_fmt_duration(cost)} |"
+        )
     return lines, total
 
 
@@ -134,8 +147,11 @@ def _measure(agents: Sequence[str], device: str, agent_flags: Sequence[str]) -> 
         module = load_agent(agent)
         args = presets.cli(module.Args, list(agent_flags))
         out[agent] = seconds_per_update(module, args, str(resolve_device(device)))
-        print(f"[reproduce] {agent}: {out[agent] * 1e3:.1f} ms per update on {device} (batch {args.batch_size})",
-              file=sys.stderr, flush=True)
+        print(
+            f"[reproduce] {agent}: {out[agent] * 1e3:.1f} ms per update on {device} (batch {args.batch_size})",
+            file=sys.stderr,
+            flush=True,
+        )
     return out
 
 
@@ -143,19 +159,26 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="resact-bench reproduce",
         description="Run one of the paper's tables (our agents on its tasks, 5 seeds by default) through resact-bench "
-                    "sweep, then write its leaderboard. Sweep options (--launcher local|ray|slurm, --jobs, --address, "
-                    "--gpus-per-run, --partition, ...) and agent flags (--device cuda, ...) pass through.",
-        epilog="Example: resact-bench reproduce table1 --budget 100K --dry-run")
+        "sweep, then write its leaderboard. Sweep options (--launcher local|ray|slurm, --jobs, --address, "
+        "--gpus-per-run, --partition, ...) and agent flags (--device cuda, ...) pass through.",
+        epilog="Example: resact-bench reproduce table1 --budget 100K --dry-run",
+    )
     p.add_argument("table", choices=list(TABLES), help="the paper's table")
-    p.add_argument("--budget", help="environment steps each run trains for: 100000, 100K, 1M (default: the largest "
-                                    "budget in the task tables of the table's tasks)")
+    p.add_argument(
+        "--budget",
+        help="environment steps each run trains for: 100000, 100K, 1M (default: the largest "
+        "budget in the task tables of the table's tasks)",
+    )
     p.add_argument("--seeds", default="5", help="a count (5 -> seeds 1..5) or a comma list; default 5, the paper's")
     p.add_argument("--agents", help="comma list, a subset of the table's agents (default: all of them)")
     p.add_argument("--tasks", help="comma list of tasks or groups, a subset of the table's (default: all of them)")
     p.add_argument("--out-dir", help="root of the run directories (default: runs/<table>)")
     p.add_argument("--dry-run", action="store_true", help="print the runs and their estimated cost; run nothing")
-    p.add_argument("--update-seconds", type=float,
-                   help="seconds per update for the estimate (default: measured here, a few updates per agent)")
+    p.add_argument(
+        "--update-seconds",
+        type=float,
+        help="seconds per update for the estimate (default: measured here, a few updates per agent)",
+    )
     return p
 
 
@@ -167,8 +190,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         seeds = sweep.parse_seeds(args.seeds)
         budget = parse_budget(args.budget) if args.budget else None
-        p = plan(args.table, budget, seeds, args.agents.split(",") if args.agents else None,
-                 args.tasks.split(",") if args.tasks else None)
+        p = plan(
+            args.table,
+            budget,
+            seeds,
+            args.agents.split(",") if args.agents else None,
+            args.tasks.split(",") if args.tasks else None,
+        )
         if any(a.startswith("--total-timesteps") for a in passthrough):
             raise ValueError("the budget of a reproduced table is --budget (environment steps), not --total-timesteps")
         if args.update_seconds is not None and not args.update_seconds > 0:
@@ -180,33 +208,56 @@ def main(argv: Sequence[str] | None = None) -> int:
     spec = TABLES[args.table]
     agent_flags = agent_flags_of(passthrough)
     device = next((agent_flags[i + 1] for i, a in enumerate(agent_flags[:-1]) if a == "--device"), "auto")
-    print(f"[reproduce] {spec.title}: {len(p.agents)} agents x {len(p.tasks)} tasks x {len(p.seeds)} seeds = "
-          f"{p.runs} runs, each trained for {p.budget:,} environment steps, into {out_dir}")
+    print(
+        f"[reproduce] {spec.title}: {len(p.agents)} agents x {len(p.tasks)} tasks x {len(p.seeds)} seeds = "
+        f"{p.runs} runs, each trained for {p.budget:,} environment steps, into {out_dir}"
+    )
     print("| task | action repeat | image | frame stack | episode (env steps) | budgets (task table) |")
     print("|---|---:|---:|---:|---:|---|")
     for task in p.tasks:
         t = rb.spec(task)
-        print(f"| `{task}` | {t.action_repeat} | {t.image_size} | {t.frame_stack} | {t.episode_env_steps} | "
-              f"{', '.join(f'{b:,}' for b in t.budgets)} |")
-    sweep_argv = ["--agents", ",".join(p.agents), "--envs", ",".join(p.tasks), "--seeds",
-                  ",".join(map(str, p.seeds)), "--out-dir", str(out_dir), *(["--dry-run"] if args.dry_run else []),
-                  *(a for a in passthrough if a != "--"), "--total-timesteps", str(p.budget)]
+        print(
+            f"| `{task}` | {t.action_repeat} | {t.image_size} | {t.frame_stack} | {t.episode_env_steps} | "
+            f"{', '.join(f'{b:,}' for b in t.budgets)} |"
+        )
+    sweep_argv = [
+        "--agents",
+        ",".join(p.agents),
+        "--envs",
+        ",".join(p.tasks),
+        "--seeds",
+        ",".join(map(str, p.seeds)),
+        "--out-dir",
+        str(out_dir),
+        *(["--dry-run"] if args.dry_run else []),
+        *(a for a in passthrough if a != "--"),
+        "--total-timesteps",
+        str(p.budget),
+    ]
     if args.dry_run:
         from resact_bench import presets
         from resact_bench.agent_files import load_agent
 
         modules = {a: load_agent(a) for a in p.agents}  # the warm-up as each run gets it (--preset included)
-        starts = {(a, t): presets.cli(modules[a].Args, [*agent_flags, "--env", t]).learning_starts
-                  for a in p.agents for t in p.tasks}
-        seconds = ({a: args.update_seconds for a in p.agents} if args.update_seconds is not None
-                   else _measure(p.agents, device, agent_flags))
+        starts = {
+            (a, t): presets.cli(modules[a].Args, [*agent_flags, "--env", t]).learning_starts
+            for a in p.agents
+            for t in p.tasks
+        }
+        seconds = (
+            {a: args.update_seconds for a in p.agents}
+            if args.update_seconds is not None
+            else _measure(p.agents, device, agent_flags)
+        )
         lines, total = estimate(p, seconds, starts)
         updates = sum(len(p.seeds) * p.updates_per_run(t, starts[a, t]) for a in p.agents for t in p.tasks)
         print("\n".join(["", *lines, ""]))
         where = "as given (--update-seconds)" if args.update_seconds is not None else f"measured on {device}"
-        print(f"[reproduce] {args.table} at {p.budget:,} environment steps, {len(p.seeds)} seeds: {p.runs} runs, "
-              f"{updates / 1e6:,.2f}M updates, about {_fmt_duration(total)} at the seconds per update above ({where}; "
-              "evaluation and rendering not included). The sweep:")
+        print(
+            f"[reproduce] {args.table} at {p.budget:,} environment steps, {len(p.seeds)} seeds: {p.runs} runs, "
+            f"{updates / 1e6:,.2f}M updates, about {_fmt_duration(total)} at the seconds per update above ({where}; "
+            "evaluation and rendering not included). The sweep:"
+        )
         return sweep.main(sweep_argv)
     code = sweep.main(sweep_argv)
     board = out_dir / "leaderboard.md"

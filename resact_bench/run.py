@@ -137,8 +137,14 @@ def _start_wandb(args: Any) -> None:
         import wandb
     except ImportError as err:
         raise ImportError('--track needs wandb: pip install "resact-bench[track]"') from err
-    wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True, config=vars(args),
-               name=f"{args.env}__{args.exp_name}__{args.seed}", save_code=True)
+    wandb.init(
+        project=args.wandb_project_name,
+        entity=args.wandb_entity,
+        sync_tensorboard=True,
+        config=vars(args),
+        name=f"{args.env}__{args.exp_name}__{args.seed}",
+        save_code=True,
+    )
 
 
 class DeferredLossCheck:
@@ -209,23 +215,33 @@ class TrainingRun:
         # the training env lives on a worker thread (resact_bench.overlap), which builds it: EGL contexts are per thread
         self.env = BackgroundStepper(make_env, name="train-env")
         if not isinstance(self.env.action_space, gym.spaces.Box):
-            raise TypeError(f"{args.env} has a {type(self.env.action_space).__name__} action space; the agents "
-                            "support continuous (Box) actions only")
+            raise TypeError(
+                f"{args.env} has a {type(self.env.action_space).__name__} action space; the agents "
+                "support continuous (Box) actions only"
+            )
         self.action_dim = self.env.action_space.shape[0]
         self.obs_shape = self.env.observation_space["pixels"].shape
         # every budget is in environment steps (simulator steps, action repeat included), compared with the sum of the
         # env's info["env_steps"] (simulator steps each call took); agent steps are counted beside it
         self.total_env_steps = max(self.task.budgets) if args.total_timesteps is None else args.total_timesteps
-        self.eval_env = make_eval_env(make_env, args.eval_envs, episodes=args.eval_episodes,
-                                      record_first_episode=args.capture_video)
+        self.eval_env = make_eval_env(
+            make_env, args.eval_envs, episodes=args.eval_episodes, record_first_episode=args.capture_video
+        )
         if args.track:
             _start_wandb(args)
         # --resume continues from the run directory's checkpoint.pt (docs/run_records.md)
-        self._checkpoint = resume_checkpoint(run_dir_for(args.out_dir, args.exp_name, args.env, args.seed)) \
-            if args.resume else None
-        self.log = RunLogger(args.out_dir, agent=args.exp_name, task=args.env, seed=args.seed, args=args,
-                             task_spec=self.task,
-                             resume_state=None if self._checkpoint is None else self._checkpoint["log"])
+        self._checkpoint = (
+            resume_checkpoint(run_dir_for(args.out_dir, args.exp_name, args.env, args.seed)) if args.resume else None
+        )
+        self.log = RunLogger(
+            args.out_dir,
+            agent=args.exp_name,
+            task=args.env,
+            seed=args.seed,
+            args=args,
+            task_spec=self.task,
+            resume_state=None if self._checkpoint is None else self._checkpoint["log"],
+        )
         self.counters = Counters(env_steps=0, agent_steps=0, episodes=0, updates=0, next_eval=0)
         self._loss_check = DeferredLossCheck(LOG_EVERY_UPDATES, self.run_dir)
         self._learner: Mapping[str, Any] = {}
@@ -265,8 +281,15 @@ class TrainingRun:
         args = self.args
         storage_dir = self.run_dir / "replay" if args.checkpoint_every else None
         on_device = args.replay_on_device and self.device.type == "cuda"
-        return ReplayBuffer(args.buffer_size, (3, *self.obs_shape[1:]), self.task.frame_stack, self.action_dim,
-                            seed=args.seed, storage_dir=storage_dir, device=self.device if on_device else None)
+        return ReplayBuffer(
+            args.buffer_size,
+            (3, *self.obs_shape[1:]),
+            self.task.frame_stack,
+            self.action_dim,
+            seed=args.seed,
+            storage_dir=storage_dir,
+            device=self.device if on_device else None,
+        )
 
     # ---- the loop ------------------------------------------------------------------------------------------------
 
@@ -279,15 +302,23 @@ class TrainingRun:
         self._learner, self._replay_buffer, self._act = learner, replay_buffer, act
         self.env.action_space.seed(self.args.seed)
         if self._checkpoint is not None:
-            self.counters = restore_training_state(self._checkpoint, learner, replay_buffer=replay_buffer,
-                                                   action_space=self.env.action_space)
+            self.counters = restore_training_state(
+                self._checkpoint, learner, replay_buffer=replay_buffer, action_space=self.env.action_space
+            )
             self._checkpoint = None  # restored: let its tensors go
             resumed = True
         else:
             resumed = False
         # the budget now, a wall-time estimate after the first updates, the results' place at the end
-        self.progress = TrainingProgress.for_run(self.args, self.task, self.total_env_steps, self.run_dir, self.device,
-                                                 env_steps=self.env_steps, resumed=resumed)
+        self.progress = TrainingProgress.for_run(
+            self.args,
+            self.task,
+            self.total_env_steps,
+            self.run_dir,
+            self.device,
+            env_steps=self.env_steps,
+            resumed=resumed,
+        )
         self._checkpoints = CheckpointSchedule(self.args.checkpoint_every, last_env_steps=self.env_steps)
         return self._reset()
 
@@ -304,8 +335,9 @@ class TrainingRun:
             self.counters = c._replace(next_eval=(c.env_steps // self.args.eval_every + 1) * self.args.eval_every)
         return self.env_steps < self.total_env_steps
 
-    def step(self, action: np.ndarray, learn: Callable[[int], Mapping[str, Any]] | None = None
-             ) -> tuple[Any, float, bool, bool, Mapping[str, Any] | None]:
+    def step(
+        self, action: np.ndarray, learn: Callable[[int], Mapping[str, Any]] | None = None
+    ) -> tuple[Any, float, bool, bool, Mapping[str, Any] | None]:
         """Step the env with ``action``; the last step of the budget is shortened to end exactly at it.
 
         With ``--overlap``, ``learn(agent_steps + 1)`` (this step's update) runs while the env steps, on the transitions
@@ -315,8 +347,10 @@ class TrainingRun:
         c = self.counters
         if not np.all(np.isfinite(action)):  # a learner gone NaN acts NaN: say which loss went first, where
             self._loss_check.flush()
-            raise NonFiniteActionError(f"training stopped: the policy gave a non-finite action {action} at env step "
-                                       f"{c.env_steps} (its losses were finite so far)")
+            raise NonFiniteActionError(
+                f"training stopped: the policy gave a non-finite action {action} at env step "
+                f"{c.env_steps} (its losses were finite so far)"
+            )
         overlapped = learn is not None and self.args.overlap and len(self._replay_buffer) > 0
         fit_to_budget(self.env, c.env_steps, self.total_env_steps, self.task.action_repeat)
         self.env.step_async(action)
@@ -341,13 +375,19 @@ class TrainingRun:
     def next_episode(self) -> Any:
         """End the episode (its return to TensorBoard; a checkpoint when one is due) and reset: the first obs."""
         c = self.counters
-        self.log.scalars({"charts/episodic_return": self._episode_return, "charts/agent_steps": c.agent_steps},
-                         c.env_steps)
+        self.log.scalars(
+            {"charts/episodic_return": self._episode_return, "charts/agent_steps": c.agent_steps}, c.env_steps
+        )
         self.counters = c._replace(episodes=c.episodes + 1)
         if self._checkpoints.due(self.env_steps, episode_ended=True):
             self._loss_check.flush()  # a checkpoint never holds a learner whose losses were not finite
-            state = training_state(self.counters, self._learner, replay_buffer=self._replay_buffer, log=self.log,
-                                   action_space=self.env.action_space)
+            state = training_state(
+                self.counters,
+                self._learner,
+                replay_buffer=self._replay_buffer,
+                log=self.log,
+                action_space=self.env.action_space,
+            )
             save_checkpoint(self.run_dir, state)
             self._checkpoints.taken(self.env_steps)
         return self._reset()

@@ -123,9 +123,12 @@ def lock_run_dir(run_dir: str | os.PathLike) -> RunDirLock:
                 "directory (a second one would overwrite or interleave its records): wait for that run to end, or "
                 f"stop it (kill {holder.get('pid', '<pid>')} on its host) and then --resume it."
             ) from None
-    holder = {"pid": os.getpid(), "host": socket.gethostname(),
-              "started_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-              "argv": list(sys.argv)}
+    holder = {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "started_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "argv": list(sys.argv),
+    }
     os.ftruncate(fd, 0)
     os.pwrite(fd, (json.dumps(holder) + "\n").encode(), 0)
     lock = RunDirLock(key, fd, holder)

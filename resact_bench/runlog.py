@@ -178,9 +178,18 @@ class RunLogger:
             self._lock.release()  # this process does not run there after all
             raise
 
-    def _open(self, agent: str, task: str, seed: int, args_dict: dict[str, Any], task_spec: Any,
-              device: torch.device, source: str | os.PathLike, resume: bool,
-              resume_state: Mapping[str, Any] | None) -> None:
+    def _open(
+        self,
+        agent: str,
+        task: str,
+        seed: int,
+        args_dict: dict[str, Any],
+        task_spec: Any,
+        device: torch.device,
+        source: str | os.PathLike,
+        resume: bool,
+        resume_state: Mapping[str, Any] | None,
+    ) -> None:
         if not resume:
             self._refuse_existing_results()
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -222,8 +231,11 @@ class RunLogger:
     def _refuse_existing_results(self) -> None:
         results = existing_results(self.run_dir)
         if results is not None:
-            state = "a finished run" if results == "finished" else (
-                "an unfinished run (no summary.json: it crashed or still runs)")
+            state = (
+                "a finished run"
+                if results == "finished"
+                else ("an unfinished run (no summary.json: it crashed or still runs)")
+            )
             raise FileExistsError(
                 f"{self.run_dir} already holds the results of {state}; refusing to overwrite them. "
                 "Use another --out-dir or --seed, an agent's --overwrite (moves the old run aside), or resume the run "

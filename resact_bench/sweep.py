@@ -39,8 +39,16 @@ from resact_bench.errors import UnknownTaskError
 from resact_bench.runlock import describe_holder, run_dir_holder
 from resact_bench.records import run_dir_for
 
-__all__ = ["PlannedRun", "expand_envs", "parse_seeds", "plan_sweep", "launch_local", "launch_ray", "launch_slurm",
-           "main"]
+__all__ = [
+    "PlannedRun",
+    "expand_envs",
+    "parse_seeds",
+    "plan_sweep",
+    "launch_local",
+    "launch_ray",
+    "launch_slurm",
+    "main",
+]
 
 
 @dataclass(frozen=True)
@@ -126,9 +134,15 @@ def _status(run_dir: Path) -> str:
     return "resume" if (run_dir / "config.json").is_file() else "new"
 
 
-def plan_sweep(agents: Sequence[str], envs: Sequence[str], seeds: Sequence[int], out_dir: str | os.PathLike,
-               agent_args: Sequence[str] = (), agents_dir: str | os.PathLike = AGENTS_DIR,
-               python: str = sys.executable) -> list[PlannedRun]:
+def plan_sweep(
+    agents: Sequence[str],
+    envs: Sequence[str],
+    seeds: Sequence[int],
+    out_dir: str | os.PathLike,
+    agent_args: Sequence[str] = (),
+    agents_dir: str | os.PathLike = AGENTS_DIR,
+    python: str = sys.executable,
+) -> list[PlannedRun]:
     """Every (agent, task, seed) with its command; agents are checked to exist before anything runs.
 
     Seed-major order (seed 1 of every task and agent, then seed 2, ...): a sweep stopped part-way leaves complete
@@ -146,12 +160,24 @@ def plan_sweep(agents: Sequence[str], envs: Sequence[str], seeds: Sequence[int],
             for agent in agents:
                 run_dir = run_dir_for(out_dir, agent, task, seed)
                 status = _status(run_dir)
-                command = [python, str(agents_dir / f"{agent}.py"), "--env", task, "--seed", str(seed),
-                           "--out-dir", str(out_dir), *agent_args]
+                command = [
+                    python,
+                    str(agents_dir / f"{agent}.py"),
+                    "--env",
+                    task,
+                    "--seed",
+                    str(seed),
+                    "--out-dir",
+                    str(out_dir),
+                    *agent_args,
+                ]
                 if status == "resume":
                     command.append("--resume")
-                runs.append(PlannedRun(agent, task, seed, run_dir, run_dir.parent / f"{run_dir.name}.log",
-                                       tuple(command), status))
+                runs.append(
+                    PlannedRun(
+                        agent, task, seed, run_dir, run_dir.parent / f"{run_dir.name}.log", tuple(command), status
+                    )
+                )
     return runs
 
 
@@ -176,9 +202,12 @@ class _Progress:
 
     def _line(self, event: str) -> None:
         pending = self.total - self.running - self.done - self.failed
-        print(f"[sweep {time.time() - self._t0:7.0f}s] {self.done}/{self.total} done, {self.running} running, "
-              f"{self.failed} failed, {pending} pending ({self.skipped} skipped: finished earlier or running "
-              f"elsewhere) | {event}", flush=True)
+        print(
+            f"[sweep {time.time() - self._t0:7.0f}s] {self.done}/{self.total} done, {self.running} running, "
+            f"{self.failed} failed, {pending} pending ({self.skipped} skipped: finished earlier or running "
+            f"elsewhere) | {event}",
+            flush=True,
+        )
 
     def started(self, run: PlannedRun) -> None:
         with self._lock:
@@ -213,16 +242,23 @@ def launch_local(runs: Sequence[PlannedRun], jobs: int = 1, progress: _Progress 
     return {run.label: code for run, code in zip(runs, codes)}
 
 
-def launch_ray(runs: Sequence[PlannedRun], address: str | None = None, cpus_per_run: float = 1.0,
-               gpus_per_run: float = 0.0, num_cpus: int | None = None,
-               progress: _Progress | None = None) -> dict[str, int]:
+def launch_ray(
+    runs: Sequence[PlannedRun],
+    address: str | None = None,
+    cpus_per_run: float = 1.0,
+    gpus_per_run: float = 0.0,
+    num_cpus: int | None = None,
+    progress: _Progress | None = None,
+) -> dict[str, int]:
     """One Ray task per run, each asking for ``cpus_per_run`` CPUs and ``gpus_per_run`` GPUs (0.25: four runs share
     a GPU). ``address`` joins a running cluster (``auto`` or ``ray://host:10001``); without it a local Ray is started
     for the sweep with ``num_cpus`` CPUs. Paths must be visible to the workers (a shared filesystem)."""
     try:
         import ray
     except ImportError as err:
-        raise ImportError(f'the ray launcher needs Ray ({err}); install it with: pip install "resact-bench[dist]"') from err
+        raise ImportError(
+            f'the ray launcher needs Ray ({err}); install it with: pip install "resact-bench[dist]"'
+        ) from err
     progress = progress or _Progress(runs, 0)
     started_here = not ray.is_initialized()
     if started_here:
@@ -254,20 +290,33 @@ def launch_ray(runs: Sequence[PlannedRun], address: str | None = None, cpus_per_
             ray.shutdown()
 
 
-def launch_slurm(runs: Sequence[PlannedRun], folder: str | os.PathLike, partition: str | None = None,
-                 timeout_min: int = 24 * 60, gpus_per_run: int = 0, cpus_per_run: int = 1,
-                 array_parallelism: int = 64, cluster: str | None = None,
-                 progress: _Progress | None = None) -> dict[str, int]:
+def launch_slurm(
+    runs: Sequence[PlannedRun],
+    folder: str | os.PathLike,
+    partition: str | None = None,
+    timeout_min: int = 24 * 60,
+    gpus_per_run: int = 0,
+    cpus_per_run: int = 1,
+    array_parallelism: int = 64,
+    cluster: str | None = None,
+    progress: _Progress | None = None,
+) -> dict[str, int]:
     """A submitit job array on SLURM, one job per run. ``cluster="local"`` or ``"debug"`` runs the same path on this
     machine (submitit's local and in-process executors), for tests and dry runs."""
     try:
         import submitit
     except ImportError as err:
-        raise ImportError(f'the slurm launcher needs submitit ({err}); install it with: pip install "resact-bench[dist]"') from err
+        raise ImportError(
+            f'the slurm launcher needs submitit ({err}); install it with: pip install "resact-bench[dist]"'
+        ) from err
     progress = progress or _Progress(runs, 0)
     executor = submitit.AutoExecutor(folder=str(folder), cluster=cluster)
-    params = {"timeout_min": timeout_min, "cpus_per_task": cpus_per_run, "slurm_array_parallelism": array_parallelism,
-              "name": "resact-bench"}
+    params = {
+        "timeout_min": timeout_min,
+        "cpus_per_task": cpus_per_run,
+        "slurm_array_parallelism": array_parallelism,
+        "name": "resact-bench",
+    }
     if gpus_per_run:
         params["gpus_per_node"] = gpus_per_run
     if partition:
@@ -288,8 +337,9 @@ def launch_slurm(runs: Sequence[PlannedRun], folder: str | os.PathLike, partitio
     return codes
 
 
-def run_sweep(runs: Sequence[PlannedRun], launcher: str, launch: Callable[..., dict[str, int]] | None = None,
-              **options) -> SweepResult:
+def run_sweep(
+    runs: Sequence[PlannedRun], launcher: str, launch: Callable[..., dict[str, int]] | None = None, **options
+) -> SweepResult:
     """Launch the runs that are neither finished nor running elsewhere; report each failure with its log path."""
     todo = [r for r in runs if r.status not in SKIPPED]
     progress = _Progress(todo, len(runs) - len(todo))
@@ -302,7 +352,8 @@ def run_sweep(runs: Sequence[PlannedRun], launcher: str, launch: Callable[..., d
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="resact-bench sweep",
-        description="Run agents x tasks x seeds. Flags it does not know pass through to every agent run.")
+        description="Run agents x tasks x seeds. Flags it does not know pass through to every agent run.",
+    )
     p.add_argument("--agents", required=True, help="comma list of agent files in agents/, e.g. deeprad,deeprad_resact")
     p.add_argument("--envs", required=True, help="comma list of tasks, groups (dmc/common6) or suites (dmc)")
     p.add_argument("--seeds", default="5", help="a count (5 -> seeds 1..5) or a comma list (0,3,7); default 5")
@@ -313,13 +364,21 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--address", help="ray: cluster address (auto, ray://host:10001); default: start a local Ray")
     p.add_argument("--num-cpus", type=int, help="ray: CPUs of the local Ray started for the sweep")
     p.add_argument("--cpus-per-run", type=float, default=1.0, help="ray/slurm: CPUs each run asks for")
-    p.add_argument("--gpus-per-run", type=float, default=0.0, help="ray: GPUs per run, fractions share a GPU; "
-                                                                     "slurm: whole GPUs per job")
+    p.add_argument(
+        "--gpus-per-run",
+        type=float,
+        default=0.0,
+        help="ray: GPUs per run, fractions share a GPU; slurm: whole GPUs per job",
+    )
     p.add_argument("--partition", help="slurm: partition")
     p.add_argument("--time", type=int, default=24 * 60, help="slurm: time limit per run in minutes (default 1440)")
     p.add_argument("--array-parallelism", type=int, default=64, help="slurm: jobs of the array running at once")
-    p.add_argument("--slurm-cluster", choices=("slurm", "local", "debug"), default=None,
-                   help="slurm: submitit cluster; local/debug run on this machine (default: detect SLURM)")
+    p.add_argument(
+        "--slurm-cluster",
+        choices=("slurm", "local", "debug"),
+        default=None,
+        help="slurm: submitit cluster; local/debug run on this machine (default: detect SLURM)",
+    )
     p.add_argument("--dry-run", action="store_true", help="print the plan and the commands, run nothing")
     return p
 
@@ -330,20 +389,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         agent_args = agent_args[1:]
     try:
         seeds = parse_seeds(args.seeds)
-        runs = plan_sweep(args.agents.split(","), args.envs.split(","), seeds, args.out_dir, agent_args,
-                          agents_dir=args.agents_dir)
+        runs = plan_sweep(
+            args.agents.split(","), args.envs.split(","), seeds, args.out_dir, agent_args, agents_dir=args.agents_dir
+        )
     except (ValueError, UnknownTaskError) as err:
         print(f"resact-bench sweep: {err}", file=sys.stderr)
         return 2
     counts = {s: sum(r.status == s for r in runs) for s in ("new", "resume", "finished", "running")}
-    print(f"[sweep] {len(runs)} runs: {counts['new']} new, {counts['resume']} to resume, {counts['finished']} finished "
-          f"(skipped), {counts['running']} running in another process (skipped); launcher {args.launcher}"
-          + (f"; agent flags: {' '.join(agent_args)}" if agent_args else ""))
+    print(
+        f"[sweep] {len(runs)} runs: {counts['new']} new, {counts['resume']} to resume, {counts['finished']} finished "
+        f"(skipped), {counts['running']} running in another process (skipped); launcher {args.launcher}"
+        + (f"; agent flags: {' '.join(agent_args)}" if agent_args else "")
+    )
     for run in runs:
         if run.status == "running":
             holder = run_dir_holder(run.run_dir)
-            print(f"[sweep] skipped, running: {run.label} in {run.run_dir}, held by "
-                  f"{describe_holder(holder) if holder is not None else 'a process that has just ended'}")
+            print(
+                f"[sweep] skipped, running: {run.label} in {run.run_dir}, held by "
+                f"{describe_holder(holder) if holder is not None else 'a process that has just ended'}"
+            )
     if args.dry_run:
         for run in runs:
             print(f"  [{run.status}] {' '.join(run.command)}")
@@ -352,17 +416,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.launcher == "local":
         options = {"jobs": args.jobs}
     elif args.launcher == "ray":
-        options = {"address": args.address, "cpus_per_run": args.cpus_per_run, "gpus_per_run": args.gpus_per_run,
-                   "num_cpus": args.num_cpus}
+        options = {
+            "address": args.address,
+            "cpus_per_run": args.cpus_per_run,
+            "gpus_per_run": args.gpus_per_run,
+            "num_cpus": args.num_cpus,
+        }
     else:
-        options = {"folder": Path(args.out_dir) / "submitit", "partition": args.partition, "timeout_min": args.time,
-                   "gpus_per_run": int(args.gpus_per_run), "cpus_per_run": int(args.cpus_per_run),
-                   "array_parallelism": args.array_parallelism, "cluster": args.slurm_cluster}
+        options = {
+            "folder": Path(args.out_dir) / "submitit",
+            "partition": args.partition,
+            "timeout_min": args.time,
+            "gpus_per_run": int(args.gpus_per_run),
+            "cpus_per_run": int(args.cpus_per_run),
+            "array_parallelism": args.array_parallelism,
+            "cluster": args.slurm_cluster,
+        }
     result = run_sweep(runs, args.launcher, **options)
     for run in result.failed:
-        print(f"[sweep] failed: {run.label} (exit {result.returncodes.get(run.label)}), log: {run.log_path}",
-              file=sys.stderr)
-    print(f"[sweep] done: {len(result.returncodes) - len(result.failed)} ok, {len(result.failed)} failed, "
-          f"{counts['finished']} finished earlier, {counts['running']} running elsewhere. Leaderboard:\n"
-          f"  resact-bench leaderboard {args.out_dir} --out {Path(args.out_dir) / 'leaderboard.md'}")
+        print(
+            f"[sweep] failed: {run.label} (exit {result.returncodes.get(run.label)}), log: {run.log_path}",
+            file=sys.stderr,
+        )
+    print(
+        f"[sweep] done: {len(result.returncodes) - len(result.failed)} ok, {len(result.failed)} failed, "
+        f"{counts['finished']} finished earlier, {counts['running']} running elsewhere. Leaderboard:\n"
+        f"  resact-bench leaderboard {args.out_dir} --out {Path(args.out_dir) / 'leaderboard.md'}"
+    )
     return 1 if result.failed else 0

@@ -41,8 +41,7 @@ import sys
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["WAIT_ENV", "available_cores", "configure_threads", "openmp_waits_passively", "policy_env",
-           "set_openmp_env"]
+__all__ = ["WAIT_ENV", "available_cores", "configure_threads", "openmp_waits_passively", "policy_env", "set_openmp_env"]
 
 WAIT_ENV = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
 """Environment variables that decide how libgomp's idle threads wait; read once, when libgomp loads."""
@@ -121,16 +120,25 @@ def _choose(device: Any, requested: int | None, passive: bool, environ: Mapping[
     if env_threads is not None:
         return env_threads, f"OMP_NUM_THREADS={env_threads} from the environment, {wait}"
     if _device_type(device) == "cuda":
-        return 1, ("the learner runs on the GPU: 1 thread for the host's small ops keeps runs sharing this machine's "
-                   f"{cores} cores from oversubscribing them")
+        return 1, (
+            "the learner runs on the GPU: 1 thread for the host's small ops keeps runs sharing this machine's "
+            f"{cores} cores from oversubscribing them"
+        )
     if passive or cores == 1:
-        return cores, (f"the {cores} cores this process may use, with passive OpenMP waiting "
-                       "(OMP_WAIT_POLICY=PASSIVE): a job sharing these cores costs a fair share, not a collapse")
-    how = ("torch was loaded before resact_bench.threads.set_openmp_env()" if _set_by_us else
-           "OMP_WAIT_POLICY is not PASSIVE")
-    return 1, (f"1 of {cores} cores: OpenMP threads spin-wait here ({how}), and {cores} spinning threads make runs "
-               "sharing these cores several times slower; set OMP_WAIT_POLICY=PASSIVE before torch loads to use them "
-               "all")
+        return cores, (
+            f"the {cores} cores this process may use, with passive OpenMP waiting "
+            "(OMP_WAIT_POLICY=PASSIVE): a job sharing these cores costs a fair share, not a collapse"
+        )
+    how = (
+        "torch was loaded before resact_bench.threads.set_openmp_env()"
+        if _set_by_us
+        else "OMP_WAIT_POLICY is not PASSIVE"
+    )
+    return 1, (
+        f"1 of {cores} cores: OpenMP threads spin-wait here ({how}), and {cores} spinning threads make runs "
+        "sharing these cores several times slower; set OMP_WAIT_POLICY=PASSIVE before torch loads to use them "
+        "all"
+    )
 
 
 def configure_threads(device: Any = "cpu", requested: int | None = None) -> str:
@@ -151,8 +159,9 @@ def configure_threads(device: Any = "cpu", requested: int | None = None) -> str:
     return f"torch threads: {torch.get_num_threads()} ({reason})"
 
 
-def policy_env(device: Any = "cpu", requested: int | None = None,
-               environ: Mapping[str, str] | None = None) -> dict[str, str]:
+def policy_env(
+    device: Any = "cpu", requested: int | None = None, environ: Mapping[str, str] | None = None
+) -> dict[str, str]:
     """The environment variables that give a subprocess the thread policy without calling these functions:
     ``OMP_WAIT_POLICY=PASSIVE`` (unless ``environ`` decides the waiting already) and ``OMP_NUM_THREADS``, as
     ``set_openmp_env`` then ``configure_threads(device, requested)`` would choose them there.
@@ -167,8 +176,10 @@ def policy_env(device: Any = "cpu", requested: int | None = None,
     if not any(name in environ for name in WAIT_ENV):
         out["OMP_WAIT_POLICY"] = "PASSIVE"
     merged = {**environ, **out}
-    passive = merged.get("OMP_WAIT_POLICY", "").strip().upper() == "PASSIVE" or \
-        merged.get("GOMP_SPINCOUNT", "").strip() == "0"
+    passive = (
+        merged.get("OMP_WAIT_POLICY", "").strip().upper() == "PASSIVE"
+        or merged.get("GOMP_SPINCOUNT", "").strip() == "0"
+    )
     threads, _ = _choose(device, requested, passive, merged)
     out["OMP_NUM_THREADS"] = str(threads)
     return out

@@ -42,14 +42,28 @@ MIN_NETWORK_INPUT = 15
 # field -> smallest int allowed; None values (a field's "use the task table's") are not checked
 _MIN_INT = {
     "seed": 0,  # Gymnasium's reset takes no negative seed
-    "total_timesteps": 1, "eval_every": 1, "eval_episodes": 1, "eval_envs": 1, "batch_size": 1, "episode_env_steps": 1,
-    "learning_starts": 0, "checkpoint_every": 0, "policy_frequency": 1, "target_network_frequency": 1,
-    "feature_dim": 1, "hidden_dim": 1, "crop_size": 1, "translate_size": 1, "threads": 1,
+    "total_timesteps": 1,
+    "eval_every": 1,
+    "eval_episodes": 1,
+    "eval_envs": 1,
+    "batch_size": 1,
+    "episode_env_steps": 1,
+    "learning_starts": 0,
+    "checkpoint_every": 0,
+    "policy_frequency": 1,
+    "target_network_frequency": 1,
+    "feature_dim": 1,
+    "hidden_dim": 1,
+    "crop_size": 1,
+    "translate_size": 1,
+    "threads": 1,
 }
 # field -> (test, what is allowed)
 _FLOATS: dict[str, tuple[Callable[[float], bool], str]] = {
-    **{lr: (lambda v: v > 0, "a learning rate > 0")
-       for lr in ("actor_lr", "critic_lr", "alpha_lr", "encoder_lr", "decoder_lr")},
+    **{
+        lr: (lambda v: v > 0, "a learning rate > 0")
+        for lr in ("actor_lr", "critic_lr", "alpha_lr", "encoder_lr", "decoder_lr")
+    },
     "gamma": (lambda v: 0 <= v <= 1, "a discount between 0 and 1"),
     "critic_tau": (lambda v: 0 < v <= 1, "a smoothing coefficient in (0, 1]"),
     "encoder_tau": (lambda v: 0 < v <= 1, "a smoothing coefficient in (0, 1]"),
@@ -171,19 +185,26 @@ def _run_dir_problems(fields: dict[str, Any]) -> list[str]:
         return ["--overwrite: not with --resume: --resume continues the run, --overwrite moves it aside to start anew"]
     holder = run_dir_holder(run_dir) if run_dir.is_dir() else None
     if holder is not None:
-        return [f"--seed {fields['seed']}: {run_dir} is being written by a live run ({describe_holder(holder)}); "
-                "wait for it, stop it, or use another --seed or --out-dir"]
+        return [
+            f"--seed {fields['seed']}: {run_dir} is being written by a live run ({describe_holder(holder)}); "
+            "wait for it, stop it, or use another --seed or --out-dir"
+        ]
     results = existing_results(run_dir)
     again = f"use another --seed or --out-dir, or --overwrite (moves it to {overwritten_dir(out_dir, run_dir)})"
     if results == "finished" and resume:
         return [f"--resume: {run_dir} holds a finished run, there is nothing to resume; to run it again, {again}"]
     if results == "unfinished" and resume and not (run_dir / CHECKPOINT_NAME).is_file():
-        return [f"--resume: {run_dir} holds evaluations but no {CHECKPOINT_NAME} (the run stopped before its first "
-                f"checkpoint, see --checkpoint-every), so it cannot be continued; to run it again, {again}"]
+        return [
+            f"--resume: {run_dir} holds evaluations but no {CHECKPOINT_NAME} (the run stopped before its first "
+            f"checkpoint, see --checkpoint-every), so it cannot be continued; to run it again, {again}"
+        ]
     if results is not None and not resume and not overwrite:
-        what = ("a finished run" if results == "finished"
-                else "the evaluations of an unfinished run (it crashed or was killed; --resume continues it from its "
-                     "checkpoint, if it has one)")
+        what = (
+            "a finished run"
+            if results == "finished"
+            else "the evaluations of an unfinished run (it crashed or was killed; --resume continues it from its "
+            "checkpoint, if it has one)"
+        )
         return [f"--seed {fields['seed']}: {run_dir} already holds {what}; to run it again, {again}"]
     return []
 

@@ -22,8 +22,15 @@ from gymnasium import spaces
 
 from resact_bench.errors import ClosedEnvError, InvalidActionError, ResetNeededError
 
-__all__ = ["EnvStepCounter", "NormalizeAction", "ActionRepeat", "PixelObservation", "PreviousStep", "CheckAction",
-           "EnforceStepOrder"]
+__all__ = [
+    "EnvStepCounter",
+    "NormalizeAction",
+    "ActionRepeat",
+    "PixelObservation",
+    "PreviousStep",
+    "CheckAction",
+    "EnforceStepOrder",
+]
 
 
 def _require_box(space: gym.Space, what: str, wrapper: str) -> spaces.Box:
@@ -263,7 +270,8 @@ class CheckAction(gym.Wrapper):
     def _refuse(self, action: Any, why: str) -> InvalidActionError:
         text = np.array2string(action, threshold=8) if isinstance(action, np.ndarray) else repr(action)
         return InvalidActionError(
-            f"action {text[:200]} is not valid for {self._space}: {why}; nothing was sent to the simulator")
+            f"action {text[:200]} is not valid for {self._space}: {why}; nothing was sent to the simulator"
+        )
 
     def step(self, action):
         try:

@@ -34,8 +34,12 @@ def unexpected_check_env_warnings(env) -> list[str]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env)
-    return [str(w.message) for w in caught if w.category is not DeprecationWarning
-            and not any(known in str(w.message) for known in KNOWN_CHECK_ENV_WARNINGS)]
+    return [
+        str(w.message)
+        for w in caught
+        if w.category is not DeprecationWarning
+        and not any(known in str(w.message) for known in KNOWN_CHECK_ENV_WARNINGS)
+    ]
 
 
 class ActionEchoEnv(gym.Env):
@@ -92,11 +96,36 @@ def temporary_tasks():
 
 def run_tiny_agent(task, tmp_path, env_steps, episode_env_steps):
     """Train sac_pixel for a tiny budget (a few updates) in a subprocess; return its evaluation records."""
-    cmd = [sys.executable, str(REPO / "agents" / "sac_pixel.py"), "--env", task, "--total-timesteps", str(env_steps),
-           "--learning-starts", str(env_steps // 2), "--batch-size", "4", "--eval-every", str(env_steps),
-           "--eval-episodes", "1", "--image-size", "16", "--episode-env-steps", str(episode_env_steps),
-           "--buffer-size", "200", "--hidden-dim", "32", "--feature-dim", "16", "--device", "cpu",
-           "--out-dir", str(tmp_path)]
+    cmd = [
+        sys.executable,
+        str(REPO / "agents" / "sac_pixel.py"),
+        "--env",
+        task,
+        "--total-timesteps",
+        str(env_steps),
+        "--learning-starts",
+        str(env_steps // 2),
+        "--batch-size",
+        "4",
+        "--eval-every",
+        str(env_steps),
+        "--eval-episodes",
+        "1",
+        "--image-size",
+        "16",
+        "--episode-env-steps",
+        str(episode_env_steps),
+        "--buffer-size",
+        "200",
+        "--hidden-dim",
+        "32",
+        "--feature-dim",
+        "16",
+        "--device",
+        "cpu",
+        "--out-dir",
+        str(tmp_path),
+    ]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     path = next(tmp_path.glob("sac_pixel/*/seed1/evals.jsonl"))

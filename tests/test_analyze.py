@@ -35,10 +35,36 @@ REPO = Path(__file__).resolve().parent.parent
 TASK, SEED = "dmc/cartpole_swingup", 3
 EVAL_SEED, EVAL_EPISODES = SEED + 10_000, 2  # the agents' evaluation env: seed + 10_000, episode i at + i
 # Environment steps: cartpole repeats each action 8 times, so 10 agent steps an episode, 40 in all, updates from 20.
-TINY = ["--env", TASK, "--seed", str(SEED), "--total-timesteps", "320", "--learning-starts", "160", "--eval-every",
-        "160", "--eval-episodes", str(EVAL_EPISODES), "--episode-env-steps", "80", "--checkpoint-every", "80",
-        "--batch-size", "8", "--buffer-size", "1000", "--image-size", "32", "--hidden-dim", "32", "--feature-dim", "16",
-        "--device", "cpu"]
+TINY = [
+    "--env",
+    TASK,
+    "--seed",
+    str(SEED),
+    "--total-timesteps",
+    "320",
+    "--learning-starts",
+    "160",
+    "--eval-every",
+    "160",
+    "--eval-episodes",
+    str(EVAL_EPISODES),
+    "--episode-env-steps",
+    "80",
+    "--checkpoint-every",
+    "80",
+    "--batch-size",
+    "8",
+    "--buffer-size",
+    "1000",
+    "--image-size",
+    "32",
+    "--hidden-dim",
+    "32",
+    "--feature-dim",
+    "16",
+    "--device",
+    "cpu",
+]
 AGENTS = ("sac_pixel_resact", "sac_pixel")
 
 
@@ -46,9 +72,14 @@ def train(agent: str, root: Path) -> Path:
     """Train ``agent`` tiny, one torch thread, into ``root``; return its run directory."""
     # RAD's geometry shrunk alike: render 36, translate the central 32 into a 36 canvas (officially 108, 100, 108)
     sizes = ["--image-size", "36", "--crop-size", "32", "--translate-size", "36"] if "rad" in agent else []
-    proc = subprocess.run([sys.executable, str(REPO / "agents" / f"{agent}.py"), *TINY, *sizes, "--out-dir", str(root)],
-                          cwd=REPO, env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "agents" / f"{agent}.py"), *TINY, *sizes, "--out-dir", str(root)],
+        cwd=REPO,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, f"{agent}: {proc.stderr[-3000:]}"
     return run_dir_for(root, agent, TASK, SEED)
 
@@ -116,8 +147,7 @@ def test_mad_normalised_per_task_at_the_last_step_reached(tiny_runs, tmp_path):
 
 def test_residuals_are_the_rollouts_action_differences(tiny_runs, tmp_path):
     """With the evaluation seed, the rollout is the run's last evaluation again: the same returns and MAD."""
-    report = residuals([tiny_runs[a] for a in AGENTS], tmp_path, episodes=EVAL_EPISODES, seed=EVAL_SEED,
-                       progress=False)
+    report = residuals([tiny_runs[a] for a in AGENTS], tmp_path, episodes=EVAL_EPISODES, seed=EVAL_SEED, progress=False)
     assert_png(tmp_path / "residuals.png")
     rows = read_csv(tmp_path / "residuals.csv")
     replays_last_evaluation(report)
@@ -152,7 +182,7 @@ def test_attention_map_is_a_softmax_of_the_mean_absolute_activation():
     features = torch.zeros(4, 3, 5)
     features[:, 1, 2] = -2.0  # |.|: the sign does not matter
     expected = torch.ones(3, 5)
-    expected[1, 2] = torch.e ** 2
+    expected[1, 2] = torch.e**2
     assert torch.allclose(attention_map(features), expected / expected.sum())
 
 
@@ -178,8 +208,11 @@ def test_tsne_is_reproducible_with_a_fixed_seed(tiny_runs, tmp_path):
 
 
 def test_tsne_colour_dimension_must_exist(tiny_runs, tmp_path):
-    with pytest.raises(AnalysisError, match=r"--dim 1: agent 'sac_pixel' on dmc/cartpole_swingup has action "
-                                            r"dimensions 0\.\.0$"):
+    with pytest.raises(
+        AnalysisError,
+        match=r"--dim 1: agent 'sac_pixel' on dmc/cartpole_swingup has action "
+        r"dimensions 0\.\.0$",
+    ):
         tsne([tiny_runs["sac_pixel"]], tmp_path, dim=1, progress=False)
 
 
@@ -200,9 +233,11 @@ def test_a_run_without_checkpoint_says_how_to_keep_one(tiny_runs, tmp_path, caps
 
 def test_not_a_run_directory(tmp_path, capsys):
     assert cli_main(["analyze", "residuals", str(tmp_path), "--out", str(tmp_path / "out")]) == 1
-    assert capsys.readouterr().err.strip() == (f"resact-bench analyze residuals: {tmp_path}: not a run directory (no "
-                                               "config.json); pass the folder of one run, e.g. "
-                                               "runs/sac_pixel_resact/dmc__cartpole_swingup/seed1")
+    assert capsys.readouterr().err.strip() == (
+        f"resact-bench analyze residuals: {tmp_path}: not a run directory (no "
+        "config.json); pass the folder of one run, e.g. "
+        "runs/sac_pixel_resact/dmc__cartpole_swingup/seed1"
+    )
     assert cli_main(["analyze", "mad", str(tmp_path), "--out", str(tmp_path / "out")]) == 1
     assert f"no run with an evaluation record under {tmp_path}" in capsys.readouterr().err
 

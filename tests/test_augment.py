@@ -31,8 +31,8 @@ def test_random_crop_is_the_source_window_with_offsets_shared_across_tensors():
     tops, lefts = set(), set()
     for i in range(B):
         top, left = divmod(int(a[i, 0, 0, 0]) - 1, W)  # the window's first pixel says where it starts
-        assert torch.equal(a[i], x[i, :, top:top + 7, left:left + 7])
-        assert torch.equal(b[i], y[i, :, top:top + 7, left:left + 7])  # the same offset for the second tensor
+        assert torch.equal(a[i], x[i, :, top : top + 7, left : left + 7])
+        assert torch.equal(b[i], y[i, :, top : top + 7, left : left + 7])  # the same offset for the second tensor
         tops.add(top)
         lefts.add(left)
     assert tops == set(range(H - 7 + 1)) and lefts == set(range(W - 7 + 1))  # every window, bounds included
@@ -46,9 +46,9 @@ def test_random_translate_places_the_image_in_a_zero_canvas():
     for i in range(B):
         rows, cols = torch.nonzero(a[i, 0], as_tuple=True)
         top, left = int(rows.min()), int(cols.min())
-        assert torch.equal(a[i, :, top:top + H, left:left + W], x[i])
+        assert torch.equal(a[i, :, top : top + H, left : left + W], x[i])
         assert int((a[i] != 0).sum()) == C * H * W  # zeros everywhere else
-        assert torch.equal(b[i, :, top:top + H, left:left + W], x[i] + 5) and int((b[i] != 0).sum()) == C * H * W
+        assert torch.equal(b[i, :, top : top + H, left : left + W], x[i] + 5) and int((b[i] != 0).sum()) == C * H * W
         offsets.add((top, left))
     assert {top for top, _ in offsets} == set(range(16 - H + 1))
     assert {left for _, left in offsets} == set(range(16 - W + 1))
@@ -67,11 +67,11 @@ def test_random_shift_equals_a_crop_of_the_replicate_padded_image():
             (dy, dx)
             for dy in range(2 * pad + 1)
             for dx in range(2 * pad + 1)
-            if torch.equal(a[i], padded[i, :, dy:dy + H, dx:dx + W])
+            if torch.equal(a[i], padded[i, :, dy : dy + H, dx : dx + W])
         ]
         assert len(matches) == 1, matches
         dy, dx = matches[0]
-        assert torch.equal(b[i], 3 * padded[i, :, dy:dy + H, dx:dx + W])  # the same shift for the second tensor
+        assert torch.equal(b[i], 3 * padded[i, :, dy : dy + H, dx : dx + W])  # the same shift for the second tensor
         shifts.add(matches[0])
     assert len(shifts) > 5
 
@@ -92,8 +92,9 @@ def test_random_ops_keep_dtype_and_return_a_tuple(fn, kwargs, size, dtype):
     assert out[0].shape == (B, C, *size) and out[0].dtype == dtype and out[0].is_contiguous()
 
 
-@pytest.mark.parametrize("fn, kwargs", [(random_crop, {"out_size": 8}), (random_translate, {"out_size": 14}),
-                                        (random_shift, {"pad": 3})])
+@pytest.mark.parametrize(
+    "fn, kwargs", [(random_crop, {"out_size": 8}), (random_translate, {"out_size": 14}), (random_shift, {"pad": 3})]
+)
 def test_random_ops_follow_the_generator(fn, kwargs):
     x = coords()
     first, again, other = (fn(x, **kwargs, generator=gen(seed)) for seed in (1, 1, 2))
@@ -119,20 +120,35 @@ def test_center_versions():
 @pytest.mark.parametrize(
     "call, error, message",
     [
-        (lambda x: random_crop(x, out_size=11), ValueError,
-         "random_crop(): out_size must be between 1 and 10 for 10x12 images, got 11"),
+        (
+            lambda x: random_crop(x, out_size=11),
+            ValueError,
+            "random_crop(): out_size must be between 1 and 10 for 10x12 images, got 11",
+        ),
         (lambda x: random_crop(x, out_size=8.0), TypeError, "random_crop(): out_size must be an int, got float 8.0"),
-        (lambda x: random_translate(x, out_size=11), ValueError,
-         "random_translate(): out_size must be >= 12 for 10x12 images, got 11"),
+        (
+            lambda x: random_translate(x, out_size=11),
+            ValueError,
+            "random_translate(): out_size must be >= 12 for 10x12 images, got 11",
+        ),
         (lambda x: random_shift(x, pad=-1), ValueError, "random_shift(): pad must be >= 0 for 10x12 images, got -1"),
-        (lambda x: center_crop(x[0], out_size=4), ValueError,
-         "center_crop(): image 0 must have shape (B, C, H, W), got (6, 10, 12)"),
+        (
+            lambda x: center_crop(x[0], out_size=4),
+            ValueError,
+            "center_crop(): image 0 must have shape (B, C, H, W), got (6, 10, 12)",
+        ),
         (lambda x: random_crop(out_size=4), TypeError, "random_crop() needs at least one (B, C, H, W) tensor"),
-        (lambda x: random_crop(x, x.numpy(), out_size=4), TypeError,
-         "random_crop(): image 1 must be a torch.Tensor of shape (B, C, H, W), got ndarray"),
-        (lambda x: random_shift(x, x[:, :, :8]), ValueError,
-         "random_shift(): all images must share B, H, W and device, got (64, 6, 10, 12) on cpu and "
-         "(64, 6, 8, 12) on cpu (image 1)"),
+        (
+            lambda x: random_crop(x, x.numpy(), out_size=4),
+            TypeError,
+            "random_crop(): image 1 must be a torch.Tensor of shape (B, C, H, W), got ndarray",
+        ),
+        (
+            lambda x: random_shift(x, x[:, :, :8]),
+            ValueError,
+            "random_shift(): all images must share B, H, W and device, got (64, 6, 10, 12) on cpu and "
+            "(64, 6, 8, 12) on cpu (image 1)",
+        ),
     ],
 )
 def test_errors(call, error, message):
@@ -157,8 +173,10 @@ from resact_bench import augment  # noqa: E402
 def drawn(seed: int, b: int, high_h: int, high_w: int) -> tuple[list[int], list[int]]:
     """The offsets the random ops draw from ``gen(seed)``: rows first, then columns, each in [0, high]."""
     g = gen(seed)
-    return (torch.randint(0, high_h + 1, (b,), generator=g).tolist(),
-            torch.randint(0, high_w + 1, (b,), generator=g).tolist())
+    return (
+        torch.randint(0, high_h + 1, (b,), generator=g).tolist(),
+        torch.randint(0, high_w + 1, (b,), generator=g).tolist(),
+    )
 
 
 def frames(b: int, dtype: torch.dtype, contiguous: bool, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -166,7 +184,7 @@ def frames(b: int, dtype: torch.dtype, contiguous: bool, seed: int = 0) -> tuple
     center_crop gives them."""
     g = gen(seed)
     big = torch.randint(0, 256, (2, b, C, H + 4, W + 6), generator=g, dtype=torch.uint8).to(dtype)
-    pair = (big[0], big[1]) if contiguous else (big[0, :, :, 2:2 + H, 3:3 + W], big[1, :, :, 2:2 + H, 3:3 + W])
+    pair = (big[0], big[1]) if contiguous else (big[0, :, :, 2 : 2 + H, 3 : 3 + W], big[1, :, :, 2 : 2 + H, 3 : 3 + W])
     if contiguous:
         pair = tuple(x[:, :, :H, :W].contiguous() for x in pair)
     return pair
@@ -179,8 +197,9 @@ def path(request, monkeypatch):
     return request.param
 
 
-CASES = [(dtype, contiguous, b) for dtype in (torch.uint8, torch.float32) for contiguous in (True, False)
-         for b in (17, 1)] + [(torch.uint8, True, 0)]
+CASES = [
+    (dtype, contiguous, b) for dtype in (torch.uint8, torch.float32) for contiguous in (True, False) for b in (17, 1)
+] + [(torch.uint8, True, 0)]
 
 
 @pytest.mark.parametrize("dtype, contiguous, b", CASES)
@@ -191,7 +210,7 @@ def test_random_crop_equals_a_per_sample_loop(path, dtype, contiguous, b):
     for out, src in ((a, x), (c, y)):
         assert out.shape == (b, C, 7, 7) and out.dtype == dtype and out.is_contiguous()
         for i, (t, l) in enumerate(zip(tops, lefts)):
-            assert torch.equal(out[i], src[i, :, t:t + 7, l:l + 7])
+            assert torch.equal(out[i], src[i, :, t : t + 7, l : l + 7])
 
 
 @pytest.mark.parametrize("dtype, contiguous, b", CASES)
@@ -203,7 +222,7 @@ def test_random_translate_equals_a_per_sample_loop(path, dtype, contiguous, b):
         assert out.shape == (b, C, 16, 16) and out.dtype == dtype and out.is_contiguous()
         expected = torch.zeros((b, C, 16, 16), dtype=dtype)
         for i, (dy, dx) in enumerate(zip(dys, dxs)):
-            expected[i, :, dy:dy + H, dx:dx + W] = src[i]
+            expected[i, :, dy : dy + H, dx : dx + W] = src[i]
         assert torch.equal(out, expected)
 
 
@@ -218,7 +237,7 @@ def test_random_shift_equals_a_per_sample_loop(path, dtype, contiguous, b):
         assert out.shape == (b, C, H, W) and out.dtype == dtype and out.is_contiguous()
         padded = src[:, :, rows][:, :, :, cols]  # replicate padding, built by index
         for i, (t, l) in enumerate(zip(tops, lefts)):
-            assert torch.equal(out[i], padded[i, :, t:t + H, l:l + W])
+            assert torch.equal(out[i], padded[i, :, t : t + H, l : l + W])
 
 
 @pytest.mark.parametrize("contiguous", [True, False])
@@ -227,7 +246,7 @@ def test_center_translate_is_the_same_on_both_paths(path, contiguous):
     a, c = center_translate(x, y, out_size=16)
     for out, src in ((a, x), (c, y)):
         expected = torch.zeros((3, C, 16, 16), dtype=torch.uint8)
-        expected[:, :, 3:3 + H, 2:2 + W] = src
+        expected[:, :, 3 : 3 + H, 2 : 2 + W] = src
         assert torch.equal(out, expected)
 
 
@@ -237,8 +256,11 @@ def test_the_host_path_is_numpy_and_the_torch_path_takes_the_rest():
     assert not augment._on_host(x.to(torch.bfloat16)) and not augment._on_host(x.requires_grad_())
     # bfloat16 (no numpy dtype) takes torch's gather and gives the pixels of the float32 host path
     u = coords(b=8) % 200  # integers below 256: exact in bfloat16
-    for fn, kwargs in ((random_crop, {"out_size": 7}), (random_translate, {"out_size": 16}),
-                       (random_shift, {"pad": 2})):
+    for fn, kwargs in (
+        (random_crop, {"out_size": 7}),
+        (random_translate, {"out_size": 16}),
+        (random_shift, {"pad": 2}),
+    ):
         host = fn(u, **kwargs, generator=gen(9))[0]
         on_torch = fn(u.to(torch.bfloat16), **kwargs, generator=gen(9))[0]
         assert on_torch.dtype == torch.bfloat16 and torch.equal(on_torch.float(), host)

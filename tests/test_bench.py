@@ -27,8 +27,21 @@ def test_quick_run_writes_every_field(tmp_path):
     result = json.loads(out.read_text())
     assert result["schema"] == 1 and result["quick"] is True and set(result["sections"]) == {"replay", "augment", "env"}
     machine = result["machine"]
-    for key in ("cpu", "logical_cores", "available_cores", "torch_version", "torch_threads", "torch_interop_threads",
-                "bf16", "bf16_reason", "gpu", "mujoco_gl", "thread_env", "git_commit", "loadavg_at_start"):
+    for key in (
+        "cpu",
+        "logical_cores",
+        "available_cores",
+        "torch_version",
+        "torch_threads",
+        "torch_interop_threads",
+        "bf16",
+        "bf16_reason",
+        "gpu",
+        "mujoco_gl",
+        "thread_env",
+        "git_commit",
+        "loadavg_at_start",
+    ):
         assert key in machine, key
     assert machine["torch_threads"] == 1
 
@@ -39,11 +52,14 @@ def test_quick_run_writes_every_field(tmp_path):
         assert row["ours_bytes_per_transition"] >= row["frame_bytes"] == 3 * row["image_size"] ** 2
         assert row["official_bytes_100k"] == 100_000 * row["official_bytes_per_transition"]
         assert row["ours_bytes_1M"] > 1_000_000 * row["ours_bytes_per_transition"]  # plus the reset slots
-    assert replay["rows"][1]["official_bytes_100k"] == pytest.approx(42e9, rel=0.01)  # the official layout: "about 42 GB" per 100k at 108 px
+    assert replay["rows"][1]["official_bytes_100k"] == pytest.approx(
+        42e9, rel=0.01
+    )  # the official layout: "about 42 GB" per 100k at 108 px
 
     augment = result["sections"]["augment"]["rows"]
     assert {(row["op"], row["batch"]) for row in augment} == {
-        (op, batch) for op in ("crop 100->84", "translate 100->108") for batch in (128, 512)}
+        (op, batch) for op in ("crop 100->84", "translate 100->108") for batch in (128, 512)
+    }
     for row in augment:
         assert row["ours_images_per_s"] > 0 and row["reference_images_per_s"] > 0
         assert row["ratio"] == pytest.approx(row["ours_images_per_s"] / row["reference_images_per_s"])
@@ -51,7 +67,11 @@ def test_quick_run_writes_every_field(tmp_path):
     env = result["sections"]["env"]
     assert env["loadavg_before"] is not None and env["wall_s"] > 0
     assert [row["task"] for row in env["rows"]] == [
-        "dmc/cheetah_run", "highway/carla_highway", "metaworld/reach", "pybullet/half_cheetah_run"]
+        "dmc/cheetah_run",
+        "highway/carla_highway",
+        "metaworld/reach",
+        "pybullet/half_cheetah_run",
+    ]
     measured = [row for row in env["rows"] if "skipped" not in row]
     assert measured and measured[0]["task"] == "dmc/cheetah_run"  # dm_control is a core dependency
     for row in measured:
@@ -67,13 +87,25 @@ def test_unknown_section_is_refused():
 
 def test_quick_learner_section_times_the_agents_update(tmp_path):
     out = tmp_path / "bench.json"
-    proc = run("--quick", "--threads", "1", "--sections", "learner", "--learner-agents", "sac_pixel", "--out", str(out),
-               timeout=300)
+    proc = run(
+        "--quick",
+        "--threads",
+        "1",
+        "--sections",
+        "learner",
+        "--learner-agents",
+        "sac_pixel",
+        "--out",
+        str(out),
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "## learner" in proc.stdout
     (row,) = json.loads(out.read_text())["sections"]["learner"]["rows"]
     assert row["agent"] == "sac_pixel" and row["batch"] == 16 and row["torch_threads"] == 1
-    assert row["fp32_ms"] > 0 and row["fast_ms"] > 0 and row["speedup"] == pytest.approx(row["fp32_ms"] / row["fast_ms"])
+    assert (
+        row["fp32_ms"] > 0 and row["fast_ms"] > 0 and row["speedup"] == pytest.approx(row["fp32_ms"] / row["fast_ms"])
+    )
     # the conv encoder's forward and backward dominate: batch 16 at 84 px is several GFLOP per update
     assert 1 < row["gflop_per_update"] < 100
     assert row["fast_gflop_per_s"] == pytest.approx(row["gflop_per_update"] / row["fast_ms"] * 1e3)
@@ -120,8 +152,7 @@ def test_shared_cores_quick_loaded_section(tmp_path):
     for policy in ("policy", "1-thread"):
         for op in ("sample", "augment", "sample+augment", "batch-1 forward"):
             row = rows[(op, policy)]
-            assert row["ms"] > 0 and row["over_1_thread"] == pytest.approx(
-                row["ms"] / rows[(op, "1-thread")]["ms"])
+            assert row["ms"] > 0 and row["over_1_thread"] == pytest.approx(row["ms"] / rows[(op, "1-thread")]["ms"])
     assert rows[("batch-1 forward", "policy")]["batch"] == 1 and rows[("augment", "policy")]["batch"] == 16
     assert rows[("numpy translate loop (REFERENCE)", "policy")]["over_numpy_loop"] == 1
     assert rows[("augment", "1-thread")]["torch_threads"] == 1
@@ -130,8 +161,9 @@ def test_shared_cores_quick_loaded_section(tmp_path):
 @pytest.mark.slow
 def test_shared_cores_quick_pair_and_lone_sections(tmp_path):
     out = tmp_path / "shared.json"
-    proc = run_shared("--quick", "--sections", "pair,lone", "--policies", "policy,1-thread", "--out", str(out),
-                      timeout=900)
+    proc = run_shared(
+        "--quick", "--sections", "pair,lone", "--policies", "policy,1-thread", "--out", str(out), timeout=900
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     sections = json.loads(out.read_text())["sections"]
     for row in sections["pair"]["rows"]:

@@ -66,9 +66,13 @@ def test_non_finite_loss_names_the_loss_and_the_last_good_checkpoint(tmp_path):
     with pytest.raises(NonFiniteLossError, match=re.escape(f"No checkpoint was taken yet in {tmp_path}")):
         check_finite({"qf_loss": torch.tensor(float("nan"))}, 100, tmp_path)
     save_checkpoint(tmp_path, {"env_steps": 80})
-    with pytest.raises(NonFiniteLossError, match=re.escape(
+    with pytest.raises(
+        NonFiniteLossError,
+        match=re.escape(
             f"training stopped: loss actor_loss=inf at env step 120. The last good checkpoint is "
-            f"{tmp_path / 'checkpoint.pt'} (env step 80)")):
+            f"{tmp_path / 'checkpoint.pt'} (env step 80)"
+        ),
+    ):
         check_finite({"qf_loss": 0.5, "actor_loss": float("inf")}, 120, tmp_path)
 
 
@@ -123,8 +127,9 @@ def test_training_state_round_trip(tmp_path):
     assert again[:2] == after[:2] and torch.equal(again[2], after[2]) and np.array_equal(again[3], after[3])
     assert torch.equal(again[4], after[4])
     with pytest.raises(KeyError, match=re.escape("the checkpoint holds no state for critic: it is of another agent")):
-        restore_training_state(checkpoint, {**learner2, "critic": learner2["net"]}, replay_buffer=buffer2,
-                               action_space=space2)
+        restore_training_state(
+            checkpoint, {**learner2, "critic": learner2["net"]}, replay_buffer=buffer2, action_space=space2
+        )
 
 
 def test_resume_checkpoint_starts_afresh_only_without_results(tmp_path):
@@ -144,7 +149,7 @@ def test_resume_checkpoint_starts_afresh_only_without_results(tmp_path):
 def _damage(path, how):
     data = bytearray(path.read_bytes())
     if how == "flipped":
-        data[len(data) // 2: len(data) // 2 + 64] = bytes(b ^ 0xFF for b in data[len(data) // 2: len(data) // 2 + 64])
+        data[len(data) // 2 : len(data) // 2 + 64] = bytes(b ^ 0xFF for b in data[len(data) // 2 : len(data) // 2 + 64])
     elif how == "truncated":
         data = data[: len(data) // 2]
     else:
@@ -152,11 +157,14 @@ def _damage(path, how):
     path.write_bytes(bytes(data))
 
 
-@pytest.mark.parametrize("how, what", [
-    ("flipped", "its bytes changed since it was written (the sha256 of its payload does not match)"),
-    ("truncated", "it is cut short or padded: "),
-    ("empty", "it is empty (0 bytes)"),
-])
+@pytest.mark.parametrize(
+    "how, what",
+    [
+        ("flipped", "its bytes changed since it was written (the sha256 of its payload does not match)"),
+        ("truncated", "it is cut short or padded: "),
+        ("empty", "it is empty (0 bytes)"),
+    ],
+)
 def test_a_damaged_checkpoint_says_what_is_wrong_and_that_the_previous_one_is_intact(tmp_path, how, what):
     save_checkpoint(tmp_path, {"env_steps": 10, "w": torch.ones(1000)})
     save_checkpoint(tmp_path, {"env_steps": 20, "w": torch.full((1000,), 2.0)})
@@ -164,8 +172,10 @@ def test_a_damaged_checkpoint_says_what_is_wrong_and_that_the_previous_one_is_in
     path, previous = tmp_path / "checkpoint.pt", tmp_path / "checkpoint.prev.pt"
     with pytest.raises(CheckpointError, match=re.escape(f"checkpoint {path} cannot be used: {what}")) as err:
         load_checkpoint(tmp_path)
-    assert (f"The previous checkpoint {previous} (env step 10) is intact: to resume from it, move checkpoint.pt "
-            "away, rename checkpoint.prev.pt to checkpoint.pt and run with --resume again") in str(err.value)
+    assert (
+        f"The previous checkpoint {previous} (env step 10) is intact: to resume from it, move checkpoint.pt "
+        "away, rename checkpoint.prev.pt to checkpoint.pt and run with --resume again"
+    ) in str(err.value)
     with pytest.raises(CheckpointError, match="cannot be used"):
         resume_checkpoint(tmp_path)  # what --resume meets: the same message, no torch traceback
     (tmp_path / "checkpoint.pt").unlink()
@@ -176,8 +186,10 @@ def test_a_damaged_checkpoint_says_what_is_wrong_and_that_the_previous_one_is_in
 def test_without_an_intact_previous_checkpoint_the_error_says_to_start_again(tmp_path):
     save_checkpoint(tmp_path, {"env_steps": 10})
     _damage(tmp_path / "checkpoint.pt", "truncated")
-    with pytest.raises(CheckpointError, match=re.escape(
-            f"There is no previous checkpoint (checkpoint.prev.pt) to fall back to: move {tmp_path} away")):
+    with pytest.raises(
+        CheckpointError,
+        match=re.escape(f"There is no previous checkpoint (checkpoint.prev.pt) to fall back to: move {tmp_path} away"),
+    ):
         load_checkpoint(tmp_path)
     save_checkpoint(tmp_path, {"env_steps": 20})  # a damaged checkpoint is never kept as the previous one
     assert not (tmp_path / "checkpoint.prev.pt").exists() and load_checkpoint(tmp_path)["env_steps"] == 20

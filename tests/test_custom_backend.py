@@ -41,7 +41,8 @@ rb.register("mine/pendulum", backend="classic_control", kwargs={"g": 9.81}, acti
 
 def test_a_new_highway_task_is_a_table_entry(tmp_path, temporary_tasks):
     table = tmp_path / "my_driving.toml"
-    table.write_text(textwrap.dedent("""
+    table.write_text(
+        textwrap.dedent("""
         [suite]
         name = "mydriving"
         backend = "highway"
@@ -53,7 +54,8 @@ def test_a_new_highway_task_is_a_table_entry(tmp_path, temporary_tasks):
         group = "mine"
         budgets = [100_000]
         description = "denser traffic on three lanes, a milder steering penalty"
-    """))
+    """)
+    )
     names = rb.load_table(table)
     temporary_tasks.extend(names)
     assert names == ["mydriving/dense_three_lanes"] and rb.list_tasks(group="mine") == names
@@ -63,13 +65,19 @@ def test_a_new_highway_task_is_a_table_entry(tmp_path, temporary_tasks):
     env.reset(seed=0)
     _, _, _, truncated, info = env.step(np.zeros(2, np.float32))
     _, _, _, truncated, info = env.step(np.zeros(2, np.float32))
-    assert truncated and set(info["episode_metrics"]) >= {"episode_reward", "distance_m", "crash_intensity",
-                                                          "average_steer", "average_brake"}
+    assert truncated and set(info["episode_metrics"]) >= {
+        "episode_reward",
+        "distance_m",
+        "crash_intensity",
+        "average_steer",
+        "average_brake",
+    }
 
 
 def test_a_new_pybullet_camera_or_metaworld_task_is_a_table_entry_too(tmp_path, temporary_tasks):
     table = tmp_path / "my_arms.toml"
-    table.write_text(textwrap.dedent("""
+    table.write_text(
+        textwrap.dedent("""
         [suite]
         name = "myarms"
         backend = "metaworld"
@@ -85,7 +93,8 @@ def test_a_new_pybullet_camera_or_metaworld_task_is_a_table_entry_too(tmp_path, 
         kwargs = { env = "panda_reach" }
         camera = "front"
         episode_env_steps = 100
-    """))
+    """)
+    )
     temporary_tasks.extend(rb.load_table(table))
     assert rb.spec("myarms/basketball").kwargs["env_name"] == "basketball-v3"
     assert rb.spec("myarms/panda_reach_close").backend == "pybullet"
@@ -114,10 +123,36 @@ def test_a_new_backend_from_python(tmp_path, monkeypatch, temporary_tasks):
 def test_an_agent_runs_the_new_backend_with_env(tmp_path):
     (tmp_path / "my_pendulum.py").write_text(PENDULUM_MODULE)
     out = tmp_path / "runs"
-    cmd = [sys.executable, str(REPO / "agents" / "sac_pixel.py"), "--env", "my_pendulum:mine/pendulum",
-           "--total-timesteps", "24", "--learning-starts", "16", "--batch-size", "4", "--eval-every", "24",
-           "--eval-episodes", "1", "--image-size", "16", "--episode-env-steps", "12", "--buffer-size", "200",
-           "--hidden-dim", "32", "--feature-dim", "16", "--device", "cpu", "--out-dir", str(out)]
+    cmd = [
+        sys.executable,
+        str(REPO / "agents" / "sac_pixel.py"),
+        "--env",
+        "my_pendulum:mine/pendulum",
+        "--total-timesteps",
+        "24",
+        "--learning-starts",
+        "16",
+        "--batch-size",
+        "4",
+        "--eval-every",
+        "24",
+        "--eval-episodes",
+        "1",
+        "--image-size",
+        "16",
+        "--episode-env-steps",
+        "12",
+        "--buffer-size",
+        "200",
+        "--hidden-dim",
+        "32",
+        "--feature-dim",
+        "16",
+        "--device",
+        "cpu",
+        "--out-dir",
+        str(out),
+    ]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(REPO), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]

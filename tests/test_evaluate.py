@@ -118,12 +118,16 @@ def test_real_env_counts_simulator_steps_and_is_seeded():
     assert first.returns == second.returns and first.mad_mean == 0.0
 
 
-@pytest.mark.parametrize("num_envs, episodes, video, problems", [
-    (1, 10, True, []), (4, 4, False, []),
-    (4, 3, False, ["must be between 1 and --eval-episodes (3)"]),
-    (2, 10, True, ["must be 1 with --capture-video (the GIF is of one env's first episode)"]),
-    (0, 10, False, ["must be an int >= 1"]),
-])
+@pytest.mark.parametrize(
+    "num_envs, episodes, video, problems",
+    [
+        (1, 10, True, []),
+        (4, 4, False, []),
+        (4, 3, False, ["must be between 1 and --eval-episodes (3)"]),
+        (2, 10, True, ["must be 1 with --capture-video (the GIF is of one env's first episode)"]),
+        (0, 10, False, ["must be an int >= 1"]),
+    ],
+)
 def test_make_eval_env_refuses_what_validate_refuses_in_the_same_words(num_envs, episodes, video, problems, tmp_path):
     from types import SimpleNamespace
 
@@ -137,7 +141,15 @@ def test_make_eval_env_refuses_what_validate_refuses_in_the_same_words(num_envs,
             make_eval_env(lambda: built.append(1), num_envs, episodes=episodes, record_first_episode=video)
         assert not built  # refused before any env is made
     # validate: the same lines, before any env (the flags only; the task, device and out-dir are fine here)
-    args = SimpleNamespace(env="dmc/cartpole_swingup", seed=0, exp_name="x", out_dir=str(tmp_path / "runs"),
-                           eval_envs=num_envs, eval_episodes=episodes, capture_video=video, device="cpu")
+    args = SimpleNamespace(
+        env="dmc/cartpole_swingup",
+        seed=0,
+        exp_name="x",
+        out_dir=str(tmp_path / "runs"),
+        eval_envs=num_envs,
+        eval_episodes=episodes,
+        capture_video=video,
+        device="cpu",
+    )
     lines = [p for p in arg_problems(args) if p.startswith("--eval-envs")]
     assert lines == [f"--eval-envs {num_envs}: {p}" for p in problems]

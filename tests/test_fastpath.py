@@ -21,8 +21,15 @@ from resact_bench.fastpath import (
 
 def small_net() -> nn.Module:
     torch.manual_seed(0)
-    return nn.Sequential(nn.Conv2d(6, 8, 3, stride=2), nn.ReLU(), nn.Conv2d(8, 8, 3), nn.ReLU(), nn.Flatten(),
-                         nn.Linear(8 * 5 * 5, 4), nn.LayerNorm(4))
+    return nn.Sequential(
+        nn.Conv2d(6, 8, 3, stride=2),
+        nn.ReLU(),
+        nn.Conv2d(8, 8, 3),
+        nn.ReLU(),
+        nn.Flatten(),
+        nn.Linear(8 * 5 * 5, 4),
+        nn.LayerNorm(4),
+    )
 
 
 def test_to_channels_last():
@@ -53,8 +60,10 @@ def test_bf16_support_reasons(monkeypatch):
         pytest.skip("this torch has no oneDNN")
     monkeypatch.setattr(fastpath, "cpu_flags", lambda: frozenset({"avx2", "amx_bf16"}))
     monkeypatch.setattr(fastpath, "_mkldnn_bf16_supported", lambda: True)
-    assert bf16_support("cpu") == (True, f"the CPU has bf16 in hardware (amx_bf16; torch CPU capability "
-                                         f"{torch.backends.cpu.get_cpu_capability()})")
+    assert bf16_support("cpu") == (
+        True,
+        f"the CPU has bf16 in hardware (amx_bf16; torch CPU capability {torch.backends.cpu.get_cpu_capability()})",
+    )
     monkeypatch.setattr(fastpath, "cpu_flags", lambda: frozenset({"avx512f"}))
     supported, reason = bf16_support("cpu")
     assert not supported and "emulate bf16 with AVX-512, no faster than fp32" in reason

@@ -17,8 +17,9 @@ CHECK = REPO / "benchmarks" / "gpu_check.py"
 
 
 def run(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(CHECK), *args], capture_output=True, text=True, timeout=timeout,
-                          cwd=REPO)
+    return subprocess.run(
+        [sys.executable, str(CHECK), *args], capture_output=True, text=True, timeout=timeout, cwd=REPO
+    )
 
 
 @pytest.fixture(scope="module")
@@ -81,8 +82,18 @@ def test_quick_times_updates_and_runs(quick):
 @pytest.mark.slow
 def test_the_compile_harness_runs_on_cpu(tmp_path):
     """torch.compile of an agent's update (dynamo with the eager backend: no code generation, so it is quick)."""
-    proc = run("--quick", "--parts", "updates", "--agents", "sac_pixel", "--compile-on-cpu", "--compile-backend",
-               "eager", "--out", str(tmp_path))
+    proc = run(
+        "--quick",
+        "--parts",
+        "updates",
+        "--agents",
+        "sac_pixel",
+        "--compile-on-cpu",
+        "--compile-backend",
+        "eager",
+        "--out",
+        str(tmp_path),
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     (row,) = json.loads((tmp_path / "gpu_check.json").read_text())["updates"]["rows"]
     assert row["compile_status"] == "compiled (eager)" and row["compiled_ms"] > 0 and row["graphs"] >= 1

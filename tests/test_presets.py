@@ -50,14 +50,30 @@ def test_the_official_readings():
 
 def test_the_default_env_is_the_args_default_and_fields_args_lacks_are_skipped():
     args = preset_args(Args, "official-script")
-    assert (args.env, args.preset, args.learning_starts, args.feature_dim) == ("dmc/cartpole_swingup",
-                                                                               "official-script", 80_000, 64)
+    assert (args.env, args.preset, args.learning_starts, args.feature_dim) == (
+        "dmc/cartpole_swingup",
+        "official-script",
+        80_000,
+        64,
+    )
     assert not hasattr(args, "encoder_lr")
 
 
 def test_explicit_flags_override_the_preset():
-    args = cli(Args, ["--preset=official-readme", "--env", "dmc/cheetah_run", "--learning-starts", "500",
-                      "--feature-dim", "32", "--seed", "3"])
+    args = cli(
+        Args,
+        [
+            "--preset=official-readme",
+            "--env",
+            "dmc/cheetah_run",
+            "--learning-starts",
+            "500",
+            "--feature-dim",
+            "32",
+            "--seed",
+            "3",
+        ],
+    )
     assert (args.preset, args.learning_starts, args.feature_dim, args.seed) == ("official-readme", 500, 32, 3)
     assert args.actor_lr == 2e-4  # from the preset, which no flag overrides
 

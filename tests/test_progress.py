@@ -28,8 +28,9 @@ def clock(monkeypatch):
 
 def quick_start_bar(**kwargs):
     # the README's quick start: 4000 env steps at action repeat 8, learning from 1000, an evaluation every 400
-    return TrainingProgress(4000, "demo", action_repeat=8, learning_starts=1000, eval_every=400, eval_episodes=2,
-                            disable=True, **kwargs)
+    return TrainingProgress(
+        4000, "demo", action_repeat=8, learning_starts=1000, eval_every=400, eval_episodes=2, disable=True, **kwargs
+    )
 
 
 def evaluate(bar, clock, seconds, env_steps):
@@ -48,7 +49,8 @@ def test_the_budget_in_environment_and_agent_steps():
     assert quick_start_bar().budget_text(batch_size=64) == (
         "budget: 4,000 env steps = 500 agent steps (action repeat 8): 125 of random actions (--learning-starts "
         "1,000) and 376 updates at batch 64; 11 evaluations of 2 episodes (every 400 env steps). A wall-time "
-        "estimate follows the first 10 updates.")
+        "estimate follows the first 10 updates."
+    )
 
 
 def test_the_estimate_and_the_eta_count_every_phase(clock, capsys):
@@ -78,7 +80,8 @@ def test_days_are_said_plainly(clock, capsys):
         clock.now += 7.7  # the CPU's seconds per update of DeepRAD+ResAct at batch 128
         bar.update(2 * step)
     assert "weeks" in capsys.readouterr().out and "use a GPU (--device cuda) or a smaller --total-timesteps" in (
-        bar.estimate_text())
+        bar.estimate_text()
+    )
 
 
 def test_close_names_the_results_and_the_leaderboard_command(tmp_path, capsys):

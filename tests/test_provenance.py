@@ -13,8 +13,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_importing_it_needs_no_torch():
-    script = ("import sys; import resact_bench.provenance, resact_bench.records; "
-              "assert 'torch' not in sys.modules, 'torch was imported'")
+    script = (
+        "import sys; import resact_bench.provenance, resact_bench.records; "
+        "assert 'torch' not in sys.modules, 'torch was imported'"
+    )
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]
 

@@ -40,10 +40,17 @@ def test_ci_runs_the_readme_test_command():
 
 
 def test_cli_lists_tasks():
-    out = subprocess.run([sys.executable, "-m", "resact_bench", "tasks", "--group", "hard5"], capture_output=True,
-                         text=True, check=True)
-    assert out.stdout.split() == ["dmc/quadruped_walk", "dmc/pendulum_swingup", "dmc/hopper_hop",
-                                  "dmc/finger_turn_hard", "dmc/walker_run"]
-    bad = subprocess.run([sys.executable, "-m", "resact_bench", "tasks", "--group", "nope"], capture_output=True,
-                         text=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "resact_bench", "tasks", "--group", "hard5"], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == [
+        "dmc/quadruped_walk",
+        "dmc/pendulum_swingup",
+        "dmc/hopper_hop",
+        "dmc/finger_turn_hard",
+        "dmc/walker_run",
+    ]
+    bad = subprocess.run(
+        [sys.executable, "-m", "resact_bench", "tasks", "--group", "nope"], capture_output=True, text=True
+    )
     assert bad.returncode == 2 and "unknown group 'nope'" in bad.stderr

@@ -10,15 +10,16 @@ import numpy as np
 import pytest
 
 import resact_bench as rb
-from resact_bench.errors import (
-    DuplicateTaskError,
-    InvalidOverrideError,
-    SimulatorNotInstalledError,
-    UnknownTaskError,
-)
+from resact_bench.errors import DuplicateTaskError, InvalidOverrideError, SimulatorNotInstalledError, UnknownTaskError
 
-COMMON6 = ["dmc/cartpole_swingup", "dmc/reacher_easy", "dmc/cheetah_run", "dmc/walker_walk", "dmc/finger_spin",
-           "dmc/ball_in_cup_catch"]
+COMMON6 = [
+    "dmc/cartpole_swingup",
+    "dmc/reacher_easy",
+    "dmc/cheetah_run",
+    "dmc/walker_walk",
+    "dmc/finger_spin",
+    "dmc/ball_in_cup_catch",
+]
 HARD5 = ["dmc/quadruped_walk", "dmc/pendulum_swingup", "dmc/hopper_hop", "dmc/finger_turn_hard", "dmc/walker_run"]
 
 
@@ -32,17 +33,32 @@ def test_the_eleven_dmc_tasks_with_their_groups_and_budgets():
 
 @pytest.mark.parametrize(
     "name, repeat, camera",
-    [("dmc/cartpole_swingup", 8, 0), ("dmc/finger_spin", 2, 0), ("dmc/walker_walk", 2, 0), ("dmc/cheetah_run", 4, 0),
-     ("dmc/reacher_easy", 4, 0), ("dmc/ball_in_cup_catch", 4, 0), ("dmc/quadruped_walk", 4, 2)],
+    [
+        ("dmc/cartpole_swingup", 8, 0),
+        ("dmc/finger_spin", 2, 0),
+        ("dmc/walker_walk", 2, 0),
+        ("dmc/cheetah_run", 4, 0),
+        ("dmc/reacher_easy", 4, 0),
+        ("dmc/ball_in_cup_catch", 4, 0),
+        ("dmc/quadruped_walk", 4, 2),
+    ],
 )
 def test_community_settings(name, repeat, camera):
     task = rb.spec(name)
     assert (task.action_repeat, task.camera, task.frame_stack, task.episode_env_steps, task.max_score) == (
-        repeat, camera, 3, 1000, 1000.0)
+        repeat,
+        camera,
+        3,
+        1000,
+        1000.0,
+    )
 
 
 def test_unknown_name_suggests_the_closest():
-    with pytest.raises(UnknownTaskError, match=re.escape("unknown task 'dmc/finger_spn'. Did you mean: dmc/finger_spin, dmc/finger_turn_hard?")):
+    with pytest.raises(
+        UnknownTaskError,
+        match=re.escape("unknown task 'dmc/finger_spn'. Did you mean: dmc/finger_spin, dmc/finger_turn_hard?"),
+    ):
         rb.make("dmc/finger_spn")
     with pytest.raises(UnknownTaskError, match=re.escape("Did you mean: dmc/cheetah_run")):
         rb.spec("cheetah_run")
@@ -58,12 +74,17 @@ def test_unknown_suite_and_group_list_the_known_ones():
 
 
 def test_bad_overrides_say_what_is_allowed():
-    with pytest.raises(InvalidOverrideError, match=re.escape(
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape(
             "make('dmc/cheetah_run'): unknown override(s) ['frame_skip']; allowed are ['action_repeat', 'image_size', "
-            "'frame_stack', 'episode_env_steps', 'camera', 'kwargs'] and previous_step")):
+            "'frame_stack', 'episode_env_steps', 'camera', 'kwargs'] and previous_step"
+        ),
+    ):
         rb.make("dmc/cheetah_run", frame_skip=4)
-    with pytest.raises(InvalidOverrideError, match=re.escape(
-            "make('dmc/cheetah_run'): image_size must be an int >= 1, got '84'")):
+    with pytest.raises(
+        InvalidOverrideError, match=re.escape("make('dmc/cheetah_run'): image_size must be an int >= 1, got '84'")
+    ):
         rb.make("dmc/cheetah_run", image_size="84")
     with pytest.raises(InvalidOverrideError, match=re.escape("action_repeat must be an int >= 1, got 0")):
         rb.make("dmc/cheetah_run", action_repeat=0)
@@ -74,9 +95,13 @@ def test_bad_overrides_say_what_is_allowed():
 
 
 def test_camera_that_does_not_exist():
-    with pytest.raises(InvalidOverrideError, match=re.escape(
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape(
             "camera 7 does not exist in dm_control domain 'cheetah': use an id in -1..1 (-1 is the free camera) "
-            "or one of the names ['side', 'back']")):
+            "or one of the names ['side', 'back']"
+        ),
+    ):
         rb.make("dmc/cheetah_run", camera=7)
     env = rb.make("dmc/cheetah_run", camera="back", image_size=16)  # a name works too
     assert env.reset(seed=0)[0].shape == (9, 16, 16)
@@ -84,8 +109,14 @@ def test_camera_that_does_not_exist():
 
 def test_register_from_python(temporary_tasks):
     temporary_tasks.append("mine/walker_stand")
-    task = rb.register("mine/walker_stand", backend="dmc", kwargs={"domain": "walker", "task": "stand"},
-                       action_repeat=2, episode_env_steps=20, group="mine")
+    task = rb.register(
+        "mine/walker_stand",
+        backend="dmc",
+        kwargs={"domain": "walker", "task": "stand"},
+        action_repeat=2,
+        episode_env_steps=20,
+        group="mine",
+    )
     assert "mine/walker_stand" in rb.list_tasks() and rb.list_tasks(group="mine") == ["mine/walker_stand"]
     env = rb.make(task.name, image_size=16)
     obs, _ = env.reset(seed=0)
@@ -95,8 +126,10 @@ def test_register_from_python(temporary_tasks):
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         steps += 1
     assert steps == 10 and info["episode_env_steps"] == 20 and not terminated
-    with pytest.raises(DuplicateTaskError, match=re.escape(
-            "task 'mine/walker_stand' is already registered; pass override=True to replace it")):
+    with pytest.raises(
+        DuplicateTaskError,
+        match=re.escape("task 'mine/walker_stand' is already registered; pass override=True to replace it"),
+    ):
         rb.register("mine/walker_stand", backend="dmc", kwargs={"domain": "walker", "task": "stand"})
     rb.register("mine/walker_stand", backend="dmc", kwargs={"domain": "walker", "task": "stand"}, override=True)
 
@@ -113,13 +146,16 @@ def test_register_rejects_bad_fields(temporary_tasks):
 
 
 def test_bad_backend_kwargs():
-    with pytest.raises(InvalidOverrideError, match=re.escape("dm_control domain 'cheetah' has no task 'walk'; its tasks are: run")):
+    with pytest.raises(
+        InvalidOverrideError, match=re.escape("dm_control domain 'cheetah' has no task 'walk'; its tasks are: run")
+    ):
         rb.make("dmc/cheetah_run", kwargs={"task": "walk"})
 
 
 def test_task_added_by_a_table_entry(tmp_path, temporary_tasks):
     table = tmp_path / "extra.toml"
-    table.write_text(textwrap.dedent("""
+    table.write_text(
+        textwrap.dedent("""
         [suite]
         name = "extra"
         backend = "dmc"
@@ -130,7 +166,8 @@ def test_task_added_by_a_table_entry(tmp_path, temporary_tasks):
         action_repeat = 2
         group = "extra"
         budgets = [100_000]
-    """))
+    """)
+    )
     names = rb.load_table(table)
     temporary_tasks.extend(names)
     assert names == ["extra/walker_stand"]
@@ -142,10 +179,13 @@ def test_task_added_by_a_table_entry(tmp_path, temporary_tasks):
 
 def test_bad_table_names_the_file_and_the_field(tmp_path):
     table = tmp_path / "bad.toml"
-    table.write_text('[suite]\nname = "bad"\nbackend = "dmc"\n[tasks.a]\nkwargs = {domain = "walker", task = "stand"}\n'
-                     'action_repeats = 2\n')
-    with pytest.raises(InvalidOverrideError, match=re.escape(f"task table {table}: task bad/a: unknown field(s) "
-                                                             "['action_repeats']")):
+    table.write_text(
+        '[suite]\nname = "bad"\nbackend = "dmc"\n[tasks.a]\nkwargs = {domain = "walker", task = "stand"}\n'
+        "action_repeats = 2\n"
+    )
+    with pytest.raises(
+        InvalidOverrideError, match=re.escape(f"task table {table}: task bad/a: unknown field(s) ['action_repeats']")
+    ):
         rb.load_table(table)
     table.write_text("[suite\n")
     with pytest.raises(InvalidOverrideError, match=re.escape(f"task table {table} is not valid TOML")):
@@ -162,7 +202,8 @@ def test_gymnasium_make_with_the_namespace():
 def test_module_prefix_imports_the_registering_module(tmp_path, monkeypatch, temporary_tasks):
     (tmp_path / "my_tasks.py").write_text(
         "import resact_bench as rb\n"
-        "rb.register('mine/hopper_stand', backend='dmc', kwargs={'domain': 'hopper', 'task': 'stand'})\n")
+        "rb.register('mine/hopper_stand', backend='dmc', kwargs={'domain': 'hopper', 'task': 'stand'})\n"
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     temporary_tasks.append("mine/hopper_stand")
     assert rb.spec("my_tasks:mine/hopper_stand").kwargs["domain"] == "hopper"
@@ -174,20 +215,29 @@ def test_missing_simulator_names_the_pip_command(temporary_tasks):
     rb.register_backend("fakesim", "no_such_simulator_module_xyz", extra="fakesim", override=True)
     temporary_tasks.append("fake/task")
     rb.register("fake/task", backend="fakesim")
-    with pytest.raises(SimulatorNotInstalledError, match=re.escape(
-            'task fake/task needs the fakesim simulator, which could not be imported (No module named '
-            "'no_such_simulator_module_xyz'). Install it with: pip install \"resact-bench[fakesim]\"")):
+    with pytest.raises(
+        SimulatorNotInstalledError,
+        match=re.escape(
+            "task fake/task needs the fakesim simulator, which could not be imported (No module named "
+            "'no_such_simulator_module_xyz'). Install it with: pip install \"resact-bench[fakesim]\""
+        ),
+    ):
         rb.make("fake/task")
 
 
 def test_tables_from_the_environment_variable(tmp_path):
     table = tmp_path / "env.toml"
-    table.write_text('[suite]\nname = "envvar"\nbackend = "dmc"\n[tasks.walker_stand]\n'
-                     'kwargs = {domain = "walker", task = "stand"}\n')
+    table.write_text(
+        '[suite]\nname = "envvar"\nbackend = "dmc"\n[tasks.walker_stand]\n'
+        'kwargs = {domain = "walker", task = "stand"}\n'
+    )
     out = subprocess.run(
         [sys.executable, "-c", "import resact_bench as rb; print(rb.list_tasks(suite='envvar'))"],
-        env={**__import__("os").environ, "RESACT_BENCH_TABLES": str(table)}, capture_output=True, text=True,
-        check=True)
+        env={**__import__("os").environ, "RESACT_BENCH_TABLES": str(table)},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert out.stdout.strip() == "['envvar/walker_stand']"
 
 
@@ -212,12 +262,14 @@ def test_resolve_applies_the_overrides_and_leaves_the_registry_alone():
     assert dict(task.kwargs) == {"domain": "finger", "task": "spin", "environment_kwargs": {}}  # merged, not replaced
     assert rb.spec("dmc/finger_spin").image_size == 84 and "environment_kwargs" not in rb.spec("dmc/finger_spin").kwargs
     assert rb.resolve("dmc/finger_spin") == rb.spec("dmc/finger_spin")
-    assert rb.resolve(task, frame_stack=2) == rb.resolve("dmc/finger_spin", image_size=16, action_repeat=1,
-                                                         kwargs={"environment_kwargs": {}}, frame_stack=2)
+    assert rb.resolve(task, frame_stack=2) == rb.resolve(
+        "dmc/finger_spin", image_size=16, action_repeat=1, kwargs={"environment_kwargs": {}}, frame_stack=2
+    )
 
 
-@pytest.mark.parametrize("overrides", [{"frame_skip": 4}, {"image_size": "84"}, {"action_repeat": 0},
-                                       {"camera": 1.5}, {"kwargs": [1]}])
+@pytest.mark.parametrize(
+    "overrides", [{"frame_skip": 4}, {"image_size": "84"}, {"action_repeat": 0}, {"camera": 1.5}, {"kwargs": [1]}]
+)
 def test_resolve_refuses_what_make_refuses_with_the_same_sentence(overrides):
     with pytest.raises(InvalidOverrideError) as made:
         rb.make("dmc/cheetah_run", **overrides)
@@ -228,8 +280,12 @@ def test_resolve_refuses_what_make_refuses_with_the_same_sentence(overrides):
 
 
 def test_resolve_refuses_make_keywords_and_unknown_names():
-    with pytest.raises(InvalidOverrideError, match=re.escape(
-            "resolve('dmc/cheetah_run'): unknown override(s) ['previous_step']; allowed are ['action_repeat', ")):
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape(
+            "resolve('dmc/cheetah_run'): unknown override(s) ['previous_step']; allowed are ['action_repeat', "
+        ),
+    ):
         rb.resolve("dmc/cheetah_run", previous_step=True)
     with pytest.raises(UnknownTaskError, match=re.escape("unknown task 'dmc/finger_spn'. Did you mean")):
         rb.resolve("dmc/finger_spn")
@@ -259,8 +315,9 @@ def test_make_checks_a_spec_built_by_hand():
         rb.make(rb.TaskSpec(name="mine/x", backend="mjx"))
     with pytest.raises(TypeError, match=re.escape("task must be a name like 'dmc/finger_spin' or a TaskSpec")):
         rb.resolve(3)
-    env = rb.make(rb.TaskSpec(name="mine/x", backend="dmc", kwargs={"domain": "walker", "task": "stand"},
-                              image_size=16))
+    env = rb.make(
+        rb.TaskSpec(name="mine/x", backend="dmc", kwargs={"domain": "walker", "task": "stand"}, image_size=16)
+    )
     assert env.reset(seed=0)[0].shape == (9, 16, 16) and "mine/x" not in rb.list_tasks()  # nothing registered
 
 

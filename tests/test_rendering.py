@@ -21,10 +21,14 @@ def fresh_choice(monkeypatch):
 
 def test_no_backend_names_the_system_packages(fresh_choice, monkeypatch):
     monkeypatch.setattr(rendering, "_probe", lambda backend: f"{backend} broke")
-    with pytest.raises(RenderingBackendError, match=re.escape(
+    with pytest.raises(
+        RenderingBackendError,
+        match=re.escape(
             "No headless OpenGL backend works for MuJoCo (tried egl: egl broke; osmesa: osmesa broke). Install the "
             "system packages, e.g. `apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0` for EGL or "
-            "`apt-get install -y libosmesa6` for OSMesa")):
+            "`apt-get install -y libosmesa6` for OSMesa"
+        ),
+    ):
         rendering.ensure_mujoco_gl()
 
 
@@ -50,9 +54,17 @@ def test_a_real_probe_of_this_machine_finds_a_backend():
 def test_unset_mujoco_gl_picks_and_says_which():
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     proc = subprocess.run(
-        [sys.executable, "-c", "import resact_bench as rb; print(rb.make('dmc/cartpole_swingup', image_size=8)"
-                               ".reset(seed=0)[0].max() > 0)"],
-        env=env, capture_output=True, text=True, timeout=120)
+        [
+            sys.executable,
+            "-c",
+            "import resact_bench as rb; print(rb.make('dmc/cartpole_swingup', image_size=8)"
+            ".reset(seed=0)[0].max() > 0)",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "True"
     assert re.search(r"MUJOCO_GL was unset; rendering headless with (egl|osmesa)", proc.stderr)
@@ -62,6 +74,10 @@ def test_mujoco_imported_first_without_display_is_explained(fresh_choice, monkey
     monkeypatch.setitem(sys.modules, "mujoco", object())
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    with pytest.raises(RenderingBackendError, match=re.escape(
-            "mujoco (or dm_control) was imported before resact_bench could choose a headless OpenGL backend")):
+    with pytest.raises(
+        RenderingBackendError,
+        match=re.escape(
+            "mujoco (or dm_control) was imported before resact_bench could choose a headless OpenGL backend"
+        ),
+    ):
         rendering.ensure_mujoco_gl()

@@ -83,8 +83,13 @@ def run(buf: ReplayBuffer, env: gym.Env, agent_steps: int, on_step=None) -> tupl
         buf.add(action, reward, next_obs, terminated, truncated)
         frames_written += 1
         reference[float(action[0])] = dict(
-            prev_obs=prev_obs, obs=obs, next_obs=next_obs, prev_action=prev_action, action=action,
-            reward=np.float32(reward), not_done=np.float32(0.0 if terminated else 1.0),
+            prev_obs=prev_obs,
+            obs=obs,
+            next_obs=next_obs,
+            prev_action=prev_action,
+            action=action,
+            reward=np.float32(reward),
+            not_done=np.float32(0.0 if terminated else 1.0),
             frames=set(decode(obs)) | set(decode(next_obs)) | (set(decode(prev_obs)) if prev_action.any() else set()),
         )
         if terminated or truncated:
@@ -210,7 +215,7 @@ def test_batch_layout_and_no_aliasing():
         assert x.is_contiguous()
         assert not np.may_share_memory(x.numpy(), buf._storage.frames)
         assert not np.may_share_memory(x.numpy(), buf._storage.actions)
-        for y in tensors[i + 1:]:
+        for y in tensors[i + 1 :]:
             assert not np.may_share_memory(x.numpy(), y.numpy())
 
 
@@ -301,8 +306,13 @@ def real_env_buffers():
         for buf in buffers:
             buf.add(action, reward, next_obs["pixels"], terminated, truncated)
         reference[float(action[0])] = dict(
-            prev_obs=obs["prev_pixels"], obs=obs["pixels"], next_obs=next_obs["pixels"], prev_action=obs["prev_action"],
-            action=action, reward=np.float32(reward), not_done=np.float32(0.0 if terminated else 1.0),
+            prev_obs=obs["prev_pixels"],
+            obs=obs["pixels"],
+            next_obs=next_obs["pixels"],
+            prev_action=obs["prev_action"],
+            action=action,
+            reward=np.float32(reward),
+            not_done=np.float32(0.0 if terminated else 1.0),
         )
         if terminated or truncated:
             next_obs, _ = env.reset()
@@ -382,7 +392,13 @@ def test_storage_dir_memory_maps_every_array_and_reopens_it(tmp_path, capsys):
     buf = ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=1, storage_dir=tmp_path)
     assert f"memory-mapped in {tmp_path}" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "actions.npy", "frames.npy", "rewards.npy", "step.npy", "storage_id", "terminated.npy"]
+        "actions.npy",
+        "frames.npy",
+        "rewards.npy",
+        "step.npy",
+        "storage_id",
+        "terminated.npy",
+    ]
     reference, _ = run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=20)
     check_batch(buf.sample(200, "cpu"), reference)  # sampling from the mapping: every field exact
     frames = np.load(tmp_path / "frames.npy", mmap_mode="r")
@@ -402,7 +418,8 @@ def test_state_dict_round_trip_continues_the_same_stream(tmp_path, storage):
     calls = events(SCHEDULE, 30)
     cut = 17  # in the middle of an episode: the open episode's last observation is part of the state
     make = lambda d: ReplayBuffer(  # noqa: E731
-        capacity=100, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=4, storage_dir=d)
+        capacity=100, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=4, storage_dir=d
+    )
     uninterrupted = feed(make(None), calls)
     first = make(tmp_path / "replay" if storage else None)
     before = feed(first, calls[:cut])
@@ -421,13 +438,14 @@ def test_resume_after_a_kill_when_the_ring_has_wrapped(tmp_path, kill_after):
     capacity = 13
     calls = events(SCHEDULE, 70)
     make = lambda d=None, seed=3: ReplayBuffer(  # noqa: E731
-        capacity=capacity, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=seed, storage_dir=d)
+        capacity=capacity, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=seed, storage_dir=d
+    )
     uninterrupted = feed(make(), calls)
     cut = 30  # 30 calls in: the ring has wrapped twice
     killed = make(tmp_path)
     before = feed(killed, calls[:cut])
     state = pickle.loads(pickle.dumps(killed.state_dict()))
-    feed(killed, calls[cut:cut + kill_after])  # the run goes on, then dies: its writes stay in the files
+    feed(killed, calls[cut : cut + kill_after])  # the run goes on, then dies: its writes stay in the files
     del killed
     assert (tmp_path / f"undo-{state['next_g']}.bin").stat().st_size > 0
 
@@ -441,7 +459,7 @@ def test_resume_after_a_kill_when_the_ring_has_wrapped(tmp_path, kill_after):
     naive = make(tmp_path / "naive")
     feed(naive, calls[:cut])
     naive_state = naive.state_dict()
-    feed(naive, calls[cut:cut + kill_after])
+    feed(naive, calls[cut : cut + kill_after])
     (tmp_path / "naive" / f"undo-{naive_state['next_g']}.bin").write_bytes(b"")
     broken = make(tmp_path / "naive")
     broken.load_state_dict(naive_state)
@@ -451,7 +469,8 @@ def test_resume_after_a_kill_when_the_ring_has_wrapped(tmp_path, kill_after):
 def test_a_second_kill_before_the_next_checkpoint_resumes_again(tmp_path):
     calls = events(SCHEDULE, 60)
     make = lambda: ReplayBuffer(  # noqa: E731
-        capacity=11, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=8, storage_dir=tmp_path)
+        capacity=11, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=8, storage_dir=tmp_path
+    )
     uninterrupted = feed(ReplayBuffer(capacity=11, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=8), calls)
     buf = make()
     before = feed(buf, calls[:25])
@@ -490,7 +509,8 @@ def test_resume_from_the_previous_checkpoint_when_the_ring_has_wrapped(tmp_path,
     capacity = 13
     calls = events(SCHEDULE, 90)
     make = lambda d=None: ReplayBuffer(  # noqa: E731
-        capacity=capacity, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=6, storage_dir=d)
+        capacity=capacity, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=6, storage_dir=d
+    )
     uninterrupted = feed(make(), calls)
     previous_cut = 30  # the ring has wrapped before each checkpoint
     buf = make(tmp_path)
@@ -500,11 +520,11 @@ def test_resume_from_the_previous_checkpoint_when_the_ring_has_wrapped(tmp_path,
     feed(buf, calls[previous_cut:newest_cut])
     newest = pickle.loads(pickle.dumps(buf.state_dict()))
     assert (newest["next_g"] - previous["next_g"] > capacity) == (newest_cut == 52)
-    feed(buf, calls[newest_cut:newest_cut + kill_after])
+    feed(buf, calls[newest_cut : newest_cut + kill_after])
     if then == "resumed-from-newest-and-killed":  # checkpoint.pt loaded fine once, and was damaged since
         buf = make(tmp_path)
         buf.load_state_dict(newest)
-        feed(buf, calls[newest_cut:newest_cut + kill_after + 7])
+        feed(buf, calls[newest_cut : newest_cut + kill_after + 7])
     elif then == "checkpointing-when-killed":  # killed before the next checkpoint was saved: .pt and .prev.pt stand
         buf.state_dict()
     del buf
@@ -527,8 +547,9 @@ def test_a_checkpoint_older_than_the_previous_one_cannot_be_resumed(tmp_path):
         buf.state_dict()
     feed(buf, calls[30:31])
     with pytest.raises(ValueError, match=re.escape(f"undo-{oldest['next_g']}.bin is missing")):
-        ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A,
-                     storage_dir=tmp_path).load_state_dict(oldest)
+        ReplayBuffer(
+            capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path
+        ).load_state_dict(oldest)
 
 
 def test_load_state_dict_errors(tmp_path):
@@ -539,8 +560,9 @@ def test_load_state_dict_errors(tmp_path):
         ReplayBuffer(capacity=12, frame_shape=(3, H, W), frame_stack=K, action_dim=A).load_state_dict(state)
     with pytest.raises(ValueError, match=re.escape("state holds no arrays: it is of a buffer with storage_dir")):
         ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A).load_state_dict(state)
-    elsewhere = ReplayBuffer(capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A,
-                             storage_dir=tmp_path / "b")
+    elsewhere = ReplayBuffer(
+        capacity=10, frame_shape=(3, H, W), frame_stack=K, action_dim=A, storage_dir=tmp_path / "b"
+    )
     with pytest.raises(ValueError, match=re.escape("is not the one this state was saved with")):
         elsewhere.load_state_dict(state)
     (tmp_path / "a" / f"undo-{state['next_g']}.bin").unlink()
@@ -557,7 +579,8 @@ def test_device_copy_of_the_frames_gathers_the_same_batches(tmp_path, capsys):
     buffer, across episode boundaries, wrap-around and a resume after a kill (the copy follows the host arrays)."""
     capacity, calls, cut = 13, events(SCHEDULE, 70), 30
     make = lambda d=None, device=None: ReplayBuffer(  # noqa: E731
-        capacity=capacity, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=3, storage_dir=d, device=device)
+        capacity=capacity, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=3, storage_dir=d, device=device
+    )
     uninterrupted = feed(make(), calls)
     mirrored = make(device="cpu")
     assert "the frames also on cpu" in capsys.readouterr().err
@@ -567,7 +590,7 @@ def test_device_copy_of_the_frames_gathers_the_same_batches(tmp_path, capsys):
     killed = make(tmp_path, device="cpu")
     before = feed(killed, calls[:cut])
     state = pickle.loads(pickle.dumps(killed.state_dict()))
-    feed(killed, calls[cut:cut + 11])  # the killed run overwrote slots the resumed run still samples
+    feed(killed, calls[cut : cut + 11])  # the killed run overwrote slots the resumed run still samples
     del killed
     resumed = make(tmp_path, device="cpu")
     resumed.load_state_dict(state)
@@ -585,8 +608,10 @@ def test_device_copy_is_used_for_sampling(monkeypatch):
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_device_copy_on_cuda_matches_the_host_buffer():
-    bufs = [ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=5, device=device)
-            for device in (None, "cuda")]
+    bufs = [
+        ReplayBuffer(capacity=30, frame_shape=(3, H, W), frame_stack=K, action_dim=A, seed=5, device=device)
+        for device in (None, "cuda")
+    ]
     for buf in bufs:
         run(buf, stacked(CounterFrameEnv(SCHEDULE)), agent_steps=40)  # wraps the ring
     on_host, on_device = bufs[0].sample(64, "cpu"), bufs[1].sample(64, "cuda")

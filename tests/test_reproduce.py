@@ -13,8 +13,24 @@ import resact_bench as rb
 from resact_bench.agent_files import AGENTS
 from resact_bench.reproduce import main, parse_budget, plan
 
-TINY = ["--learning-starts", "16", "--eval-every", "16", "--episode-env-steps", "16", "--eval-episodes", "1",
-        "--batch-size", "8", "--image-size", "32", "--buffer-size", "1000", "--device", "cpu"]
+TINY = [
+    "--learning-starts",
+    "16",
+    "--eval-every",
+    "16",
+    "--episode-env-steps",
+    "16",
+    "--eval-episodes",
+    "1",
+    "--batch-size",
+    "8",
+    "--image-size",
+    "32",
+    "--buffer-size",
+    "1000",
+    "--device",
+    "cpu",
+]
 
 
 def planned(out: str) -> set[tuple[str, str, int, str]]:
@@ -24,8 +40,14 @@ def planned(out: str) -> set[tuple[str, str, int, str]]:
         if line.strip().startswith("[new]"):
             cmd = line.split()
             agent = cmd[2].rsplit("/", 1)[-1].removesuffix(".py")
-            runs.add((agent, cmd[cmd.index("--env") + 1], int(cmd[cmd.index("--seed") + 1]),
-                      cmd[cmd.index("--total-timesteps") + 1]))
+            runs.add(
+                (
+                    agent,
+                    cmd[cmd.index("--env") + 1],
+                    int(cmd[cmd.index("--seed") + 1]),
+                    cmd[cmd.index("--total-timesteps") + 1],
+                )
+            )
     return runs
 
 
@@ -44,9 +66,32 @@ def test_table1_dry_run_lists_exactly_the_papers_runs_with_the_task_tables_setti
 
 
 def test_subsets_budget_and_cost_measured_here(capsys, tmp_path):
-    code = main(["table3", "--agents", "deeprad_resact", "--tasks", "dmc/walker_run", "--seeds", "2", "--budget",
-                 "20K", "--dry-run", "--out-dir", str(tmp_path), "--batch-size", "4", "--image-size", "40",
-                 "--crop-size", "32", "--translate-size", "40", "--device", "cpu"])
+    code = main(
+        [
+            "table3",
+            "--agents",
+            "deeprad_resact",
+            "--tasks",
+            "dmc/walker_run",
+            "--seeds",
+            "2",
+            "--budget",
+            "20K",
+            "--dry-run",
+            "--out-dir",
+            str(tmp_path),
+            "--batch-size",
+            "4",
+            "--image-size",
+            "40",
+            "--crop-size",
+            "32",
+            "--translate-size",
+            "40",
+            "--device",
+            "cpu",
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 0
     assert planned(captured.out) == {("deeprad_resact", "dmc/walker_run", s, "20000") for s in (1, 2)}
@@ -54,12 +99,15 @@ def test_subsets_budget_and_cost_measured_here(capsys, tmp_path):
     assert "measured on cpu" in captured.out
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["table1", "--agents", "dreamer"], "table1 has no column for dreamer; its agents are sac_pixel"),
-    (["table3", "--tasks", "dmc/cartpole_swingup"], "table3 has no row for dmc/cartpole_swingup"),
-    (["table1", "--budget", "ten"], "--budget takes environment steps as 100000, 100K or 1M, got 'ten'"),
-    (["table1", "--total-timesteps", "5"], "is --budget (environment steps), not --total-timesteps"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["table1", "--agents", "dreamer"], "table1 has no column for dreamer; its agents are sac_pixel"),
+        (["table3", "--tasks", "dmc/cartpole_swingup"], "table3 has no row for dmc/cartpole_swingup"),
+        (["table1", "--budget", "ten"], "--budget takes environment steps as 100000, 100K or 1M, got 'ten'"),
+        (["table1", "--total-timesteps", "5"], "is --budget (environment steps), not --total-timesteps"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(capsys, argv, message):
     assert main(argv) == 2
     assert message in capsys.readouterr().err
@@ -67,15 +115,31 @@ def test_bad_input_is_one_line_and_exit_2(capsys, argv, message):
 
 def test_budgets_parse_and_default_to_the_largest_task_budget():
     assert (parse_budget("100K"), parse_budget("1M"), parse_budget("25000"), parse_budget("2.5k")) == (
-        100_000, 1_000_000, 25_000, 2_500)
+        100_000,
+        1_000_000,
+        25_000,
+        2_500,
+    )
     assert plan("table3").budget == 1_000_000 and plan("table4").budget == 100_000
     assert plan("table2").agents == ("deeprad_resact",)
 
 
 def test_a_tiny_reproduction_runs_skips_on_rerun_and_writes_its_leaderboard(capsys, tmp_path, monkeypatch):
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
-    argv = ["table1", "--agents", "sac_pixel", "--tasks", "dmc/cartpole_swingup", "--seeds", "1", "--budget", "32",
-            "--out-dir", str(tmp_path), *TINY]
+    argv = [
+        "table1",
+        "--agents",
+        "sac_pixel",
+        "--tasks",
+        "dmc/cartpole_swingup",
+        "--seeds",
+        "1",
+        "--budget",
+        "32",
+        "--out-dir",
+        str(tmp_path),
+        *TINY,
+    ]
     assert main(argv) == 0
     run_dir = tmp_path / "sac_pixel" / "dmc__cartpole_swingup" / "seed1"
     summary = json.loads((run_dir / "summary.json").read_text())

@@ -33,13 +33,42 @@ AGENTS = ("sac_pixel_resact", "deeprad")  # deeprad: RAD's augmentation draws fr
 
 
 def flags(agent: str, out_dir: Path, *extra: str) -> list[str]:
-    sizes = ["--image-size", "36", "--crop-size", "32", "--translate-size", "36"] if "rad" in agent else [
-        "--image-size", "32"]
+    sizes = (
+        ["--image-size", "36", "--crop-size", "32", "--translate-size", "36"]
+        if "rad" in agent
+        else ["--image-size", "32"]
+    )
     return [
-        "--env", TASK, "--seed", str(SEED), "--total-timesteps", str(TOTAL), "--learning-starts", "16",
-        "--eval-every", str(EVAL_EVERY), "--eval-episodes", "1", "--episode-env-steps", "16", "--batch-size", "8",
-        "--buffer-size", "12", "--hidden-dim", "32", "--feature-dim", "16", "--checkpoint-every", str(CHECKPOINT_EVERY),
-        "--device", "cpu", "--out-dir", str(out_dir), *sizes, *extra,
+        "--env",
+        TASK,
+        "--seed",
+        str(SEED),
+        "--total-timesteps",
+        str(TOTAL),
+        "--learning-starts",
+        "16",
+        "--eval-every",
+        str(EVAL_EVERY),
+        "--eval-episodes",
+        "1",
+        "--episode-env-steps",
+        "16",
+        "--batch-size",
+        "8",
+        "--buffer-size",
+        "12",
+        "--hidden-dim",
+        "32",
+        "--feature-dim",
+        "16",
+        "--checkpoint-every",
+        str(CHECKPOINT_EVERY),
+        "--device",
+        "cpu",
+        "--out-dir",
+        str(out_dir),
+        *sizes,
+        *extra,
     ]
 
 
@@ -51,8 +80,14 @@ def agent_env(pythonpath: Path | None = None) -> dict[str, str]:
 
 
 def start(agent: str, args: list[str], **kwargs) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, str(REPO / "agents" / f"{agent}.py"), *args], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kwargs)
+    return subprocess.Popen(
+        [sys.executable, str(REPO / "agents" / f"{agent}.py"), *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        **kwargs,
+    )
 
 
 def run(agent: str, args: list[str], **kwargs) -> tuple[int, str]:
@@ -136,8 +171,10 @@ def runs(tmp_path_factory) -> dict[str, dict]:
     jobs = [(agent, kind) for agent in AGENTS for kind in kinds] + [(AGENTS[0], "fallback")]
     started = time.monotonic()
     with concurrent.futures.ThreadPoolExecutor(2) as pool:
-        futures = {(agent, kind): pool.submit(kinds.get(kind, resumed_from_the_previous_checkpoint), agent)
-                   for agent, kind in jobs}
+        futures = {
+            (agent, kind): pool.submit(kinds.get(kind, resumed_from_the_previous_checkpoint), agent)
+            for agent, kind in jobs
+        }
         done = {key: future.result() for key, future in futures.items()}
     print(f"resume runs: {time.monotonic() - started:.0f} s")
     return {agent: {kind: done[agent, kind] for a, kind in jobs if a == agent} for agent in AGENTS}
@@ -194,8 +231,13 @@ def test_a_run_directory_with_results_is_never_overwritten(runs, tmp_path):
     before = (run_dir / "evals.jsonl").read_bytes()
     out_dir = run_dir.parents[2]
     code, output = run("sac_pixel_resact", flags("sac_pixel_resact", out_dir))  # no --resume: refused, saying how
-    assert code == 2 and (f"{run_dir} already holds a finished run; to run it again, use another --seed or --out-dir, "
-                          "or --overwrite") in output, output[-3000:]
+    assert (
+        code == 2
+        and (
+            f"{run_dir} already holds a finished run; to run it again, use another --seed or --out-dir, or --overwrite"
+        )
+        in output
+    ), output[-3000:]
     code, output = run("sac_pixel_resact", flags("sac_pixel_resact", out_dir, "--resume"))
     assert code == 2 and f"--resume: {run_dir} holds a finished run, there is nothing to resume" in output
     assert (run_dir / "evals.jsonl").read_bytes() == before
@@ -247,10 +289,36 @@ rb.register("mine/nan_after", backend="nan_after", kwargs={"nan_after": 40}, act
 def test_a_nan_loss_stops_the_run_and_the_last_checkpoint_still_loads(tmp_path):
     (tmp_path / "nan_task.py").write_text(textwrap.dedent(NAN_MODULE))
     out_dir = tmp_path / "runs"
-    args = ["--env", "nan_task:mine/nan_after", "--seed", "1", "--total-timesteps", "200", "--learning-starts", "8",
-            "--eval-every", "200", "--eval-episodes", "1", "--batch-size", "8", "--buffer-size", "50",
-            "--hidden-dim", "32", "--feature-dim", "16", "--image-size", "16", "--checkpoint-every", "16",
-            "--device", "cpu", "--out-dir", str(out_dir)]
+    args = [
+        "--env",
+        "nan_task:mine/nan_after",
+        "--seed",
+        "1",
+        "--total-timesteps",
+        "200",
+        "--learning-starts",
+        "8",
+        "--eval-every",
+        "200",
+        "--eval-episodes",
+        "1",
+        "--batch-size",
+        "8",
+        "--buffer-size",
+        "50",
+        "--hidden-dim",
+        "32",
+        "--feature-dim",
+        "16",
+        "--image-size",
+        "16",
+        "--checkpoint-every",
+        "16",
+        "--device",
+        "cpu",
+        "--out-dir",
+        str(out_dir),
+    ]
     proc = start("sac_pixel", args, env=agent_env(pythonpath=tmp_path))
     output, _ = proc.communicate(timeout=300)
     run_dir = run_dir_for(out_dir, "sac_pixel", "mine/nan_after", 1)

@@ -59,8 +59,17 @@ class TinyArgs(RunArgs):
 def test_a_run_stops_at_a_bad_loss_before_its_next_checkpoint(tmp_path):
     """The loop of an agent with TrainingRun, its update replaced by losses that go NaN at one update: no checkpoint
     after that update is written, and the error names its env step."""
-    args = TinyArgs(env="dmc/cartpole_swingup", total_timesteps=1600, eval_every=1600, eval_episodes=1,
-                    image_size=32, episode_env_steps=80, checkpoint_every=80, device="cpu", out_dir=str(tmp_path))
+    args = TinyArgs(
+        env="dmc/cartpole_swingup",
+        total_timesteps=1600,
+        eval_every=1600,
+        eval_episodes=1,
+        image_size=32,
+        episode_env_steps=80,
+        checkpoint_every=80,
+        device="cpu",
+        out_dir=str(tmp_path),
+    )
     run = TrainingRun(args)
     replay_buffer = run.replay_buffer()
     obs = run.start({}, replay_buffer, act=lambda obs, deterministic: np.zeros(run.action_dim, np.float32))

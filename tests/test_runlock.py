@@ -52,9 +52,15 @@ class Args:
 def live_run(tmp_path):
     """A run alive in a child process, after its first evaluation; yields (process, run_dir)."""
     out_dir = tmp_path / "runs"
-    proc = subprocess.Popen([sys.executable, "-c", LIVE_RUN, str(out_dir)], cwd=REPO, stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    proc = subprocess.Popen(
+        [sys.executable, "-c", LIVE_RUN, str(out_dir)],
+        cwd=REPO,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     assert proc.stdout.readline().strip() == "ready", proc.stderr.read()
     yield proc, run_dir_for(out_dir, "sac_pixel", "dmc/cartpole_swingup", 1)
     if proc.poll() is None:
@@ -101,8 +107,24 @@ def test_a_sweep_reports_a_locked_run_as_running_and_never_launches_it(live_run,
     launched = []
     run_sweep(runs, "local", launch=lambda todo, progress: launched.extend(todo) or {r.label: 0 for r in todo})
     assert [r.seed for r in launched] == [2]
-    assert sweep_main(["--agents", "sac_pixel", "--envs", "dmc/cartpole_swingup", "--seeds", "1",
-                       "--out-dir", str(tmp_path / "runs"), "--agents-dir", str(agents), "--dry-run"]) == 0
+    assert (
+        sweep_main(
+            [
+                "--agents",
+                "sac_pixel",
+                "--envs",
+                "dmc/cartpole_swingup",
+                "--seeds",
+                "1",
+                "--out-dir",
+                str(tmp_path / "runs"),
+                "--agents-dir",
+                str(agents),
+                "--dry-run",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "0 new, 0 to resume, 0 finished (skipped), 1 running in another process (skipped)" in out
     assert f"skipped, running: sac_pixel dmc/cartpole_swingup seed 1 in {run_dir}, held by pid {proc.pid} on " in out

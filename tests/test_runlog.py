@@ -30,11 +30,27 @@ class Args:
 
 
 RESULT = EvalResult(
-    returns=[10.0, 20.0], return_mean=15.0, return_std=5.0, mad_mean=0.25, episode_env_steps=[1000, 1000],
-    metrics={"success": 0.5}, wall_time_s=1.5,
+    returns=[10.0, 20.0],
+    return_mean=15.0,
+    return_std=5.0,
+    mad_mean=0.25,
+    episode_env_steps=[1000, 1000],
+    metrics={"success": 0.5},
+    wall_time_s=1.5,
 )
-EVAL_FIELDS = {"schema", "env_steps", "agent_steps", "wall_time_s", "episodes", "return_mean", "return_std", "returns",
-               "mad_mean", "metrics", "time"}
+EVAL_FIELDS = {
+    "schema",
+    "env_steps",
+    "agent_steps",
+    "wall_time_s",
+    "episodes",
+    "return_mean",
+    "return_std",
+    "returns",
+    "mad_mean",
+    "metrics",
+    "time",
+}
 
 
 def make_logger(tmp_path, **kwargs) -> RunLogger:
@@ -51,15 +67,34 @@ def test_files_follow_schema_1(tmp_path):
 
     config = json.loads((log.run_dir / "config.json").read_text())
     assert config == {
-        "schema": 1, "agent": "rad_resact", "task": "dmc/cartpole_swingup", "seed": 3,
+        "schema": 1,
+        "agent": "rad_resact",
+        "task": "dmc/cartpole_swingup",
+        "seed": 3,
         "args": {"env": "dmc/cartpole_swingup", "seed": 3, "device": "cpu", "out_dir": "runs", "budgets": [100, 200]},
         "task_spec": rb.spec("dmc/cartpole_swingup").to_dict(),
     }
 
     prov = json.loads((log.run_dir / "provenance.json").read_text())
-    assert set(prov) == {"schema", "git_commit", "git_dirty", "resact_bench_version", "python", "torch_version",
-                         "device", "cpu", "gpu", "bf16_supported", "bf16_reason", "precision", "precision_reason",
-                         "threads", "hostname", "started_at", "argv"}
+    assert set(prov) == {
+        "schema",
+        "git_commit",
+        "git_dirty",
+        "resact_bench_version",
+        "python",
+        "torch_version",
+        "device",
+        "cpu",
+        "gpu",
+        "bf16_supported",
+        "bf16_reason",
+        "precision",
+        "precision_reason",
+        "threads",
+        "hostname",
+        "started_at",
+        "argv",
+    }
     assert isinstance(prov["bf16_supported"], bool) and prov["bf16_reason"]
     assert (prov["precision"], prov["precision_reason"]) == ("fp32", "the agent has no --bf16 flag")
     assert prov["threads"]["torch_threads"] == torch.get_num_threads() and "OMP_WAIT_POLICY" in prov["threads"]["env"]
@@ -132,8 +167,10 @@ def test_refuses_to_overwrite_results(tmp_path):
     with pytest.raises(FileExistsError, match=re.escape("already holds the results of an unfinished run")):
         make_logger(tmp_path)
     log.close()
-    with pytest.raises(FileExistsError, match=re.escape(f"{log.run_dir} already holds the results of a finished run; "
-                                                        "refusing to overwrite them.")):
+    with pytest.raises(
+        FileExistsError,
+        match=re.escape(f"{log.run_dir} already holds the results of a finished run; refusing to overwrite them."),
+    ):
         make_logger(tmp_path)
     after = {p.name: p.read_bytes() for p in log.run_dir.iterdir() if p.is_file()}
     assert after["evals.jsonl"] == before["evals.jsonl"] and after["config.json"] == before["config.json"]
@@ -209,7 +246,11 @@ def test_close_and_context_manager(tmp_path):
             log.scalar("x", 1.0, env_steps=5)
             raise KeyError("crash inside the run")
     assert json.loads((log.run_dir / "summary.json").read_text()) == {
-        "schema": 1, "finished": False, "env_steps": 5, "wall_time_s": pytest.approx(0.0, abs=5.0)}
+        "schema": 1,
+        "finished": False,
+        "env_steps": 5,
+        "wall_time_s": pytest.approx(0.0, abs=5.0),
+    }
     log.close()  # idempotent: summary unchanged
     assert json.loads((log.run_dir / "summary.json").read_text())["finished"] is False
     with pytest.raises(RuntimeError, match=re.escape(f"RunLogger for {log.run_dir} is closed")):
@@ -223,8 +264,10 @@ def test_unregistered_task_names_and_bad_arguments(tmp_path):
     config = json.loads((log.run_dir / "config.json").read_text())
     assert config["task"] == "mine/reach" and config["task_spec"] is None
     prov = json.loads((log.run_dir / "provenance.json").read_text())
-    if not (tmp_path / ".git").exists() and subprocess.run(["git", "-C", str(tmp_path), "rev-parse"],
-                                                           capture_output=True).returncode != 0:
+    if (
+        not (tmp_path / ".git").exists()
+        and subprocess.run(["git", "-C", str(tmp_path), "rev-parse"], capture_output=True).returncode != 0
+    ):
         assert prov["git_commit"] is None and prov["git_dirty"] is None  # not a checkout
     with pytest.raises(TypeError, match=re.escape("args must be a dataclass instance (or a dict), got int")):
         RunLogger(tmp_path, "sac_pixel", "dmc/cartpole_swingup", 0, 5)
@@ -242,8 +285,18 @@ def test_read_evals_keeps_good_lines_and_reports_bad_ones(tmp_path):
     other_schema = json.loads(good[0]) | {"schema": 2}
     missing = {k: v for k, v in json.loads(good[0]).items() if k != "returns"}
     path.write_bytes(
-        "\n".join([good[0], '{"schema": 1, "env_st', good[1], "", json.dumps(wrong_type), json.dumps(other_schema),
-                   json.dumps(missing), "[1, 2]"]).encode()
+        "\n".join(
+            [
+                good[0],
+                '{"schema": 1, "env_st',
+                good[1],
+                "",
+                json.dumps(wrong_type),
+                json.dumps(other_schema),
+                json.dumps(missing),
+                "[1, 2]",
+            ]
+        ).encode()
         + b"\n\xff\xfe\n"
         + good[2][: len(good[2]) // 2].encode()  # the last line, cut short by a crash
     )
@@ -280,4 +333,5 @@ def test_provenance_records_the_precision_the_run_chose(tmp_path, bf16, precisio
     log.close()
     prov = json.loads((log.run_dir / "provenance.json").read_text())
     assert prov["precision"] == precision and prov["precision_reason"].startswith(
-        "fp32 (bf16='off', the default)" if bf16 == "off" else "bf16 forced (bf16='on')")
+        "fp32 (bf16='off', the default)" if bf16 == "off" else "bf16 forced (bf16='on')"
+    )

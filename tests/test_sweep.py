@@ -53,11 +53,19 @@ def test_seeds():
 
 def test_plan_is_seed_major_so_a_partial_sweep_holds_whole_comparisons(agents_dir, tmp_path):
     (agents_dir / "fake_resact.py").write_text((agents_dir / "fake.py").read_text())
-    runs = sweep.plan_sweep(["fake", "fake_resact"], ["dmc/finger_spin", "dmc/cartpole_swingup"], [1, 2],
-                            tmp_path / "runs", agents_dir=agents_dir)
+    runs = sweep.plan_sweep(
+        ["fake", "fake_resact"],
+        ["dmc/finger_spin", "dmc/cartpole_swingup"],
+        [1, 2],
+        tmp_path / "runs",
+        agents_dir=agents_dir,
+    )
     assert [(r.seed, r.task, r.agent) for r in runs] == [
-        (seed, task, agent) for seed in (1, 2) for task in ("dmc/finger_spin", "dmc/cartpole_swingup")
-        for agent in ("fake", "fake_resact")]
+        (seed, task, agent)
+        for seed in (1, 2)
+        for task in ("dmc/finger_spin", "dmc/cartpole_swingup")
+        for agent in ("fake", "fake_resact")
+    ]
 
 
 def test_unknown_agent_lists_the_known(agents_dir, tmp_path):
@@ -85,8 +93,9 @@ def test_failure_is_reported_and_rerun_resumes_only_the_unfinished(agents_dir, t
 
 
 def test_slurm_launcher_through_submitit_local_executor(agents_dir, tmp_path):
-    runs = sweep.plan_sweep(["fake"], ["dmc/finger_spin"], [1, 2], tmp_path / "runs", ["--fail-seed", "1"],
-                            agents_dir=agents_dir)
+    runs = sweep.plan_sweep(
+        ["fake"], ["dmc/finger_spin"], [1, 2], tmp_path / "runs", ["--fail-seed", "1"], agents_dir=agents_dir
+    )
     result = sweep.run_sweep(runs, "slurm", folder=tmp_path / "submitit", cluster="local", timeout_min=5)
     assert result.returncodes == {"fake dmc/finger_spin seed 1": 3, "fake dmc/finger_spin seed 2": 0}
 
@@ -96,22 +105,63 @@ def test_ray_launcher_with_a_local_two_cpu_ray(agents_dir, tmp_path):
     runs = sweep.plan_sweep(["fake"], ["dmc/cartpole_swingup"], [1, 2], tmp_path / "runs", agents_dir=agents_dir)
     result = sweep.run_sweep(runs, "ray", num_cpus=2, cpus_per_run=1)
     assert result.failed == [] and len(result.returncodes) == 2
-    assert all(sweep.plan_sweep(["fake"], ["dmc/cartpole_swingup"], [1, 2], tmp_path / "runs",
-                                agents_dir=agents_dir)[i].status == "finished" for i in (0, 1))
+    assert all(
+        sweep.plan_sweep(["fake"], ["dmc/cartpole_swingup"], [1, 2], tmp_path / "runs", agents_dir=agents_dir)[i].status
+        == "finished"
+        for i in (0, 1)
+    )
 
 
 def test_cli_dry_run_prints_the_plan(agents_dir, tmp_path, capsys):
-    code = sweep.main(["--agents", "fake", "--envs", "dmc/finger_spin", "--seeds", "2", "--out-dir",
-                       str(tmp_path / "runs"), "--agents-dir", str(agents_dir), "--dry-run", "--total-timesteps", "100"])
+    code = sweep.main(
+        [
+            "--agents",
+            "fake",
+            "--envs",
+            "dmc/finger_spin",
+            "--seeds",
+            "2",
+            "--out-dir",
+            str(tmp_path / "runs"),
+            "--agents-dir",
+            str(agents_dir),
+            "--dry-run",
+            "--total-timesteps",
+            "100",
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 0 and "2 runs: 2 new, 0 to resume, 0 finished" in out and "--total-timesteps 100" in out
     assert sweep.main(["--agents", "fake", "--envs", "dmc/nope", "--agents-dir", str(agents_dir)]) == 2
 
 
 # The real agents, on a tiny budget: 2 agents x 1 task x 2 seeds, under local and under a local 2-CPU Ray.
-TINY_AGENT_FLAGS = ["--total-timesteps", "32", "--learning-starts", "16", "--eval-every", "32", "--eval-episodes", "1",
-                    "--batch-size", "4", "--image-size", "16", "--episode-env-steps", "16", "--buffer-size", "100",
-                    "--hidden-dim", "16", "--feature-dim", "8", "--checkpoint-every", "0", "--device", "cpu"]
+TINY_AGENT_FLAGS = [
+    "--total-timesteps",
+    "32",
+    "--learning-starts",
+    "16",
+    "--eval-every",
+    "32",
+    "--eval-episodes",
+    "1",
+    "--batch-size",
+    "4",
+    "--image-size",
+    "16",
+    "--episode-env-steps",
+    "16",
+    "--buffer-size",
+    "100",
+    "--hidden-dim",
+    "16",
+    "--feature-dim",
+    "8",
+    "--checkpoint-every",
+    "0",
+    "--device",
+    "cpu",
+]
 
 
 @pytest.mark.parametrize("launcher, options", [("local", {"jobs": 2}), ("ray", {"num_cpus": 2, "cpus_per_run": 1})])

@@ -20,8 +20,7 @@ def fresh(code: str, **env: str) -> dict:
     """Run ``code`` in a new interpreter with no thread variables but ``env``; it prints one JSON line."""
     environ = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
     environ.update(env)
-    proc = subprocess.run([sys.executable, "-c", code], env=environ, capture_output=True, text=True,
-                          timeout=300)
+    proc = subprocess.run([sys.executable, "-c", code], env=environ, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -79,8 +78,10 @@ def test_the_environment_decides_what_it_sets():
     out = fresh(report(), OMP_NUM_THREADS="2", OMP_WAIT_POLICY="PASSIVE")
     assert out["passive"] and out["calls"][0]["threads"] == 2
     assert "OMP_NUM_THREADS=2 from the environment" in out["calls"][0]["reason"]
-    out = fresh("from resact_bench.threads import set_openmp_env; assert not set_openmp_env()" + report(),
-                OMP_WAIT_POLICY="ACTIVE")  # kept: the user asked for spinning
+    out = fresh(
+        "from resact_bench.threads import set_openmp_env; assert not set_openmp_env()" + report(),
+        OMP_WAIT_POLICY="ACTIVE",
+    )  # kept: the user asked for spinning
     assert out["env"] == "ACTIVE" and not out["passive"] and out["calls"][0]["threads"] == 1
     out = fresh("from resact_bench.threads import set_openmp_env; set_openmp_env()" + report(), GOMP_SPINCOUNT="0")
     assert out["env"] is None and out["passive"] and out["calls"][0]["threads"] == out["cores"]
@@ -94,6 +95,8 @@ def test_a_bad_request_is_refused(bad):
 
 def test_policy_env_respects_what_the_environment_decides():
     assert threads.policy_env("cpu", environ={"OMP_WAIT_POLICY": "ACTIVE"}) == {"OMP_NUM_THREADS": "1"}
-    assert threads.policy_env("cpu", environ={"OMP_NUM_THREADS": "3"}) == {"OMP_WAIT_POLICY": "PASSIVE",
-                                                                          "OMP_NUM_THREADS": "3"}
+    assert threads.policy_env("cpu", environ={"OMP_NUM_THREADS": "3"}) == {
+        "OMP_WAIT_POLICY": "PASSIVE",
+        "OMP_NUM_THREADS": "3",
+    }
     assert threads.policy_env("cpu", requested=2, environ={}) == {"OMP_WAIT_POLICY": "PASSIVE", "OMP_NUM_THREADS": "2"}

@@ -48,11 +48,15 @@ def _panels(policy: Policy, choice: str) -> list[str]:
     if choice not in CHOICES:
         raise AnalysisError(f"--panels must be one of {', '.join(CHOICES)}, got {choice!r}")
     if not hasattr(policy.actor.encoder, "convs"):
-        raise AnalysisError(f"{policy.run_dir}: agent {policy.agent!r} keeps no conv layers in actor.encoder.convs, "
-                            "whose last layer's maps attention draws")
+        raise AnalysisError(
+            f"{policy.run_dir}: agent {policy.agent!r} keeps no conv layers in actor.encoder.convs, "
+            "whose last layer's maps attention draws"
+        )
     if choice == "odl" and not policy.odl:
-        raise AnalysisError(f"{policy.run_dir}: agent {policy.agent!r} has no ODL encoder (no o_{{t-1}} conv stack, "
-                            "actor.encoder.prev_convs), so no o_{t-1} or difference panels; use --panels current")
+        raise AnalysisError(
+            f"{policy.run_dir}: agent {policy.agent!r} has no ODL encoder (no o_{{t-1}} conv stack, "
+            "actor.encoder.prev_convs), so no o_{t-1} or difference panels; use --panels current"
+        )
     return list(PANELS) if policy.odl and choice != "current" else ["current"]
 
 
@@ -73,8 +77,16 @@ def _newest_frame(stack: torch.Tensor) -> np.ndarray:
     return stack[0, -3:].permute(1, 2, 0).to(torch.uint8).numpy()
 
 
-def attention(run_dirs: Sequence[str | Path], out: str | Path, *, seed: int = 0, frames: int = 6, panels: str = "auto",
-              agent_file: str | Path | None = None, progress: bool = True) -> dict[str, Any]:
+def attention(
+    run_dirs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    seed: int = 0,
+    frames: int = 6,
+    panels: str = "auto",
+    agent_file: str | Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Attention maps over ``frames`` frames evenly spaced over one episode of each policy (reset seed ``seed``)."""
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
         raise AnalysisError(f"--frames must be an int >= 1, got {frames!r}")
@@ -102,16 +114,25 @@ def attention(run_dirs: Sequence[str | Path], out: str | Path, *, seed: int = 0,
             axes[row, col].set_title(f"t = {t}", fontsize=8)
             for r, (panel, value) in enumerate(_maps(policy, obs, shown).items(), start=1):
                 maps[panel].append(value)
-                up = F.interpolate(torch.as_tensor(value)[None, None], size=frame.shape[:2], mode="bilinear",
-                                   align_corners=False)[0, 0].numpy()
+                up = F.interpolate(
+                    torch.as_tensor(value)[None, None], size=frame.shape[:2], mode="bilinear", align_corners=False
+                )[0, 0].numpy()
                 ax = axes[row + r, col]
                 ax.imshow(prev_frame if panel == "previous" else frame)
                 ax.imshow(up, cmap="jet", alpha=0.5)
-        axes[row, 0].text(-0.08, 0.5, f"{name}\nckpt {policy.env_steps:,}", transform=axes[row, 0].transAxes,
-                          ha="right", va="center", fontsize=7)
+        axes[row, 0].text(
+            -0.08,
+            0.5,
+            f"{name}\nckpt {policy.env_steps:,}",
+            transform=axes[row, 0].transAxes,
+            ha="right",
+            va="center",
+            fontsize=7,
+        )
         for r, panel in enumerate(shown, start=1):
-            axes[row + r, 0].text(-0.08, 0.5, PANELS[panel], transform=axes[row + r, 0].transAxes, ha="right",
-                                  va="center", fontsize=7)
+            axes[row + r, 0].text(
+                -0.08, 0.5, PANELS[panel], transform=axes[row + r, 0].transAxes, ha="right", va="center", fontsize=7
+            )
         row += 1 + len(shown)
 
         entry = {**policy.describe(), "label": name, "steps": steps.tolist(), "panels": {}}
@@ -120,14 +141,18 @@ def attention(run_dirs: Sequence[str | Path], out: str | Path, *, seed: int = 0,
             arrays[f"run{i}_{panel}"] = stack
             flat = stack.reshape(len(stack), -1).astype(np.float64)
             entry["panels"][panel] = {
-                "key": f"run{i}_{panel}", "map_shape": list(stack.shape[1:]), "sum": flat.sum(axis=1).tolist(),
+                "key": f"run{i}_{panel}",
+                "map_shape": list(stack.shape[1:]),
+                "sum": flat.sum(axis=1).tolist(),
                 # entropy in nats; log(H * W) is the uniform map's, lower is more focused
-                "entropy": (-(flat * np.log(flat)).sum(axis=1)).tolist(), "uniform_entropy": math.log(flat.shape[1]),
+                "entropy": (-(flat * np.log(flat)).sum(axis=1)).tolist(),
+                "uniform_entropy": math.log(flat.shape[1]),
                 "peak": [list(np.unravel_index(int(m.argmax()), stack.shape[1:])) for m in stack],
             }
         report["runs"].append(entry)
-    fig.suptitle(f"Spatial attention of the last conv layer (softmax over positions), one episode, reset seed {seed}",
-                 fontsize=9)
+    fig.suptitle(
+        f"Spatial attention of the last conv layer (softmax over positions), one episode, reset seed {seed}", fontsize=9
+    )
     fig.tight_layout()
     save_figure(fig, out / "attention.png")
     np.savez_compressed(out / "attention.npz", **arrays)

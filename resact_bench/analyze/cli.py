@@ -34,50 +34,96 @@ def _budgets(text: str) -> str | list[int]:
 
 def build_parser() -> argparse.ArgumentParser:
     examples = __doc__.split("\n\n")[1]
-    parser = argparse.ArgumentParser(prog="resact-bench analyze", formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     description="The ResAct paper's analyses of trained agents, each writing a PNG "
-                                                 "and the numbers behind it into --out.",
-                                     epilog=f"Examples:\n{examples}")
+    parser = argparse.ArgumentParser(
+        prog="resact-bench analyze",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="The ResAct paper's analyses of trained agents, each writing a PNG "
+        "and the numbers behind it into --out.",
+        epilog=f"Examples:\n{examples}",
+    )
     commands = parser.add_subparsers(dest="analysis", required=True, metavar="{mad,residuals,attention,tsne}")
 
     def command(name: str, help: str, episodes: int | None) -> argparse.ArgumentParser:
         sub = commands.add_parser(name, help=help, description=help)
-        sub.add_argument("--out", type=Path, default=Path("analyses"),
-                         help=f"folder for {name}.png and its numbers (default: analyses)")
+        sub.add_argument(
+            "--out",
+            type=Path,
+            default=Path("analyses"),
+            help=f"folder for {name}.png and its numbers (default: analyses)",
+        )
         if name == "mad":
             return sub
-        sub.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR",
-                         help="run directories holding config.json and checkpoint.pt (--checkpoint-every)")
+        sub.add_argument(
+            "run_dirs",
+            nargs="+",
+            type=Path,
+            metavar="RUN_DIR",
+            help="run directories holding config.json and checkpoint.pt (--checkpoint-every)",
+        )
         if episodes is not None:
-            sub.add_argument("--episodes", type=int, default=episodes,
-                             help=f"episodes of the policy mean to roll out (default: {episodes}); each agent step "
-                                  "renders a frame, about 0.02-0.2 s on a CPU")
-        sub.add_argument("--seed", type=int, default=0,
-                         help="episode i is reset with seed + i" + (", and t-SNE's random_state" if name == "tsne"
-                                                                    else "") + " (default: 0)")
-        sub.add_argument("--agent-file", type=Path, default=None,
-                         help="the agent's .py file (default: agents/<agent>.py, else the script the run was "
-                              "started as)")
+            sub.add_argument(
+                "--episodes",
+                type=int,
+                default=episodes,
+                help=f"episodes of the policy mean to roll out (default: {episodes}); each agent step "
+                "renders a frame, about 0.02-0.2 s on a CPU",
+            )
+        sub.add_argument(
+            "--seed",
+            type=int,
+            default=0,
+            help="episode i is reset with seed + i"
+            + (", and t-SNE's random_state" if name == "tsne" else "")
+            + " (default: 0)",
+        )
+        sub.add_argument(
+            "--agent-file",
+            type=Path,
+            default=None,
+            help="the agent's .py file (default: agents/<agent>.py, else the script the run was started as)",
+        )
         return sub
 
     mad = command("mad", "Mean Action Distance against return, per agent, task and budget (paper Fig. 1a)", None)
-    mad.add_argument("paths", nargs="+", type=Path, metavar="RUN_DIRS",
-                     help="run directories or folders above them, walked recursively")
-    mad.add_argument("--budgets", type=_budgets, default="task",
-                     help="task (the task's budgets, default), all (every evaluation step), or env steps a,b,...")
-    mad.add_argument("--normalise", choices=("task", "none"), default="task",
-                     help="task: min-max per task, the paper's (default); none: the records' values")
+    mad.add_argument(
+        "paths",
+        nargs="+",
+        type=Path,
+        metavar="RUN_DIRS",
+        help="run directories or folders above them, walked recursively",
+    )
+    mad.add_argument(
+        "--budgets",
+        type=_budgets,
+        default="task",
+        help="task (the task's budgets, default), all (every evaluation step), or env steps a,b,...",
+    )
+    mad.add_argument(
+        "--normalise",
+        choices=("task", "none"),
+        default="task",
+        help="task: min-max per task, the paper's (default); none: the records' values",
+    )
     command("residuals", "distributions of actions a_t and residuals a_t - a_{t-1} (paper Fig. 1b)", 5)
     attention = command("attention", "spatial attention maps of the encoder's last conv layer (paper Fig. 5)", None)
     attention.add_argument("--frames", type=int, default=6, help="frames in the strip (default: 6)")
-    attention.add_argument("--panels", choices=("auto", "current", "odl"), default="auto",
-                           help="odl: o_t stack, o_{t-1} stack, difference (ODL agents only); current: the o_t map "
-                                "alone; auto: odl where the agent has ODL, else current (default)")
+    attention.add_argument(
+        "--panels",
+        choices=("auto", "current", "odl"),
+        default="auto",
+        help="odl: o_t stack, o_{t-1} stack, difference (ODL agents only); current: the o_t map "
+        "alone; auto: odl where the agent has ODL, else current (default)",
+    )
     tsne = command("tsne", "t-SNE of the latents z_t coloured by action and residual (paper Fig. 2)", 3)
-    tsne.add_argument("--perplexity", type=float, default=30.0,
-                      help="t-SNE perplexity, at most (points - 1) / 3 (default: 30)")
-    tsne.add_argument("--dim", type=int, default=None,
-                      help="colour by this action dimension (default: by the norm of the action and residual)")
+    tsne.add_argument(
+        "--perplexity", type=float, default=30.0, help="t-SNE perplexity, at most (points - 1) / 3 (default: 30)"
+    )
+    tsne.add_argument(
+        "--dim",
+        type=int,
+        default=None,
+        help="colour by this action dimension (default: by the norm of the action and residual)",
+    )
     return parser
 
 

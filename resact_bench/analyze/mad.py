@@ -64,13 +64,22 @@ def _points(runs: list[Run], budgets: str | Sequence[int]) -> list[dict[str, Any
                 continue
             mads = [record.mad_mean for _, record in seeds]
             scores = [record.return_mean for _, record in seeds]
-            points.append({
-                "agent": agent, "task": task, "budget": budget, "seeds": [run.seed for run, _ in seeds],
-                "env_steps": [record.env_steps for _, record in seeds], "run_dirs": [str(run.path) for run, _ in seeds],
-                "mad_values": mads, "return_values": scores,
-                "mad_mean": float(np.mean(mads)), "mad_std": float(np.std(mads)),
-                "return_mean": float(np.mean(scores)), "return_std": float(np.std(scores)),
-            })
+            points.append(
+                {
+                    "agent": agent,
+                    "task": task,
+                    "budget": budget,
+                    "seeds": [run.seed for run, _ in seeds],
+                    "env_steps": [record.env_steps for _, record in seeds],
+                    "run_dirs": [str(run.path) for run, _ in seeds],
+                    "mad_values": mads,
+                    "return_values": scores,
+                    "mad_mean": float(np.mean(mads)),
+                    "mad_std": float(np.std(mads)),
+                    "return_mean": float(np.mean(scores)),
+                    "return_std": float(np.std(scores)),
+                }
+            )
     return points
 
 
@@ -86,12 +95,14 @@ def _normalise(points: list[dict[str, Any]], how: str) -> None:
         low, span = xy.min(axis=0), np.ptp(xy, axis=0)
         scale = 1.0 / np.where(span > 0, span, 1.0)  # a task with one point: at 0
         for p, (x, y) in zip(of_task, (xy - low) * scale):
-            p.update(x=float(x), y=float(y), x_err=p["mad_std"] * float(scale[0]),
-                     y_err=p["return_std"] * float(scale[1]))
+            p.update(
+                x=float(x), y=float(y), x_err=p["mad_std"] * float(scale[0]), y_err=p["return_std"] * float(scale[1])
+            )
 
 
-def mad(paths: Sequence[str | Path], out: str | Path, *, budgets: str | Sequence[int] = "task",
-        normalise: str = "task") -> dict[str, Any]:
+def mad(
+    paths: Sequence[str | Path], out: str | Path, *, budgets: str | Sequence[int] = "task", normalise: str = "task"
+) -> dict[str, Any]:
     """Read every run at or below ``paths`` and plot MAD against return; see the module docstring."""
     if normalise not in NORMALISE:
         raise AnalysisError(f"--normalise must be one of {', '.join(NORMALISE)}, got {normalise!r}")
@@ -117,15 +128,31 @@ def mad(paths: Sequence[str | Path], out: str | Path, *, budgets: str | Sequence
             line = [p for p in points if p["agent"] == agent and p["task"] == task]
             if not line:
                 continue
-            ax.errorbar([p["x"] for p in line], [p["y"] for p in line], xerr=[p["x_err"] for p in line],
-                        yerr=[p["y_err"] for p in line], color=colours[agent], marker=markers[task], markersize=6,
-                        linestyle="-" if len(line) > 1 else "none", linewidth=1, capsize=2, alpha=0.9)
+            ax.errorbar(
+                [p["x"] for p in line],
+                [p["y"] for p in line],
+                xerr=[p["x_err"] for p in line],
+                yerr=[p["y_err"] for p in line],
+                color=colours[agent],
+                marker=markers[task],
+                markersize=6,
+                linestyle="-" if len(line) > 1 else "none",
+                linewidth=1,
+                capsize=2,
+                alpha=0.9,
+            )
             at: dict[tuple[float, float], list[str]] = defaultdict(list)  # points that coincide share one label
-            for p in (line if len(line) <= 6 else [line[0], line[-1]]):
+            for p in line if len(line) <= 6 else [line[0], line[-1]]:
                 at[(p["x"], p["y"])].append(format_budget(p["budget"]))
             for xy, budgets_here in at.items():
-                ax.annotate(", ".join(budgets_here), xy, textcoords="offset points", xytext=(4, 4), fontsize=7,
-                            color=colours[agent])
+                ax.annotate(
+                    ", ".join(budgets_here),
+                    xy,
+                    textcoords="offset points",
+                    xytext=(4, 4),
+                    fontsize=7,
+                    color=colours[agent],
+                )
     handles = [plt.Line2D([], [], color=colours[a], marker="o", linestyle="-", label=a) for a in agents]
     if len(tasks) > 1:
         handles += [plt.Line2D([], [], color="grey", marker=markers[t], linestyle="none", label=t) for t in tasks]
@@ -134,12 +161,15 @@ def mad(paths: Sequence[str | Path], out: str | Path, *, budgets: str | Sequence
     ax.set_xlabel(f"Mean Action Distance{scaled}")
     ax.set_ylabel(f"return{scaled}")
     seeds = sorted({len(p["seeds"]) for p in points})
-    ax.set_title(f"MAD vs return, {', '.join(tasks)}; mean ± std over {'/'.join(map(str, seeds))} seed(s)",
-                 fontsize=9)
+    ax.set_title(f"MAD vs return, {', '.join(tasks)}; mean ± std over {'/'.join(map(str, seeds))} seed(s)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.margins(0.1)  # room for the budget labels of points at the corners
     save_figure(fig, out / "mad.png")
-    report = {"normalise": normalise, "budgets": budgets if isinstance(budgets, str) else list(budgets),
-              "points": points, "problems": [str(p) for p in problems]}
+    report = {
+        "normalise": normalise,
+        "budgets": budgets if isinstance(budgets, str) else list(budgets),
+        "points": points,
+        "problems": [str(p) for p in problems],
+    }
     write_json(out / "mad.json", report)
     return report

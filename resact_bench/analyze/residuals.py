@@ -33,8 +33,15 @@ def _stats(values: np.ndarray) -> dict[str, list[float]]:
     return {"mean": values.mean(axis=0).tolist(), "std": values.std(axis=0).tolist()}
 
 
-def residuals(run_dirs: Sequence[str | Path], out: str | Path, *, episodes: int = 5, seed: int = 0,
-              agent_file: str | Path | None = None, progress: bool = True) -> dict[str, Any]:
+def residuals(
+    run_dirs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    episodes: int = 5,
+    seed: int = 0,
+    agent_file: str | Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Roll out each run's policy ``episodes`` episodes (reset seeds ``seed + i``) and plot a_t and a_t - a_{t-1}."""
     out = Path(out)
     policies = load_policies(run_dirs, agent_file)
@@ -43,8 +50,9 @@ def residuals(run_dirs: Sequence[str | Path], out: str | Path, *, episodes: int 
     dims = max(r.actions.shape[1] for r in rollouts)
     n_cols = dims + 1 if dims > 1 else 1  # the last column pools the dimensions; one dimension needs none
 
-    fig, axes = plt.subplots(len(policies), n_cols, figsize=(max(6.0, 2.4 * n_cols + 0.6), 2.1 * len(policies)),
-                             squeeze=False, sharex=True)
+    fig, axes = plt.subplots(
+        len(policies), n_cols, figsize=(max(6.0, 2.4 * n_cols + 0.6), 2.1 * len(policies)), squeeze=False, sharex=True
+    )
     rows, report = [], {"episodes": episodes, "seed": seed, "runs": []}
     for r, (name, policy, run) in enumerate(zip(names, policies, rollouts)):
         actions, residual = run.actions, run.residuals
@@ -63,21 +71,30 @@ def residuals(run_dirs: Sequence[str | Path], out: str | Path, *, episodes: int 
         axes[r, 0].set_ylabel(f"{name}\n(ckpt {policy.env_steps:,} env steps)\ndensity", fontsize=8)
         for e, t, action, prev, res in zip(run.episode, run.step, actions, run.prev_actions, residual):
             rows.extend((name, policy.agent, e, t, d, action[d], prev[d], res[d]) for d in range(a_dims))
-        report["runs"].append({
-            **policy.describe(), "label": name, "agent_steps": len(actions), "returns": run.returns,
-            "mad": run.mads, "mad_mean": float(np.mean(run.mads)),
-            "action": _stats(actions), "residual": _stats(residual),
-            "residual_abs_below_0.1": float(np.mean(np.abs(residual) < 0.1)),
-        })
+        report["runs"].append(
+            {
+                **policy.describe(),
+                "label": name,
+                "agent_steps": len(actions),
+                "returns": run.returns,
+                "mad": run.mads,
+                "mad_mean": float(np.mean(run.mads)),
+                "action": _stats(actions),
+                "residual": _stats(residual),
+                "residual_abs_below_0.1": float(np.mean(np.abs(residual) < 0.1)),
+            }
+        )
     for ax in axes[-1]:
         ax.set_xlabel("value", fontsize=8)
     axes[0, 0].legend(fontsize=7, loc="upper left")
     tasks = ", ".join(sorted({p.task for p in policies}))
-    fig.suptitle(f"Actions and residuals of the policy mean, {tasks}: {episodes} episodes (reset seeds {seed}+i)",
-                 fontsize=10)
+    fig.suptitle(
+        f"Actions and residuals of the policy mean, {tasks}: {episodes} episodes (reset seeds {seed}+i)", fontsize=10
+    )
     fig.tight_layout()
     save_figure(fig, out / "residuals.png")
-    write_csv(out / "residuals.csv", ("run", "agent", "episode", "step", "dim", "action", "prev_action", "residual"),
-              rows)
+    write_csv(
+        out / "residuals.csv", ("run", "agent", "episode", "step", "dim", "action", "prev_action", "residual"), rows
+    )
     write_json(out / "residuals.json", report)
     return report

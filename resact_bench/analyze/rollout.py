@@ -47,8 +47,7 @@ from resact_bench.evaluate import mean_action_distance
 from resact_bench.progress import TrainingProgress
 from resact_bench.registry import OVERRIDABLE_FIELDS
 
-__all__ = ["AnalysisError", "Policy", "Rollout", "capture", "load_policies", "load_policy", "read_config",
-           "rollout"]
+__all__ = ["AnalysisError", "Policy", "Rollout", "capture", "load_policies", "load_policy", "read_config", "rollout"]
 
 
 class AnalysisError(ResactBenchError, ValueError):
@@ -59,8 +58,10 @@ def read_config(run_dir: Path) -> dict[str, Any]:
     """``config.json`` of ``run_dir``, or an ``AnalysisError`` saying that this is not a run directory."""
     path = Path(run_dir) / "config.json"
     if not path.is_file():
-        raise AnalysisError(f"{run_dir}: not a run directory (no config.json); pass the folder of one run, "
-                            "e.g. runs/sac_pixel_resact/dmc__cartpole_swingup/seed1")
+        raise AnalysisError(
+            f"{run_dir}: not a run directory (no config.json); pass the folder of one run, "
+            "e.g. runs/sac_pixel_resact/dmc__cartpole_swingup/seed1"
+        )
     return json.loads(path.read_text())
 
 
@@ -79,8 +80,10 @@ def _agent_file(run_dir: Path, agent: str, agent_file: str | Path | None) -> Pat
     for path in candidates:
         if path.is_file():
             return path
-    raise AnalysisError(f"{run_dir}: cannot find the file of agent {agent!r} (looked at "
-                        f"{', '.join(map(str, candidates))}); pass it with --agent-file PATH")
+    raise AnalysisError(
+        f"{run_dir}: cannot find the file of agent {agent!r} (looked at "
+        f"{', '.join(map(str, candidates))}); pass it with --agent-file PATH"
+    )
 
 
 def _import_agent(path: Path) -> Any:
@@ -88,8 +91,10 @@ def _import_agent(path: Path) -> Any:
     module = load_agent(path.stem, path.parent)
     for needed in ("Args", "make_learner"):
         if not hasattr(module, needed):
-            raise AnalysisError(f"{path}: the agent file has no module-level {needed}, which the analyses build the "
-                                "policy with (see the agent files in agents/)")
+            raise AnalysisError(
+                f"{path}: the agent file has no module-level {needed}, which the analyses build the "
+                "policy with (see the agent files in agents/)"
+            )
     return module
 
 
@@ -146,8 +151,15 @@ class Policy:
 
     def describe(self) -> dict[str, Any]:
         """What the numbers of an analysis came from."""
-        return {"run_dir": str(self.run_dir), "agent": self.agent, "task": self.task, "seed": self.seed,
-                "checkpoint_env_steps": self.env_steps, "ral": self.ral, "odl": self.odl}
+        return {
+            "run_dir": str(self.run_dir),
+            "agent": self.agent,
+            "task": self.task,
+            "seed": self.seed,
+            "checkpoint_env_steps": self.env_steps,
+            "ral": self.ral,
+            "odl": self.odl,
+        }
 
     def make_env(self) -> Any:
         return rb.make(self.env_id, previous_step=True, **self.env_overrides)
@@ -182,9 +194,11 @@ def load_policy(run_dir: str | Path, agent_file: str | Path | None = None) -> Po
     config = read_config(run_dir)
     checkpoint = load_checkpoint(run_dir)
     if checkpoint is None:
-        raise AnalysisError(f"{run_dir}: no checkpoint.pt, so no trained policy to analyse: the run kept none "
-                            "(--checkpoint-every 0) or stopped before its first; train with --checkpoint-every N "
-                            "(environment steps, at most the budget) to keep one")
+        raise AnalysisError(
+            f"{run_dir}: no checkpoint.pt, so no trained policy to analyse: the run kept none "
+            "(--checkpoint-every 0) or stopped before its first; train with --checkpoint-every N "
+            "(environment steps, at most the budget) to keep one"
+        )
     module = _import_agent(_agent_file(run_dir, config["agent"], agent_file))
     known = {field.name for field in dataclasses.fields(module.Args)}
     args = module.Args(**{key: value for key, value in config["args"].items() if key in known})
@@ -203,17 +217,31 @@ def load_policy(run_dir: str | Path, agent_file: str | Path | None = None) -> Po
 
     learner = module.make_learner(args, input_shape, action_dim, torch.device("cpu"))
     if "actor" not in learner or "actor" not in checkpoint.get("learner", {}):
-        raise AnalysisError(f"{run_dir}: agent {config['agent']!r} has no 'actor' in its make_learner() or its "
-                            "checkpoint, which the analyses act with")
+        raise AnalysisError(
+            f"{run_dir}: agent {config['agent']!r} has no 'actor' in its make_learner() or its "
+            "checkpoint, which the analyses act with"
+        )
     actor = learner["actor"]
     actor.load_state_dict(checkpoint["learner"]["actor"])
     actor.eval()
     if not hasattr(actor, "encoder"):
-        raise AnalysisError(f"{run_dir}: the actor of agent {config['agent']!r} has no .encoder (the module whose "
-                            "output is z_t), which the analyses read")
-    return Policy(run_dir=run_dir, agent=config["agent"], task=config["task"], seed=int(config["seed"]),
-                  env_steps=int(checkpoint["env_steps"]), args=args, actor=actor, env_id=env_id,
-                  env_overrides=overrides, action_dim=action_dim, takes_previous="prev_obs" in inspect.signature(actor.forward).parameters)
+        raise AnalysisError(
+            f"{run_dir}: the actor of agent {config['agent']!r} has no .encoder (the module whose "
+            "output is z_t), which the analyses read"
+        )
+    return Policy(
+        run_dir=run_dir,
+        agent=config["agent"],
+        task=config["task"],
+        seed=int(config["seed"]),
+        env_steps=int(checkpoint["env_steps"]),
+        args=args,
+        actor=actor,
+        env_id=env_id,
+        env_overrides=overrides,
+        action_dim=action_dim,
+        takes_previous="prev_obs" in inspect.signature(actor.forward).parameters,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -245,16 +273,18 @@ class Rollout:
         return [mean_action_distance(self.actions[self.episode == e]) for e in range(len(self.returns))]
 
 
-def rollout(policy: Policy, episodes: int, seed: int, *, keep_observations: bool = False,
-            progress: bool = True) -> Rollout:
+def rollout(
+    policy: Policy, episodes: int, seed: int, *, keep_observations: bool = False, progress: bool = True
+) -> Rollout:
     """Run ``episodes`` full episodes of the policy mean; episode ``i`` starts from ``env.reset(seed=seed + i)``."""
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise AnalysisError(f"--episodes must be an int >= 1, got {episodes!r}")
     env = policy.make_env()
     rows: dict[str, list] = {"actions": [], "prev_actions": [], "latents": [], "episode": [], "step": []}
     returns, observations, env_steps = [], [], 0
-    bar = TrainingProgress(episodes * env.task_spec.episode_env_steps, desc=f"{policy.label} {policy.task} rollout",
-                           disable=not progress)
+    bar = TrainingProgress(
+        episodes * env.task_spec.episode_env_steps, desc=f"{policy.label} {policy.task} rollout", disable=not progress
+    )
     try:
         for i in range(episodes):
             obs, _ = env.reset(seed=seed + i)
@@ -263,8 +293,13 @@ def rollout(policy: Policy, episodes: int, seed: int, *, keep_observations: bool
                 if keep_observations and i == 0:
                     observations.append({key: np.array(value) for key, value in obs.items()})
                 action, latent, _ = policy.forward(obs)
-                step = {"actions": action, "prev_actions": np.array(obs["prev_action"]), "latents": latent,
-                        "episode": i, "step": t}
+                step = {
+                    "actions": action,
+                    "prev_actions": np.array(obs["prev_action"]),
+                    "latents": latent,
+                    "episode": i,
+                    "step": t,
+                }
                 for key, value in step.items():
                     rows[key].append(value)
                 obs, reward, terminated, truncated, info = env.step(action)
@@ -275,8 +310,10 @@ def rollout(policy: Policy, episodes: int, seed: int, *, keep_observations: bool
     finally:
         bar.close()
         env.close()
-    arrays = {key: np.asarray(value, dtype=np.float64 if key in ("actions", "prev_actions", "latents") else np.int64)
-              for key, value in rows.items()}
+    arrays = {
+        key: np.asarray(value, dtype=np.float64 if key in ("actions", "prev_actions", "latents") else np.int64)
+        for key, value in rows.items()
+    }
     return Rollout(**arrays, returns=returns, observations=observations)
 
 

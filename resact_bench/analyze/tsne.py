@@ -35,8 +35,9 @@ def embed(latents: np.ndarray, seed: int, perplexity: float = 30.0) -> tuple[np.
     except ImportError as err:
         raise AnalysisError('tsne needs scikit-learn: pip install "resact-bench[analyze]"') from err
     if len(latents) < MIN_POINTS:
-        raise AnalysisError(f"t-SNE needs at least {MIN_POINTS} agent steps, the rollout has {len(latents)}: "
-                            "roll out more --episodes")
+        raise AnalysisError(
+            f"t-SNE needs at least {MIN_POINTS} agent steps, the rollout has {len(latents)}: roll out more --episodes"
+        )
     used = min(float(perplexity), (len(latents) - 1) / 3)  # scikit-learn needs perplexity < N; a few neighbours each
     model = TSNE(n_components=2, perplexity=used, init="pca", learning_rate="auto", random_state=seed)
     return model.fit_transform(np.asarray(latents, dtype=np.float64)), used, float(model.kl_divergence_)
@@ -46,9 +47,17 @@ def _colour(values: np.ndarray, dim: int | None) -> np.ndarray:
     return np.linalg.norm(values, axis=1) if dim is None else values[:, dim]
 
 
-def tsne(run_dirs: Sequence[str | Path], out: str | Path, *, episodes: int = 3, seed: int = 0,
-         perplexity: float = 30.0, dim: int | None = None, agent_file: str | Path | None = None,
-         progress: bool = True) -> dict[str, Any]:
+def tsne(
+    run_dirs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    episodes: int = 3,
+    seed: int = 0,
+    perplexity: float = 30.0,
+    dim: int | None = None,
+    agent_file: str | Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Embed each run's latents over ``episodes`` episodes (reset seeds ``seed + i``) and colour them."""
     if perplexity <= 0:
         raise AnalysisError(f"--perplexity must be > 0, got {perplexity}")
@@ -56,8 +65,9 @@ def tsne(run_dirs: Sequence[str | Path], out: str | Path, *, episodes: int = 3, 
     policies = load_policies(run_dirs, agent_file)
     for policy in policies:
         if dim is not None and not 0 <= dim < policy.action_dim:
-            raise AnalysisError(f"--dim {dim}: agent {policy.agent!r} on {policy.task} has action dimensions "
-                                f"0..{policy.action_dim - 1}")
+            raise AnalysisError(
+                f"--dim {dim}: agent {policy.agent!r} on {policy.task} has action dimensions 0..{policy.action_dim - 1}"
+            )
     names = labels(policies)
     what = "norm" if dim is None else f"dim {dim}"
     fig, axes = plt.subplots(len(policies), 2, figsize=(8.4, 3.6 * len(policies)), squeeze=False)
@@ -75,24 +85,62 @@ def tsne(run_dirs: Sequence[str | Path], out: str | Path, *, episodes: int = 3, 
             if dim is not None:
                 high = max(abs(low), abs(high)) or 1.0
                 low = -high
-            points = ax.scatter(xy[:, 0], xy[:, 1], c=colour, s=7, cmap="coolwarm" if dim is not None else "viridis",
-                                vmin=low, vmax=high if high > low else None)
+            points = ax.scatter(
+                xy[:, 0],
+                xy[:, 1],
+                c=colour,
+                s=7,
+                cmap="coolwarm" if dim is not None else "viridis",
+                vmin=low,
+                vmax=high if high > low else None,
+            )
             fig.colorbar(points, ax=ax, fraction=0.046, pad=0.02, extend="both").ax.tick_params(labelsize=7)
             ax.set_title(f"{name}: coloured by ${title}$ ({what})", fontsize=9)
             ax.set_xticks([]), ax.set_yticks([])
         if not policy.ral:
             axes[r, 1].axis("off")
-            axes[r, 1].text(0.5, 0.5, f"{policy.agent} has no RAL:\nits actor outputs a_t, not a residual",
-                            ha="center", va="center", fontsize=9, transform=axes[r, 1].transAxes)
-        rows.extend((name, policy.agent, e, t, x, y, a, res)
-                    for e, t, (x, y), a, res in zip(run.episode, run.step, xy, action, residual))
-        report["runs"].append({**policy.describe(), "label": name, "points": len(xy), "perplexity": used,
-                               "kl_divergence": kl, "returns": run.returns})
-    fig.suptitle(f"t-SNE of the actor's latents $z_t$, {episodes} episodes (reset seeds {seed}+i), "
-                 f"random_state {seed}", fontsize=10)
+            axes[r, 1].text(
+                0.5,
+                0.5,
+                f"{policy.agent} has no RAL:\nits actor outputs a_t, not a residual",
+                ha="center",
+                va="center",
+                fontsize=9,
+                transform=axes[r, 1].transAxes,
+            )
+        rows.extend(
+            (name, policy.agent, e, t, x, y, a, res)
+            for e, t, (x, y), a, res in zip(run.episode, run.step, xy, action, residual)
+        )
+        report["runs"].append(
+            {
+                **policy.describe(),
+                "label": name,
+                "points": len(xy),
+                "perplexity": used,
+                "kl_divergence": kl,
+                "returns": run.returns,
+            }
+        )
+    fig.suptitle(
+        f"t-SNE of the actor's latents $z_t$, {episodes} episodes (reset seeds {seed}+i), random_state {seed}",
+        fontsize=10,
+    )
     fig.tight_layout()
     save_figure(fig, out / "tsne.png")
-    write_csv(out / "tsne.csv", ("run", "agent", "episode", "step", "x", "y", f"action_{what.replace(' ', '')}",
-                                 f"residual_{what.replace(' ', '')}"), rows)
+    write_csv(
+        out / "tsne.csv",
+        (
+            "run",
+            "agent",
+            "episode",
+            "step",
+            "x",
+            "y",
+            f"action_{what.replace(' ', '')}",
+            f"residual_{what.replace(' ', '')}",
+        ),
+        rows,
+    )
     write_json(out / "tsne.json", report)
     return report

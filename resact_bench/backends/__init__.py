@@ -28,7 +28,8 @@ def check_image_size(spec, limit: int, reason: str) -> None:
     if spec.image_size > limit:
         raise InvalidOverrideError(
             f"task {spec.name}: image_size {spec.image_size} is above the {spec.backend} backend's bound of {limit} px "
-            f"({reason}); use image_size <= {limit}")
+            f"({reason}); use image_size <= {limit}"
+        )
 
 
 def mark_gl_rendered() -> None:
@@ -46,4 +47,5 @@ def refuse_fork_after_gl_render(spec) -> None:
             "had rendered with MuJoCo; its OpenGL (EGL/OSMesa) context does not survive fork(), and the first frame "
             "here would hang forever. Start sub-processes with 'spawn' or 'forkserver' instead, e.g. "
             "gymnasium.vector.AsyncVectorEnv(env_fns, context='spawn') (resact_bench.evaluate.make_eval_env does), "
-            "or multiprocessing.get_context('spawn')")
+            "or multiprocessing.get_context('spawn')"
+        )

@@ -33,7 +33,9 @@ def _check_domain_task(domain: str, task: str) -> None:
         if domain not in domains:
             raise InvalidOverrideError(f"dm_control has no domain {domain!r}; domains are: {', '.join(domains)}")
         tasks = sorted(t for d, t in suite.ALL_TASKS if d == domain)
-        raise InvalidOverrideError(f"dm_control domain {domain!r} has no task {task!r}; its tasks are: {', '.join(tasks)}")
+        raise InvalidOverrideError(
+            f"dm_control domain {domain!r} has no task {task!r}; its tasks are: {', '.join(tasks)}"
+        )
 
 
 def _check_camera(physics, camera, domain: str) -> None:
@@ -63,16 +65,20 @@ def make_env(spec) -> DmControlCompatibilityV0:
     if unknown or not set(_KWARGS) <= set(spec.kwargs):
         raise InvalidOverrideError(
             f"task {spec.name}: dmc kwargs take domain and task (dm_control.suite.load's), both required; "
-            f"got {dict(spec.kwargs)}" + (f" (unknown: {sorted(unknown)})" if unknown else ""))
+            f"got {dict(spec.kwargs)}" + (f" (unknown: {sorted(unknown)})" if unknown else "")
+        )
     refuse_fork_after_gl_render(spec)
     domain, task = spec.kwargs["domain"], spec.kwargs["task"]
     _check_domain_task(domain, task)
     env = suite.load(domain, task, task_kwargs={"time_limit": float("inf")})
     _check_camera(env.physics, spec.camera, domain)
     framebuffer = env.physics.model.vis.global_
-    check_image_size(spec, min(framebuffer.offwidth, framebuffer.offheight),
-                     f"the offscreen framebuffer of dm_control's {domain} model is {framebuffer.offwidth}x"
-                     f"{framebuffer.offheight}, and MuJoCo renders no larger frame")
+    check_image_size(
+        spec,
+        min(framebuffer.offwidth, framebuffer.offheight),
+        f"the offscreen framebuffer of dm_control's {domain} model is {framebuffer.offwidth}x"
+        f"{framebuffer.offheight}, and MuJoCo renders no larger frame",
+    )
     size = spec.image_size
     return _DmcPixels(
         env, render_mode="rgb_array", render_kwargs={"height": size, "width": size, "camera_id": spec.camera}

@@ -113,8 +113,13 @@ class CarlaHighwayEnv(HighwayEnvFast):
     @classmethod
     def default_config(cls) -> dict:
         config = super().default_config()
-        config.update({"carla_task": {k: DEFAULTS[k] for k in (
-            "collision_weight", "steer_weight", "vehicle_mass_kg", "initial_speed_mps")}})
+        config.update(
+            {
+                "carla_task": {
+                    k: DEFAULTS[k] for k in ("collision_weight", "steer_weight", "vehicle_mass_kg", "initial_speed_mps")
+                }
+            }
+        )
         return config
 
     def define_spaces(self) -> None:
@@ -127,8 +132,7 @@ class CarlaHighwayEnv(HighwayEnvFast):
         super()._create_vehicles()
         # the ego car brakes to a stop and never reverses; its initial speed comes from the table
         old = self.vehicle
-        ego = _NoReverseVehicle(self.road, old.position, old.heading,
-                                self.config["carla_task"]["initial_speed_mps"])
+        ego = _NoReverseVehicle(self.road, old.position, old.heading, self.config["carla_task"]["initial_speed_mps"])
         ego.color = VehicleGraphics.EGO_COLOR
         self.road.vehicles[self.road.vehicles.index(old)] = ego
         self.controlled_vehicles = [ego]
@@ -140,8 +144,14 @@ class CarlaHighwayEnv(HighwayEnvFast):
 
     def _reset(self) -> None:
         super()._reset()
-        self._tick = {"progress_m": 0.0, "impulse_ns": 0.0, "steer": 0.0, "throttle": 0.0,
-                      "crashed": False, "off_road": False}
+        self._tick = {
+            "progress_m": 0.0,
+            "impulse_ns": 0.0,
+            "steer": 0.0,
+            "throttle": 0.0,
+            "crashed": False,
+            "off_road": False,
+        }
 
     def _simulate(self, action=None) -> None:
         ego = self.vehicle
@@ -157,10 +167,18 @@ class CarlaHighwayEnv(HighwayEnvFast):
         if crashed:
             # the cars in contact (highway-env marks both cars of a collision crashed): reduced mass m/2 times the
             # relative speed each; a crash with no car in contact (a road object) counts as hitting a wall
-            hit = [v for v in self.road.vehicles if v is not ego and v.crashed
-                   and np.linalg.norm(v.position - ego.position) <= (v.diagonal + ego.diagonal) / 2]
-            impulse = sum(mass / 2 * float(np.linalg.norm(ego.velocity - v.velocity)) for v in hit) if hit \
+            hit = [
+                v
+                for v in self.road.vehicles
+                if v is not ego
+                and v.crashed
+                and np.linalg.norm(v.position - ego.position) <= (v.diagonal + ego.diagonal) / 2
+            ]
+            impulse = (
+                sum(mass / 2 * float(np.linalg.norm(ego.velocity - v.velocity)) for v in hit)
+                if hit
                 else mass * float(np.linalg.norm(ego.velocity))
+            )
         elif off_road:
             normal = np.array([-along[1], along[0]])
             impulse = mass * abs(float(ego.velocity @ normal))
@@ -251,7 +269,8 @@ def make_env(spec) -> gym.Env:
     if spec.camera not in CAMERAS:
         raise InvalidOverrideError(
             f"task {spec.name}: highway has one camera, the top-down view: camera must be 0 or 'top_down', "
-            f"got {spec.camera!r}")
+            f"got {spec.camera!r}"
+        )
     kw = _kwargs(spec)
     check_image_size(spec, MAX_IMAGE_SIZE, "pygame draws each frame on the CPU; larger ones only cost time")
     size = spec.image_size
@@ -270,8 +289,9 @@ def make_env(spec) -> gym.Env:
         "screen_width": size,
         "screen_height": size,
         "scaling": size / float(kw["view_length_m"]),
-        "carla_task": {k: float(kw[k]) for k in (
-            "collision_weight", "steer_weight", "vehicle_mass_kg", "initial_speed_mps")},
+        "carla_task": {
+            k: float(kw[k]) for k in ("collision_weight", "steer_weight", "vehicle_mass_kg", "initial_speed_mps")
+        },
     }
     env = CarlaHighwayEnv(config=config, render_mode="rgb_array")
     env = CarlaActionOrder(env)

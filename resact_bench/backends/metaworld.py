@@ -125,7 +125,8 @@ def _check_kwargs(spec) -> dict[str, Any]:
     if unknown:
         raise InvalidOverrideError(
             f"task {spec.name}: unknown metaworld kwargs {sorted(unknown)}; allowed: env_name (required), "
-            "task_set_seed (default 0), fast_render (default false)")
+            "task_set_seed (default 0), fast_render (default false)"
+        )
     kw = {**_KWARGS, **spec.kwargs}
     name = kw["env_name"]
     if name not in ENV_NAMES:
@@ -133,17 +134,20 @@ def _check_kwargs(spec) -> dict[str, Any]:
         hint = f" Did you mean: {', '.join(close)}?" if close else ""
         raise InvalidOverrideError(
             f"task {spec.name}: {name!r} is not a Meta-World v3 task name.{hint} "
-            "All names: resact_bench.backends.metaworld.ENV_NAMES")
+            "All names: resact_bench.backends.metaworld.ENV_NAMES"
+        )
     seed = kw["task_set_seed"]
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise InvalidOverrideError(f"task {spec.name}: metaworld kwarg task_set_seed must be an int >= 0, got {seed!r}")
     if not isinstance(kw["fast_render"], bool):
         raise InvalidOverrideError(
-            f"task {spec.name}: metaworld kwarg fast_render must be true or false, got {kw['fast_render']!r}")
+            f"task {spec.name}: metaworld kwarg fast_render must be true or false, got {kw['fast_render']!r}"
+        )
     if spec.episode_env_steps > MAX_PATH_LENGTH:
         raise InvalidOverrideError(
             f"task {spec.name}: episode_env_steps must be <= {MAX_PATH_LENGTH} (Meta-World's max_path_length), "
-            f"got {spec.episode_env_steps}")
+            f"got {spec.episode_env_steps}"
+        )
     return kw
 
 
@@ -154,17 +158,27 @@ def make_env(spec) -> gym.Env:
     refuse_fork_after_gl_render(spec)
     size = spec.image_size
     camera = {"camera_id": spec.camera} if isinstance(spec.camera, int) else {"camera_name": spec.camera}
-    env = gym.make("Meta-World/MT1", env_name=kw["env_name"], seed=kw["task_set_seed"], render_mode="rgb_array",
-                   width=size, height=size, disable_env_checker=True, **camera)
+    env = gym.make(
+        "Meta-World/MT1",
+        env_name=kw["env_name"],
+        seed=kw["task_set_seed"],
+        render_mode="rgb_array",
+        width=size,
+        height=size,
+        disable_env_checker=True,
+        **camera,
+    )
     model, data = env.unwrapped.model, env.unwrapped.data
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
-    camera_id = spec.camera if isinstance(spec.camera, int) else (names.index(spec.camera) if spec.camera in names
-                                                                   else -1)
+    camera_id = (
+        spec.camera if isinstance(spec.camera, int) else (names.index(spec.camera) if spec.camera in names else -1)
+    )
     if not 0 <= camera_id < model.ncam:
         env.close()
         raise InvalidOverrideError(
             f"task {spec.name}: camera {spec.camera!r} does not exist in Meta-World; use one of {names} "
-            f"or an id in 0..{model.ncam - 1}")
+            f"or an id in 0..{model.ncam - 1}"
+        )
     if kw["fast_render"]:
         # read when the GL context is made, at the first frame: no shadow map, no multisampling
         model.vis.quality.shadowsize = 0

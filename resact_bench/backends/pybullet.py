@@ -43,8 +43,16 @@ from resact_bench.errors import InvalidOverrideError
 EXTRA = "pybullet"
 EPISODE_METRICS = SuccessMetric  # placed above the time limit by resact_bench.make
 
-__all__ = ["EXTRA", "MAX_IMAGE_SIZE", "TASKS", "BulletPixelEnv", "HalfCheetahRun", "PandaReach", "PandaPush",
-           "make_env"]
+__all__ = [
+    "EXTRA",
+    "MAX_IMAGE_SIZE",
+    "TASKS",
+    "BulletPixelEnv",
+    "HalfCheetahRun",
+    "PandaReach",
+    "PandaPush",
+    "make_env",
+]
 
 
 MAX_IMAGE_SIZE = 512
@@ -76,7 +84,8 @@ class BulletPixelEnv(gym.Env):
         self._build()
         self._start = self.client.saveState()
         self._projection = self.client.computeProjectionMatrixFOV(
-            fov=self.CAMERAS[self.camera].get("fov", 60.0), aspect=1.0, nearVal=0.05, farVal=20.0)
+            fov=self.CAMERAS[self.camera].get("fov", 60.0), aspect=1.0, nearVal=0.05, farVal=20.0
+        )
 
     # -- to define in subclasses
     def _build(self) -> None:
@@ -115,11 +124,13 @@ class BulletPixelEnv(gym.Env):
             return None
         cam = self.CAMERAS[self.camera]
         target = self._camera_target()
-        view = self.client.computeViewMatrix(cameraEyePosition=target + np.asarray(cam["offset"]),
-                                             cameraTargetPosition=target, cameraUpVector=[0, 0, 1])
+        view = self.client.computeViewMatrix(
+            cameraEyePosition=target + np.asarray(cam["offset"]), cameraTargetPosition=target, cameraUpVector=[0, 0, 1]
+        )
         size = self.image_size
-        _, _, rgba, _, _ = self.client.getCameraImage(size, size, view, self._projection,
-                                                      renderer=pybullet.ER_TINY_RENDERER)
+        _, _, rgba, _, _ = self.client.getCameraImage(
+            size, size, view, self._projection, renderer=pybullet.ER_TINY_RENDERER
+        )
         return np.asarray(rgba, np.uint8).reshape(size, size, 4)[..., :3].copy()  # row 0 is the top
 
     def close(self) -> None:
@@ -240,11 +251,19 @@ class _PandaTask(BulletPixelEnv):
 
     def _hold(self) -> None:
         joints = self.client.calculateInverseKinematics(
-            self.robot, self.EE_LINK, self._command.tolist(), self._down, maxNumIterations=50,
-            lowerLimits=self._lower, upperLimits=self._upper,
-            jointRanges=[u - lo for lo, u in zip(self._lower, self._upper)], restPoses=self.HOME + [0.0, 0.0])
-        self.client.setJointMotorControlArray(self.robot, self.ARM, pybullet.POSITION_CONTROL,
-                                              targetPositions=list(joints[:7]), forces=self.FORCES)
+            self.robot,
+            self.EE_LINK,
+            self._command.tolist(),
+            self._down,
+            maxNumIterations=50,
+            lowerLimits=self._lower,
+            upperLimits=self._upper,
+            jointRanges=[u - lo for lo, u in zip(self._lower, self._upper)],
+            restPoses=self.HOME + [0.0, 0.0],
+        )
+        self.client.setJointMotorControlArray(
+            self.robot, self.ARM, pybullet.POSITION_CONTROL, targetPositions=list(joints[:7]), forces=self.FORCES
+        )
 
     def _apply(self, action: np.ndarray) -> None:
         self._command = np.clip(self._command + self.STEP_M * action, *self.WORKSPACE)
@@ -326,7 +345,8 @@ def make_env(spec) -> gym.Env:
     unknown = set(spec.kwargs) - {"env"}
     if unknown or spec.kwargs.get("env") not in TASKS:
         raise InvalidOverrideError(
-            f"task {spec.name}: pybullet kwargs take one key, env, one of {list(TASKS)}; got {dict(spec.kwargs)}")
+            f"task {spec.name}: pybullet kwargs take one key, env, one of {list(TASKS)}; got {dict(spec.kwargs)}"
+        )
     check_image_size(spec, MAX_IMAGE_SIZE, "the tiny renderer draws each frame on the CPU, 2.6 s at 1024 px")
     cls = TASKS[spec.kwargs["env"]]
     names = list(cls.CAMERAS)
@@ -334,5 +354,6 @@ def make_env(spec) -> gym.Env:
     if camera not in names:
         raise InvalidOverrideError(
             f"task {spec.name}: camera {spec.camera!r} does not exist for {spec.kwargs['env']}: use one of {names} "
-            f"or an id in 0..{len(names) - 1}")
+            f"or an id in 0..{len(names) - 1}"
+        )
     return cls(image_size=spec.image_size, camera=camera)

@@ -80,8 +80,14 @@ class TaskFacts:
 
     def describe(self) -> str:
         """``group 'common6', budgets 100K, 500K, max score 1000``, for messages."""
-        return ", ".join(f"{name} {_shown(name, value)}" for name, value in (
-            ("group", self.claimed_group or self.group), ("budgets", self.budgets), ("max score", self.max_score)))
+        return ", ".join(
+            f"{name} {_shown(name, value)}"
+            for name, value in (
+                ("group", self.claimed_group or self.group),
+                ("budgets", self.budgets),
+                ("max score", self.max_score),
+            )
+        )
 
 
 def _shown(name: str, value: Any) -> str:
@@ -124,10 +130,16 @@ def run_facts(run: Run) -> TaskFacts:
 def _changes(recorded: TaskFacts, live: TaskFacts) -> tuple[str, ...]:
     if live.source != "registry":
         return ()
-    pairs = (("group", recorded.group, live.group), ("budgets", recorded.budgets, live.budgets),
-             ("max score", recorded.max_score, live.max_score))
-    return tuple(f"{name} {_shown(name, ours)} (the registry now: {_shown(name, now)})"
-                 for name, ours, now in pairs if ours != now)
+    pairs = (
+        ("group", recorded.group, live.group),
+        ("budgets", recorded.budgets, live.budgets),
+        ("max score", recorded.max_score, live.max_score),
+    )
+    return tuple(
+        f"{name} {_shown(name, ours)} (the registry now: {_shown(name, now)})"
+        for name, ours, now in pairs
+        if ours != now
+    )
 
 
 def task_facts(task: str, runs: Iterable[Run] = ()) -> TaskFacts:
@@ -257,8 +269,9 @@ def seeds_text(seeds: Iterable[int]) -> str:
 def _counted(counter: Counter) -> str:
     if len(counter) == 1:
         return f"{next(iter(counter))}"
-    return "; ".join(f"{k} ({v} run{'s' if v != 1 else ''})"
-                     for k, v in sorted(counter.items(), key=lambda kv: (-kv[1], kv[0])))
+    return "; ".join(
+        f"{k} ({v} run{'s' if v != 1 else ''})" for k, v in sorted(counter.items(), key=lambda kv: (-kv[1], kv[0]))
+    )
 
 
 def provenance_line(runs: list[Run], cells: Iterable[Cell] = ()) -> str:
@@ -270,6 +283,8 @@ def provenance_line(runs: list[Run], cells: Iterable[Cell] = ()) -> str:
     hardware = _counted(Counter(run.hardware for run in runs))
     precision = _counted(Counter(run.precision for run in runs))
     commits = _counted(Counter(run.commit for run in runs))
-    return (f"{len(runs)} run{'s' if len(runs) != 1 else ''}, seed{'s' if len({r.seed for r in runs}) != 1 else ''} "
-            f"{seeds_text(r.seed for r in runs)} ({per_cell} per cell) · hardware: {hardware} · precision: "
-            f"{precision} · commit: {commits}")
+    return (
+        f"{len(runs)} run{'s' if len(runs) != 1 else ''}, seed{'s' if len({r.seed for r in runs}) != 1 else ''} "
+        f"{seeds_text(r.seed for r in runs)} ({per_cell} per cell) · hardware: {hardware} · precision: "
+        f"{precision} · commit: {commits}"
+    )

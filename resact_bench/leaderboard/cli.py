@@ -29,27 +29,48 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="resact-bench leaderboard",
         description="Aggregate run directories into markdown tables in the ResAct paper's layouts, beside the paper's "
-                    "own numbers, with rliable statistics and PNG figures.",
+        "own numbers, with rliable statistics and PNG figures.",
         epilog="Example: resact-bench leaderboard leaderboard/results --out leaderboard/README.md",
     )
-    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIRS",
-                        help="run directories (holding config.json) or folders above them, walked recursively")
+    parser.add_argument(
+        "run_dirs",
+        nargs="+",
+        metavar="RUN_DIRS",
+        help="run directories (holding config.json) or folders above them, walked recursively",
+    )
     parser.add_argument("--out", required=True, type=Path, metavar="FILE.md", help="markdown file to write")
-    parser.add_argument("--figures-dir", type=Path, default=None,
-                        help="where the PNGs go (default: figures/ beside --out); stale ones there are replaced")
+    parser.add_argument(
+        "--figures-dir",
+        type=Path,
+        default=None,
+        help="where the PNGs go (default: figures/ beside --out); stale ones there are replaced",
+    )
     parser.add_argument("--no-figures", action="store_true", help="write no PNGs (and link none)")
-    parser.add_argument("--csv", type=Path, default=None,
-                        help="long table of every evaluation record (default: evals.csv beside --out)")
+    parser.add_argument(
+        "--csv", type=Path, default=None, help="long table of every evaluation record (default: evals.csv beside --out)"
+    )
     parser.add_argument("--no-csv", action="store_true", help="write no CSV")
-    parser.add_argument("--reps", type=int, default=10_000,
-                        help="stratified-bootstrap replications for the rliable CIs (probability of improvement and "
-                             "performance profiles use at most 2000, learning-curve bands 1000; default: 10000)")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="seed of the bootstrap (numpy's global random state, which rliable draws from; "
-                             "0 <= seed < 2**31; default: 0)")
-    parser.add_argument("--paper-dir", type=Path, default=None,
-                        help="folder of the paper tables (scores.csv, averages.csv, driving.csv; default: "
-                             "leaderboard/paper of the source tree)")
+    parser.add_argument(
+        "--reps",
+        type=int,
+        default=10_000,
+        help="stratified-bootstrap replications for the rliable CIs (probability of improvement and "
+        "performance profiles use at most 2000, learning-curve bands 1000; default: 10000)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the bootstrap (numpy's global random state, which rliable draws from; "
+        "0 <= seed < 2**31; default: 0)",
+    )
+    parser.add_argument(
+        "--paper-dir",
+        type=Path,
+        default=None,
+        help="folder of the paper tables (scores.csv, averages.csv, driving.csv; default: "
+        "leaderboard/paper of the source tree)",
+    )
     parser.add_argument("--strict", action="store_true", help="exit 1 if any input problem was found")
     return parser
 
@@ -103,16 +124,20 @@ def main(argv: list[str] | None = None) -> int:
     if csv_path is not None:
         write_evals_csv(runs, csv_path, relative_to=csv_path.parent)
     options = Options(
-        reps=args.reps, seed=args.seed, figures_dir=figures, csv_path=csv_path,
+        reps=args.reps,
+        seed=args.seed,
+        figures_dir=figures,
+        csv_path=csv_path,
         command="resact-bench leaderboard " + " ".join(shlex.quote(a) for a in argv),
         inputs=tuple(args.run_dirs),
     )
     text = render(runs, problems, paper, out, options, protocols)
     out.write_text(text, encoding="utf-8")
     n_figures = len(list(figures.glob("*.png"))) if figures is not None and figures.is_dir() else 0
-    print(f"wrote {out} ({count(len(runs), 'run')}, {count(len(problems), 'input problem')}, "
-          f"{count(n_figures, 'figure')}"
-          + (f", {csv_path}" if csv_path else "") + ")")
+    print(
+        f"wrote {out} ({count(len(runs), 'run')}, {count(len(problems), 'input problem')}, "
+        f"{count(n_figures, 'figure')}" + (f", {csv_path}" if csv_path else "") + ")"
+    )
     return 1 if args.strict and problems else 0
 
 

@@ -47,27 +47,47 @@ def check_runs(runs: list[Run], problems: list[Problem]) -> list[Run]:
     groups = registry_groups()
     for run in runs:
         if (mismatch := _layout_mismatch(run)) is not None:
-            problems.append(Problem(run.path / "config.json", None, f"does not match its directory: {mismatch} "
-                                                                    "(run left out)"))
+            problems.append(
+                Problem(run.path / "config.json", None, f"does not match its directory: {mismatch} (run left out)")
+            )
             continue
         summary = run.summary or {}
         if run.finished and isinstance(summary.get("env_steps"), int) and summary["env_steps"] != run.max_env_steps:
-            problems.append(Problem(run.path / "summary.json", None, f"finished at {summary['env_steps']:,} environment "
-                                    f"steps, but the last evaluation is at {run.max_env_steps:,} (records missing or "
-                                    "added after the end)"))
+            problems.append(
+                Problem(
+                    run.path / "summary.json",
+                    None,
+                    f"finished at {summary['env_steps']:,} environment "
+                    f"steps, but the last evaluation is at {run.max_env_steps:,} (records missing or "
+                    "added after the end)",
+                )
+            )
         kept.append(run)
     for task in sorted({r.task for r in kept}):
         facts = task_facts(task, kept)
         if facts.claimed_group is not None and facts.claimed_group in groups:
-            problems.append(Problem(next(r.path for r in kept if r.task == task) / "config.json", None,
-                                    f"task {task!r} is not registered, but its recorded spec claims the registry's "
-                                    f"group {facts.claimed_group!r}: shown under 'Tasks without a group', not in that "
-                                    "group's tables"))
+            problems.append(
+                Problem(
+                    next(r.path for r in kept if r.task == task) / "config.json",
+                    None,
+                    f"task {task!r} is not registered, but its recorded spec claims the registry's "
+                    f"group {facts.claimed_group!r}: shown under 'Tasks without a group', not in that "
+                    "group's tables",
+                )
+            )
         for run in facts.outvoted:
             own = run_facts(run)
-            says = (f"records {own.describe()} for task {task!r}" if own.source.startswith("config.json") else
-                    f"records no task_spec, and the registry gives task {task!r} {own.describe()}")
-            problems.append(Problem(run.path / "config.json", None,
-                                    f"{says}, but most of its runs record {facts.describe()}: this run is "
-                                    "shown with them (a task is bucketed one way)"))
+            says = (
+                f"records {own.describe()} for task {task!r}"
+                if own.source.startswith("config.json")
+                else f"records no task_spec, and the registry gives task {task!r} {own.describe()}"
+            )
+            problems.append(
+                Problem(
+                    run.path / "config.json",
+                    None,
+                    f"{says}, but most of its runs record {facts.describe()}: this run is "
+                    "shown with them (a task is bucketed one way)",
+                )
+            )
     return kept

@@ -40,10 +40,34 @@ from resact_bench.leaderboard.paper import PaperTables
 from resact_bench.leaderboard.runs import Run
 
 __all__ = [
-    "Options", "Context", "Notes", "agent_label", "count", "pair_columns", "md_table", "fmt_cell", "fmt_value",
-    "budget_heading", "budget_groups", "group_heading", "facts_lines", "bucket", "table_cells", "note_cells",
-    "average_text", "runs_text", "DEFAULT_COMMAND", "PAPER_GROUPS", "PAIR_TABLE", "PEER_TABLES", "PEER_AGENTS",
-    "GROUP_TITLES", "DRIVING_METRICS", "DRIVING_BUDGET", "MISSING", "BEFORE",
+    "Options",
+    "Context",
+    "Notes",
+    "agent_label",
+    "count",
+    "pair_columns",
+    "md_table",
+    "fmt_cell",
+    "fmt_value",
+    "budget_heading",
+    "budget_groups",
+    "group_heading",
+    "facts_lines",
+    "bucket",
+    "table_cells",
+    "note_cells",
+    "average_text",
+    "runs_text",
+    "DEFAULT_COMMAND",
+    "PAPER_GROUPS",
+    "PAIR_TABLE",
+    "PEER_TABLES",
+    "PEER_AGENTS",
+    "GROUP_TITLES",
+    "DRIVING_METRICS",
+    "DRIVING_BUDGET",
+    "MISSING",
+    "BEFORE",
 ]
 
 DEFAULT_COMMAND = "resact-bench leaderboard leaderboard/results --out leaderboard/README.md"
@@ -153,8 +177,10 @@ class Notes:
             where = f"all {n_tasks} tasks" if len(tasks) == n_tasks and n_tasks > 1 else ", ".join(tasks)
             out.append(f"{MISSING} {', '.join(whats)}: {why} ({where}).")
         if self.before:
-            out.append(f"{BEFORE} scored at the last evaluation before the budget (evaluation steps do not fall on "
-                       f"it): {'; '.join(self.before)}.")
+            out.append(
+                f"{BEFORE} scored at the last evaluation before the budget (evaluation steps do not fall on "
+                f"it): {'; '.join(self.before)}."
+            )
         out += self.other
         return ["", *(f"- {line}" for line in out)] if out else []
 
@@ -181,9 +207,7 @@ class Context:
         self.out_path, self.out_dir = out_path, out_path.parent
         self.by_cell = _by_cell(runs)
         tasks = sorted({r.task for r in runs} | ({s.task for s in paper.scores} if paper else set()))
-        self.facts: dict[str, TaskFacts] = {
-            t: task_facts(t, [r for r in runs if r.task == t]) for t in tasks
-        }
+        self.facts: dict[str, TaskFacts] = {t: task_facts(t, [r for r in runs if r.task == t]) for t in tasks}
         agents = pair_columns(list(BASELINES) + [r.agent for r in runs])
         self.colors = colors_for(agents) if options.figures_dir is not None else {}
         self.group: str | None = None
@@ -257,18 +281,24 @@ def facts_lines(ctx: Context, tasks: Iterable[str]) -> list[str]:
             continue
         if facts.registry_fallback:
             one = len(facts.registry_fallback) == 1
-            out.append(f"**Task facts from the registry:** no `task_spec` in the config.json of "
-                       f"{runs_text(facts.registry_fallback)}, so {'its' if one else 'their'} group, budgets and max "
-                       f"score are the registry's as it is now, which may not be the task table "
-                       f"{'it' if one else 'they'} ran under.")
+            out.append(
+                f"**Task facts from the registry:** no `task_spec` in the config.json of "
+                f"{runs_text(facts.registry_fallback)}, so {'its' if one else 'their'} group, budgets and max "
+                f"score are the registry's as it is now, which may not be the task table "
+                f"{'it' if one else 'they'} ran under."
+            )
         if facts.registry_changes:
-            out.append(f"**Task facts as recorded:** the runs of {task} were made under "
-                       f"{'; '.join(facts.registry_changes)}; they are shown as recorded, not as the registry says "
-                       "now.")
+            out.append(
+                f"**Task facts as recorded:** the runs of {task} were made under "
+                f"{'; '.join(facts.registry_changes)}; they are shown as recorded, not as the registry says "
+                "now."
+            )
         if ctx.group is not None and facts.runs and bucket(facts) != ctx.group:
             where = "under 'Tasks without a group'" if bucket(facts) == "ungrouped" else f"in group `{facts.group}`"
-            out.append(f"**Runs shown elsewhere:** the runs of {task} record {facts.describe()}, so they are shown "
-                       f"{where}, not here.")
+            out.append(
+                f"**Runs shown elsewhere:** the runs of {task} record {facts.describe()}, so they are shown "
+                f"{where}, not here."
+            )
     return out
 
 
@@ -276,21 +306,31 @@ def budget_heading(choice: BudgetChoice) -> tuple[str, str, list[str]]:
     """(heading, short label of our budget, explanation lines)."""
     used = format_budget(choice.used)
     if choice.requested is None:
-        return (f"at the last evaluation all runs reached ({used} environment steps)", used,
-                ["No budget is declared for these tasks: shown at the largest step all runs reached."])
+        return (
+            f"at the last evaluation all runs reached ({used} environment steps)",
+            used,
+            ["No budget is declared for these tasks: shown at the largest step all runs reached."],
+        )
     requested = format_budget(choice.requested)
     if not choice.fallback:
         return f"{requested} environment steps", used, []
-    return (f"{requested} environment steps: ours shown at {used} (not all runs reached {requested})", used,
-            [_fallback_line(choice, requested, f"Paper numbers stay at {requested}.")])
+    return (
+        f"{requested} environment steps: ours shown at {used} (not all runs reached {requested})",
+        used,
+        [_fallback_line(choice, requested, f"Paper numbers stay at {requested}.")],
+    )
 
 
 def _fallback_line(choice: BudgetChoice, requested: str, paper: str) -> str:
-    return (f"**Budget fallback:** not every run has reached {requested} environment steps, so our rows show "
-            f"{format_budget(choice.used)} ({format_steps(choice.used)} environment steps), the largest budget "
-            + ({1: "this table's one run", 2: "both runs of this table"}.get(choice.n_runs)
-               or f"all {choice.n_runs} runs of this table")
-            + f" reached (the earliest to stop: {runs_text(choice.limiting)}). {paper}")
+    return (
+        f"**Budget fallback:** not every run has reached {requested} environment steps, so our rows show "
+        f"{format_budget(choice.used)} ({format_steps(choice.used)} environment steps), the largest budget "
+        + (
+            {1: "this table's one run", 2: "both runs of this table"}.get(choice.n_runs)
+            or f"all {choice.n_runs} runs of this table"
+        )
+        + f" reached (the earliest to stop: {runs_text(choice.limiting)}). {paper}"
+    )
 
 
 def budget_groups(runs: list[Run], budgets: list[int | None]) -> list[list[BudgetChoice]]:
@@ -314,13 +354,20 @@ def group_heading(group: list[BudgetChoice]) -> tuple[str, str, list[str]]:
     names = " and ".join(format_budget(c.requested) for c in group)
     short = " or ".join(format_budget(c.requested) for c in group if c.fallback)
     heading = f"{names} environment steps: ours shown at {used} (not all runs reached {short})"
-    return heading, used, [_fallback_line(group[-1], short, "Paper numbers stay at their budgets."),
-                           f"Our runs give the same numbers at {names} (all are read at {used}), so the budgets share "
-                           "one table, with a paper row for each."]
+    return (
+        heading,
+        used,
+        [
+            _fallback_line(group[-1], short, "Paper numbers stay at their budgets."),
+            f"Our runs give the same numbers at {names} (all are read at {used}), so the budgets share "
+            "one table, with a paper row for each.",
+        ],
+    )
 
 
-def table_cells(ctx: Context, agents: list[str], tasks: list[str], budget: int | None,
-                value=lambda r: r.return_mean) -> dict[tuple[str, str], Cell | None]:
+def table_cells(
+    ctx: Context, agents: list[str], tasks: list[str], budget: int | None, value=lambda r: r.return_mean
+) -> dict[tuple[str, str], Cell | None]:
     """One cell per (agent, task) at ``budget``: None where the agent has no run on the task."""
     out = {}
     for agent in agents:
@@ -330,25 +377,33 @@ def table_cells(ctx: Context, agents: list[str], tasks: list[str], budget: int |
     return out
 
 
-def note_cells(notes: Notes, cells: dict[tuple[str, str], Cell | None], ctx: Context, budget: int | None,
-               label) -> None:
+def note_cells(
+    notes: Notes, cells: dict[tuple[str, str], Cell | None], ctx: Context, budget: int | None, label
+) -> None:
     """Footnotes for the cells of one table: missing ones, ones scored before the budget, seeds left out, precisions
     mixed in one cell."""
     for (agent, task), cell in cells.items():
         precisions = sorted({r.precision for r in ctx.by_cell.get((agent, task), [])})
         if len(precisions) > 1:
-            notes.other.append(f"{agent} on {task}: runs of different precision share this cell "
-                               f"({', '.join(precisions)}; see the Runs table).")
+            notes.other.append(
+                f"{agent} on {task}: runs of different precision share this cell "
+                f"({', '.join(precisions)}; see the Runs table)."
+            )
         if cell is None:
             had = ctx.by_cell.get((agent, task))
-            notes.miss(f"ours {label(agent)} (`{agent}`)",
-                       "no evaluation at or before the budget" if had else "no runs", task.split("/", 1)[-1])
+            notes.miss(
+                f"ours {label(agent)} (`{agent}`)",
+                "no evaluation at or before the budget" if had else "no runs",
+                task.split("/", 1)[-1],
+            )
         else:
             if budget is not None and (line := before_note(agent, task, cell, budget)):
                 notes.before.append(line)
             if cell.missing:
-                notes.other.append(f"{agent} on {task}: seeds {seeds_text(r.seed for r in cell.missing)} have no "
-                                   f"evaluation at or before {format_budget(budget)} (not counted).")
+                notes.other.append(
+                    f"{agent} on {task}: seeds {seeds_text(r.seed for r in cell.missing)} have no "
+                    f"evaluation at or before {format_budget(budget)} (not counted)."
+                )
 
 
 def average_text(cells: list[Cell | None]) -> str:

@@ -76,12 +76,14 @@ def _groups(ctx: Context) -> list[tuple[str, list[str], list[int | None]]]:
             registry_order = rb.list_tasks(group=group)
         except rb.errors.UnknownTaskError:
             registry_order = []
-        tasks = sorted(tasks, key=lambda t: (registry_order.index(t) if t in registry_order else len(registry_order),
-                                             t))
+        tasks = sorted(
+            tasks, key=lambda t: (registry_order.index(t) if t in registry_order else len(registry_order), t)
+        )
         budgets = sorted({b for t in tasks if bucket(ctx.facts[t]) == group for b in ctx.facts[t].budgets})
         if ctx.paper is not None:
-            budgets = sorted(set(budgets) | {b for table in PAPER_GROUPS.get(group, ()) for b in
-                                             ctx.paper.budgets(table)})
+            budgets = sorted(
+                set(budgets) | {b for table in PAPER_GROUPS.get(group, ()) for b in ctx.paper.budgets(table)}
+            )
         out.append((group, tasks, budgets or [None]))
     return out
 
@@ -103,8 +105,11 @@ def _paper_reference(ctx: Context, agents: list[str], tasks: list[str]) -> list[
             parts.append(f"{ctx.label(task)}: {', '.join(cells)}")
     if not parts:
         return []
-    return [f"For scale only, the paper at {format_budget(budget)} under its own protocol (Table 1, 5 seeds; not "
-            f"comparable number for number): {'; '.join(parts)}.", ""]
+    return [
+        f"For scale only, the paper at {format_budget(budget)} under its own protocol (Table 1, 5 seeds; not "
+        f"comparable number for number): {'; '.join(parts)}.",
+        "",
+    ]
 
 
 def _protocol_section(ctx: Context, protocol: Protocol) -> list[str]:
@@ -113,13 +118,22 @@ def _protocol_section(ctx: Context, protocol: Protocol) -> list[str]:
     sub = Context(runs, ctx.paper, ctx.out_path, ctx.options)
     tasks = sorted({r.task for r in runs})
     agents = [a for a in pair_columns({r.agent for r in runs}) if any(r.agent == a for r in runs)]
-    out = [f"## Stated protocol `{protocol.name}`: {protocol.title}", "", protocol.description, "",
-           f"**Not the paper's protocol.** Every number in this section was measured under these reductions, the "
-           f"same for both sides of each pair (only RAL/ODL differ; checked from each run's `config.json`):", ""]
+    out = [
+        f"## Stated protocol `{protocol.name}`: {protocol.title}",
+        "",
+        protocol.description,
+        "",
+        f"**Not the paper's protocol.** Every number in this section was measured under these reductions, the "
+        f"same for both sides of each pair (only RAL/ODL differ; checked from each run's `config.json`):",
+        "",
+    ]
     out += [f"- {r}" for r in protocol.reductions] + [""]
     if protocol.path is not None:
-        out += [f"Declared in `{ctx.link(protocol.path)}`; budget {format_budget(protocol.budget)} "
-                f"({protocol.budget:,} environment steps).", ""]
+        out += [
+            f"Declared in `{ctx.link(protocol.path)}`; budget {format_budget(protocol.budget)} "
+            f"({protocol.budget:,} environment steps).",
+            "",
+        ]
     body = pair_tables(sub, protocol.name, tasks, [protocol.budget])
     out += [line.replace("(Table 1 layout)", f"(Table 1 layout, protocol `{protocol.name}`)") for line in body]
     out += _paper_reference(ctx, agents, tasks)
@@ -134,9 +148,14 @@ def _analyses_section(ctx: Context) -> list[str]:
     figures = sorted(folder.glob("*.png")) if folder is not None and folder.is_dir() else []
     if not figures:
         return []
-    out = ["## Analyses", "", f"The paper's analyses of trained runs, written by `resact-bench analyze` into "
-           f"`{ctx.link(folder)}/` (each PNG beside the numbers it plots; the README's Analyses section has the "
-           "commands):", ""]
+    out = [
+        "## Analyses",
+        "",
+        f"The paper's analyses of trained runs, written by `resact-bench analyze` into "
+        f"`{ctx.link(folder)}/` (each PNG beside the numbers it plots; the README's Analyses section has the "
+        "commands):",
+        "",
+    ]
     return out + [f"![{p.stem}]({ctx.link(p)})" for p in figures] + [""]
 
 
@@ -151,25 +170,55 @@ def _runs_section(ctx: Context) -> list[str]:
     for (protocol, agent, task), runs in sorted(cells.items()):
         finished = sum(r.finished for r in runs)
         episodes = sorted({e.episodes for r in runs for e in r.evals if e.episodes is not None})
-        rows.append([
-            f"`{agent}`", f"`{task}`", protocol or "paper", seeds_text(r.seed for r in runs),
-            f"{sum(len(r.evals) for r in runs)}",
-            ", ".join(str(e) for e in episodes) or "?",
-            ", ".join(format_steps(r.max_env_steps) for r in runs), f"{finished}/{len(runs)}",
-            "; ".join(sorted({r.hardware for r in runs})), ", ".join(sorted({r.precision for r in runs})),
-            ", ".join(sorted({r.commit for r in runs})),
-        ])
-    out += md_table(["Agent", "Task", "Protocol", "Seeds", "Evaluations", "Episodes per evaluation",
-                     "Last evaluation (env steps, per seed)", "Finished", "Hardware", "Precision", "Commit"], rows,
-                    right=10)
+        rows.append(
+            [
+                f"`{agent}`",
+                f"`{task}`",
+                protocol or "paper",
+                seeds_text(r.seed for r in runs),
+                f"{sum(len(r.evals) for r in runs)}",
+                ", ".join(str(e) for e in episodes) or "?",
+                ", ".join(format_steps(r.max_env_steps) for r in runs),
+                f"{finished}/{len(runs)}",
+                "; ".join(sorted({r.hardware for r in runs})),
+                ", ".join(sorted({r.precision for r in runs})),
+                ", ".join(sorted({r.commit for r in runs})),
+            ]
+        )
+    out += md_table(
+        [
+            "Agent",
+            "Task",
+            "Protocol",
+            "Seeds",
+            "Evaluations",
+            "Episodes per evaluation",
+            "Last evaluation (env steps, per seed)",
+            "Finished",
+            "Hardware",
+            "Precision",
+            "Commit",
+        ],
+        rows,
+        right=10,
+    )
     if ctx.options.csv_path is not None:
-        out += ["", f"Every evaluation record as one long table: [{ctx.link(ctx.options.csv_path)}]"
-                    f"({ctx.link(ctx.options.csv_path)})."]
+        out += [
+            "",
+            f"Every evaluation record as one long table: [{ctx.link(ctx.options.csv_path)}]"
+            f"({ctx.link(ctx.options.csv_path)}).",
+        ]
     return out + [""]
 
 
-def render(runs: list[Run], problems: list[Problem], paper: PaperTables | None, out_path: str | Path,
-           options: Options | None = None, protocols: dict[str, Protocol] | None = None) -> str:
+def render(
+    runs: list[Run],
+    problems: list[Problem],
+    paper: PaperTables | None,
+    out_path: str | Path,
+    options: Options | None = None,
+    protocols: dict[str, Protocol] | None = None,
+) -> str:
     """The leaderboard document for ``runs`` (writing its figures into ``options.figures_dir`` when set).
 
     Runs of a stated protocol (``run.protocol``, declared in ``protocols``) get their own sections, first; the paper's
@@ -185,8 +234,7 @@ def render(runs: list[Run], problems: list[Problem], paper: PaperTables | None, 
         "",
         "<!-- Generated by resact_bench.leaderboard; do not edit by hand: rerun the command below. -->",
         "",
-        f"Generated from {count(len(runs), 'run')} ({count(len(agents), 'agent')}, {count(len(tasks), 'task')}) "
-        "by",
+        f"Generated from {count(len(runs), 'run')} ({count(len(agents), 'agent')}, {count(len(tasks), 'task')}) by",
         "",
         f"    {options.command}",
         "",
@@ -211,13 +259,19 @@ def render(runs: list[Run], problems: list[Problem], paper: PaperTables | None, 
     if paper is None:
         out += ["**Paper tables not found** (leaderboard/paper/): paper rows are left out.", ""]
     if problems:
-        out += [f"## Input problems ({len(problems)})", "",
-                "These inputs were skipped, in part or whole; everything else was aggregated.", ""]
+        out += [
+            f"## Input problems ({len(problems)})",
+            "",
+            "These inputs were skipped, in part or whole; everything else was aggregated.",
+            "",
+        ]
         out += [f"- `{p}`" for p in problems] + [""]
     if not runs:
         inputs = ", ".join(f"`{p}`" for p in options.inputs) or "the inputs"
-        out += [f"**No runs found** under {inputs}: the tables below show the paper's numbers and {MISSING} for ours.",
-                ""]
+        out += [
+            f"**No runs found** under {inputs}: the tables below show the paper's numbers and {MISSING} for ours.",
+            "",
+        ]
     for name in sorted({r.protocol for r in runs if r.protocol}):
         out += _protocol_section(everything, protocols[name])
     for group, group_tasks, budgets in _groups(ctx):

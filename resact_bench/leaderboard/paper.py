@@ -189,25 +189,48 @@ def load_paper(paper_dir: str | Path | None = None) -> PaperTables:
             raise FileNotFoundError(f"{directory / name} not found (the paper tables live in leaderboard/paper/)")
     scores = tuple(
         PaperScore(
-            table=r["table"], method=r["method"], agent=r["agent"], reference=r["reference"], task=r["task"],
-            task_label=r["task_label"], budget_env_steps=int(r["budget_env_steps"]), mean=float(r["mean"]),
-            std=float(r["std"]), mean_text=r["mean"], std_text=r["std"],
+            table=r["table"],
+            method=r["method"],
+            agent=r["agent"],
+            reference=r["reference"],
+            task=r["task"],
+            task_label=r["task_label"],
+            budget_env_steps=int(r["budget_env_steps"]),
+            mean=float(r["mean"]),
+            std=float(r["std"]),
+            mean_text=r["mean"],
+            std_text=r["std"],
         )
         for r in _read_csv(directory / "scores.csv")
     )
     averages = tuple(
         PaperAverage(
-            table=r["table"], method=r["method"], agent=r["agent"], budget_env_steps=int(r["budget_env_steps"]),
-            average=float(r["average"]), average_text=r["average"],
+            table=r["table"],
+            method=r["method"],
+            agent=r["agent"],
+            budget_env_steps=int(r["budget_env_steps"]),
+            average=float(r["average"]),
+            average_text=r["average"],
         )
         for r in _read_csv(directory / "averages.csv")
     )
     driving = tuple(
         PaperDriving(
-            table=r["table"], method=r["method"], agent=r["agent"], reference=r["reference"], task=r["task"],
-            budget_steps=int(r["budget_steps"]), budget_unit=r["budget_unit"], metric=r["metric"],
-            metric_label=r["metric_label"], mean=float(r["mean"]), std=float(r["std"]), mean_text=r["mean"],
-            std_text=r["std"], unit=r["unit"], better=r["better"],
+            table=r["table"],
+            method=r["method"],
+            agent=r["agent"],
+            reference=r["reference"],
+            task=r["task"],
+            budget_steps=int(r["budget_steps"]),
+            budget_unit=r["budget_unit"],
+            metric=r["metric"],
+            metric_label=r["metric_label"],
+            mean=float(r["mean"]),
+            std=float(r["std"]),
+            mean_text=r["mean"],
+            std_text=r["std"],
+            unit=r["unit"],
+            better=r["better"],
         )
         for r in _read_csv(directory / "driving.csv")
     )

@@ -62,13 +62,30 @@ def _save(fig, path: Path) -> Path:
 def learning_curves(path: Path, task: str, curves: list[Curve], paper_points: list[PaperPoint]) -> Path:
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for curve in curves:
-        ax.plot(curve.steps, curve.mean, color=curve.color, lw=2, label=f"{curve.label} (ours, n={int(curve.n.max())})",
-                marker="o" if len(curve.steps) < 3 else None, ms=4)
+        ax.plot(
+            curve.steps,
+            curve.mean,
+            color=curve.color,
+            lw=2,
+            label=f"{curve.label} (ours, n={int(curve.n.max())})",
+            marker="o" if len(curve.steps) < 3 else None,
+            ms=4,
+        )
         ax.fill_between(curve.steps, curve.low, curve.high, color=curve.color, alpha=0.2, lw=0)
     labelled = set()
     for point in paper_points:
-        ax.errorbar([point.env_steps], [point.mean], yerr=[point.std], color=point.color, marker="D", mfc="white",
-                    ms=6, capsize=3, ls="none", label=None if point.label in labelled else f"{point.label} (paper)")
+        ax.errorbar(
+            [point.env_steps],
+            [point.mean],
+            yerr=[point.std],
+            color=point.color,
+            marker="D",
+            mfc="white",
+            ms=6,
+            capsize=3,
+            ls="none",
+            label=None if point.label in labelled else f"{point.label} (paper)",
+        )
         labelled.add(point.label)
     ax.set_title(task)
     ax.set_xlabel("environment steps (simulator steps, action repeat included)")
@@ -81,28 +98,47 @@ def learning_curves(path: Path, task: str, curves: list[Curve], paper_points: li
     return _save(fig, path)
 
 
-def interval_estimates(path: Path, estimates: dict[str, dict[str, Estimate]], colors: dict[str, object],
-                       title: str) -> Path:
+def interval_estimates(
+    path: Path, estimates: dict[str, dict[str, Estimate]], colors: dict[str, object], title: str
+) -> Path:
     algorithms = list(estimates)
     points = {a: np.array([estimates[a][m].point for m in METRICS]) for a in algorithms}
-    intervals = {a: np.array([[estimates[a][m].low for m in METRICS], [estimates[a][m].high for m in METRICS]])
-                 for a in algorithms}
+    intervals = {
+        a: np.array([[estimates[a][m].low for m in METRICS], [estimates[a][m].high for m in METRICS]])
+        for a in algorithms
+    }
     fig, _ = plot_utils.plot_interval_estimates(
-        points, intervals, metric_names=list(METRICS), algorithms=algorithms, colors=colors,
-        row_height=max(0.45, 1.6 / len(algorithms)), xlabel="Normalised score", xlabel_y_coordinate=-0.25,
+        points,
+        intervals,
+        metric_names=list(METRICS),
+        algorithms=algorithms,
+        colors=colors,
+        row_height=max(0.45, 1.6 / len(algorithms)),
+        xlabel="Normalised score",
+        xlabel_y_coordinate=-0.25,
     )
     fig.suptitle(title, y=1.0 + 0.5 / fig.get_figheight())
     return _save(fig, path)
 
 
-def performance_profiles(path: Path, taus: np.ndarray, profiles: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
-                         colors: dict[str, object], title: str) -> Path:
+def performance_profiles(
+    path: Path,
+    taus: np.ndarray,
+    profiles: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    colors: dict[str, object],
+    title: str,
+) -> Path:
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     plot_utils.plot_performance_profiles(
-        {k: v[0] for k, v in profiles.items()}, taus,
-        performance_profile_cis={k: (v[1], v[2]) for k, v in profiles.items()}, colors=colors, ax=ax,
-        xlabel=r"normalised score ($\tau$)", ylabel=r"fraction of runs with score $> \tau$",
-        labelsize="medium", ticklabelsize="medium",
+        {k: v[0] for k, v in profiles.items()},
+        taus,
+        performance_profile_cis={k: (v[1], v[2]) for k, v in profiles.items()},
+        colors=colors,
+        ax=ax,
+        xlabel=r"normalised score ($\tau$)",
+        ylabel=r"fraction of runs with score $> \tau$",
+        labelsize="medium",
+        ticklabelsize="medium",
     )
     ax.legend(fontsize="small", loc="lower left")
     ax.set_title(title)

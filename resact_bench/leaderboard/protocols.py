@@ -30,8 +30,23 @@ from resact_bench.leaderboard.runs import PROTOCOL_FILE, Problem, Run, protocol_
 
 __all__ = ["PROTOCOL_FILE", "Protocol", "read_protocol", "assign_protocols", "LOGISTICS"]
 
-LOGISTICS = frozenset({"exp_name", "env", "seed", "resume", "out_dir", "track", "wandb_project_name",
-                       "wandb_entity", "capture_video", "checkpoint_every", "eval_envs", "ral", "odl"})
+LOGISTICS = frozenset(
+    {
+        "exp_name",
+        "env",
+        "seed",
+        "resume",
+        "out_dir",
+        "track",
+        "wandb_project_name",
+        "wandb_entity",
+        "capture_video",
+        "checkpoint_every",
+        "eval_envs",
+        "ral",
+        "odl",
+    }
+)
 """``Args`` fields that may differ between the two sides of a pair: where the run goes, how it is logged, and the
 two switches of ResAct itself (a baseline file has no ``ral``/``odl``)."""
 
@@ -63,24 +78,41 @@ def read_protocol(path: str | Path) -> Protocol:
     need = {"name": str, "title": str, "budget": int, "description": str, "reductions": list}
     bad = [k for k, t in need.items() if not isinstance(data.get(k), t) or isinstance(data.get(k), bool)]
     if not isinstance(data, dict) or bad:
-        raise ValueError(f"{path}: a protocol needs {', '.join(f'{k} ({t.__name__})' for k, t in need.items())}; "
-                         f"missing or mistyped: {', '.join(bad) if isinstance(data, dict) else 'all'}")
+        raise ValueError(
+            f"{path}: a protocol needs {', '.join(f'{k} ({t.__name__})' for k, t in need.items())}; "
+            f"missing or mistyped: {', '.join(bad) if isinstance(data, dict) else 'all'}"
+        )
     if data["budget"] <= 0 or not data["reductions"]:
-        raise ValueError(f"{path}: budget must be > 0 and reductions must say how the protocol departs from the "
-                         "paper's (a protocol without reductions is the paper's: leave protocol.json out)")
+        raise ValueError(
+            f"{path}: budget must be > 0 and reductions must say how the protocol departs from the "
+            "paper's (a protocol without reductions is the paper's: leave protocol.json out)"
+        )
     settings, agent_settings = data.get("settings", {}), data.get("agent_settings", {})
-    if not isinstance(settings, dict) or not isinstance(agent_settings, dict) or not all(
-            isinstance(v, dict) for v in agent_settings.values()):
-        raise ValueError(f"{path}: settings must be an object of Args fields, agent_settings an object of such "
-                         "objects per agent")
-    return Protocol(data["name"], data["title"], data["budget"], data["description"],
-                    tuple(str(r) for r in data["reductions"]), settings, agent_settings, path)
+    if (
+        not isinstance(settings, dict)
+        or not isinstance(agent_settings, dict)
+        or not all(isinstance(v, dict) for v in agent_settings.values())
+    ):
+        raise ValueError(
+            f"{path}: settings must be an object of Args fields, agent_settings an object of such objects per agent"
+        )
+    return Protocol(
+        data["name"],
+        data["title"],
+        data["budget"],
+        data["description"],
+        tuple(str(r) for r in data["reductions"]),
+        settings,
+        agent_settings,
+        path,
+    )
 
 
 def _pair_differences(a: Run, b: Run) -> list[str]:
     args_a, args_b = a.config.get("args", {}), b.config.get("args", {})
-    return sorted(k for k in (set(args_a) | set(args_b)) - LOGISTICS
-                  if args_a.get(k, "<unset>") != args_b.get(k, "<unset>"))
+    return sorted(
+        k for k in (set(args_a) | set(args_b)) - LOGISTICS if args_a.get(k, "<unset>") != args_b.get(k, "<unset>")
+    )
 
 
 def assign_protocols(runs: list[Run], problems: list[Problem]) -> tuple[list[Run], dict[str, Protocol]]:
@@ -105,8 +137,14 @@ def assign_protocols(runs: list[Run], problems: list[Problem]) -> tuple[list[Run
                 by_file[file] = None
             proto = by_file[file]
             if proto is not None and proto.name in protocols and protocols[proto.name].path != file:
-                problems.append(Problem(file, None, f"protocol name {proto.name!r} is also declared by "
-                                                    f"{protocols[proto.name].path} (its runs are left out)"))
+                problems.append(
+                    Problem(
+                        file,
+                        None,
+                        f"protocol name {proto.name!r} is also declared by "
+                        f"{protocols[proto.name].path} (its runs are left out)",
+                    )
+                )
                 by_file[file] = None
             elif proto is not None:
                 protocols[proto.name] = proto
@@ -114,11 +152,19 @@ def assign_protocols(runs: list[Run], problems: list[Problem]) -> tuple[list[Run
         if proto is None:
             continue
         args = run.config.get("args", {})
-        wrong = [f"{k}={args.get(k, '<unset>')!r} (protocol: {v!r})" for k, v in proto.expected(run.agent).items()
-                 if args.get(k, "<unset>") != v]
+        wrong = [
+            f"{k}={args.get(k, '<unset>')!r} (protocol: {v!r})"
+            for k, v in proto.expected(run.agent).items()
+            if args.get(k, "<unset>") != v
+        ]
         if wrong:
-            problems.append(Problem(run.path / "config.json", None, f"does not follow protocol {proto.name!r} "
-                                    f"({proto.path}): {', '.join(wrong)} (run left out)"))
+            problems.append(
+                Problem(
+                    run.path / "config.json",
+                    None,
+                    f"does not follow protocol {proto.name!r} ({proto.path}): {', '.join(wrong)} (run left out)",
+                )
+            )
             continue
         run.protocol = proto.name
         kept.append(run)
@@ -126,6 +172,12 @@ def assign_protocols(runs: list[Run], problems: list[Problem]) -> tuple[list[Run
     for (name, agent, task, seed), run in sorted(by_key.items()):
         twin = by_key.get((name, f"{agent}_resact", task, seed))
         if twin is not None and (diff := _pair_differences(run, twin)):
-            problems.append(Problem(twin.path / "config.json", None, f"protocol {name!r}: {agent} and {twin.agent} "
-                                    f"on {task} seed {seed} differ in {', '.join(diff)}, not only in RAL/ODL"))
+            problems.append(
+                Problem(
+                    twin.path / "config.json",
+                    None,
+                    f"protocol {name!r}: {agent} and {twin.agent} "
+                    f"on {task} seed {seed} differ in {', '.join(diff)}, not only in RAL/ODL",
+                )
+            )
     return kept, protocols

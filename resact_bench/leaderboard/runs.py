@@ -26,8 +26,17 @@ from typing import Any
 from resact_bench import records
 
 __all__ = [
-    "Problem", "EvalRecord", "Run", "protocol_file", "find_run_dirs", "read_evals", "load_run", "load_runs",
-    "write_evals_csv", "SCHEMA", "PROTOCOL_FILE",
+    "Problem",
+    "EvalRecord",
+    "Run",
+    "protocol_file",
+    "find_run_dirs",
+    "read_evals",
+    "load_run",
+    "load_runs",
+    "write_evals_csv",
+    "SCHEMA",
+    "PROTOCOL_FILE",
 ]
 
 SCHEMA = 1
@@ -154,8 +163,14 @@ def find_run_dirs(paths: list[str | Path]) -> tuple[list[Path], list[Problem]]:
             problems.append(Problem(path, None, "does not exist"))
             continue
         if not path.is_dir():
-            problems.append(Problem(path, None, "not a run directory: a file, expected a directory holding "
-                                                "config.json (or a folder above such directories)"))
+            problems.append(
+                Problem(
+                    path,
+                    None,
+                    "not a run directory: a file, expected a directory holding "
+                    "config.json (or a folder above such directories)",
+                )
+            )
             continue
         below: list[Path] = []
         reported = len(problems)
@@ -165,11 +180,15 @@ def find_run_dirs(paths: list[str | Path]) -> tuple[list[Path], list[Problem]]:
                 below.append(Path(dirpath))
                 dirnames.clear()  # a run directory's subfolders (tb/) hold no runs
             elif "evals.jsonl" in filenames:
-                problems.append(Problem(Path(dirpath), None, "not a run directory: has evals.jsonl but no "
-                                                             "config.json (run ignored)"))
+                problems.append(
+                    Problem(
+                        Path(dirpath), None, "not a run directory: has evals.jsonl but no config.json (run ignored)"
+                    )
+                )
         if not below and len(problems) == reported:
-            problems.append(Problem(path, None, "not a run directory, and no run directory (a folder holding "
-                                                "config.json) below it"))
+            problems.append(
+                Problem(path, None, "not a run directory, and no run directory (a folder holding config.json) below it")
+            )
         found.extend(below)
     unique: list[Path] = []
     seen: set[Path] = set()
@@ -195,8 +214,9 @@ def _read_json(path: Path, problems: list[Problem], required: bool) -> dict[str,
         problems.append(Problem(path, None, f"expected a JSON object, got {type(data).__name__}"))
         return None
     if data.get("schema") != SCHEMA:
-        problems.append(Problem(path, None, f"schema {data.get('schema')!r}, this reader knows schema {SCHEMA}; "
-                                            "read as schema 1"))
+        problems.append(
+            Problem(path, None, f"schema {data.get('schema')!r}, this reader knows schema {SCHEMA}; read as schema 1")
+        )
     return data
 
 
@@ -214,25 +234,44 @@ def read_evals(run_dir: str | Path) -> tuple[list[EvalRecord], list[Problem]]:
     by_step: dict[int, EvalRecord] = {}
     for data in raw:
         if not _is_number(data["return_mean"]):
-            problems.append(Problem(path, None, f"env_steps {data['env_steps']}: return_mean is "
-                                                f"{data['return_mean']!r}, not a finite number; record left out"))
+            problems.append(
+                Problem(
+                    path,
+                    None,
+                    f"env_steps {data['env_steps']}: return_mean is "
+                    f"{data['return_mean']!r}, not a finite number; record left out",
+                )
+            )
             continue
         metrics = {}
         for key, value in data["metrics"].items():
             if _is_number(value):
                 metrics[str(key)] = float(value)
             else:
-                problems.append(Problem(path, None, f"env_steps {data['env_steps']}: metric {key!r} is not a finite "
-                                                    f"number ({value!r}); metric left out"))
+                problems.append(
+                    Problem(
+                        path,
+                        None,
+                        f"env_steps {data['env_steps']}: metric {key!r} is not a finite "
+                        f"number ({value!r}); metric left out",
+                    )
+                )
         record = EvalRecord(
-            env_steps=data["env_steps"], return_mean=float(data["return_mean"]),
-            return_std=float(data["return_std"]), agent_steps=data["agent_steps"],
-            wall_time_s=float(data["wall_time_s"]), episodes=data["episodes"],
-            mad_mean=float(data["mad_mean"]) if data["mad_mean"] is not None else None, metrics=metrics,
+            env_steps=data["env_steps"],
+            return_mean=float(data["return_mean"]),
+            return_std=float(data["return_std"]),
+            agent_steps=data["agent_steps"],
+            wall_time_s=float(data["wall_time_s"]),
+            episodes=data["episodes"],
+            mad_mean=float(data["mad_mean"]) if data["mad_mean"] is not None else None,
+            metrics=metrics,
         )
         if record.env_steps in by_step:
-            problems.append(Problem(path, None, f"env_steps {record.env_steps} appears on more than one line; the "
-                                                "later line is used"))
+            problems.append(
+                Problem(
+                    path, None, f"env_steps {record.env_steps} appears on more than one line; the later line is used"
+                )
+            )
         by_step[record.env_steps] = record
     return [by_step[k] for k in sorted(by_step)], problems
 
@@ -245,12 +284,23 @@ def load_run(run_dir: str | Path) -> tuple[Run | None, list[Problem]]:
     if config is None:
         return None, problems
     agent, task, seed = config.get("agent"), config.get("task"), config.get("seed")
-    bad = [f"{k}={v!r}" for k, v, ok in (("agent", agent, isinstance(agent, str) and agent),
-                                         ("task", task, isinstance(task, str) and task),
-                                         ("seed", seed, _is_int(seed))) if not ok]
+    bad = [
+        f"{k}={v!r}"
+        for k, v, ok in (
+            ("agent", agent, isinstance(agent, str) and agent),
+            ("task", task, isinstance(task, str) and task),
+            ("seed", seed, _is_int(seed)),
+        )
+        if not ok
+    ]
     if bad:
-        problems.append(Problem(run_dir / "config.json", None, f"needs a str agent, a str task and an int seed; "
-                                                              f"got {', '.join(bad)} (run ignored)"))
+        problems.append(
+            Problem(
+                run_dir / "config.json",
+                None,
+                f"needs a str agent, a str task and an int seed; got {', '.join(bad)} (run ignored)",
+            )
+        )
         return None, problems
     provenance = _read_json(run_dir / "provenance.json", problems, required=False)
     if provenance is None and not (run_dir / "provenance.json").exists():
@@ -276,8 +326,14 @@ def load_runs(paths: list[str | Path]) -> tuple[list[Run], list[Problem]]:
             continue
         key = (run.agent, run.task, run.seed, str(protocol_file(run_dir)))
         if key in runs:
-            problems.append(Problem(run_dir, None, f"duplicate run: agent {run.agent}, task {run.task}, seed "
-                                                   f"{run.seed} already read from {runs[key].path} (ignored)"))
+            problems.append(
+                Problem(
+                    run_dir,
+                    None,
+                    f"duplicate run: agent {run.agent}, task {run.task}, seed "
+                    f"{run.seed} already read from {runs[key].path} (ignored)",
+                )
+            )
             continue
         if not run.evals:
             problems.append(Problem(run_dir, None, "no valid evaluation record yet (run ignored)"))
@@ -287,8 +343,21 @@ def load_runs(paths: list[str | Path]) -> tuple[list[Run], list[Problem]]:
 
 
 EVALS_CSV_COLUMNS = (
-    "agent", "task", "seed", "env_steps", "agent_steps", "return_mean", "return_std", "episodes", "mad_mean",
-    "wall_time_s", "hardware", "device", "git_commit", "git_dirty", "run_dir",
+    "agent",
+    "task",
+    "seed",
+    "env_steps",
+    "agent_steps",
+    "return_mean",
+    "return_std",
+    "episodes",
+    "mad_mean",
+    "wall_time_s",
+    "hardware",
+    "device",
+    "git_commit",
+    "git_dirty",
+    "run_dir",
 )
 
 
@@ -309,10 +378,24 @@ def write_evals_csv(runs: list[Run], path: str | Path, relative_to: str | Path |
             prov = run.provenance or {}
             run_dir = os.path.relpath(run.path, relative_to) if relative_to is not None else str(run.path)
             for r in run.evals:
-                writer.writerow([
-                    run.agent, run.task, run.seed, r.env_steps, r.agent_steps, r.return_mean, r.return_std,
-                    r.episodes, r.mad_mean, r.wall_time_s, run.hardware, prov.get("device"), prov.get("git_commit"),
-                    prov.get("git_dirty"), Path(run_dir).as_posix(),
-                    *(r.metrics.get(m, "") for m in metric_names),
-                ])
+                writer.writerow(
+                    [
+                        run.agent,
+                        run.task,
+                        run.seed,
+                        r.env_steps,
+                        r.agent_steps,
+                        r.return_mean,
+                        r.return_std,
+                        r.episodes,
+                        r.mad_mean,
+                        r.wall_time_s,
+                        run.hardware,
+                        prov.get("device"),
+                        prov.get("git_commit"),
+                        prov.get("git_dirty"),
+                        Path(run_dir).as_posix(),
+                        *(r.metrics.get(m, "") for m in metric_names),
+                    ]
+                )
     return path

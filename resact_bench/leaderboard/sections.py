@@ -50,12 +50,16 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
     if not group_runs:
         return []
     options = ctx.options
-    out = ["### Aggregates over tasks (rliable)", "",
-           f"Scores normalised by each task's max score (DMC: 1000); point estimates by `rliable.metrics`; 95% "
-           f"stratified-bootstrap confidence intervals by `rliable.library` ({options.reps:,} replications, "
-           f"{min(options.reps, POI_REPS):,} for probability of improvement; seed {options.seed}; runs resampled "
-           "within each task). Optimality gap: lower is better. Probability of improvement: P(X > Y) "
-           "of a run of X over a run of Y on the same task, averaged over tasks.", ""]
+    out = [
+        "### Aggregates over tasks (rliable)",
+        "",
+        f"Scores normalised by each task's max score (DMC: 1000); point estimates by `rliable.metrics`; 95% "
+        f"stratified-bootstrap confidence intervals by `rliable.library` ({options.reps:,} replications, "
+        f"{min(options.reps, POI_REPS):,} for probability of improvement; seed {options.seed}; runs resampled "
+        "within each task). Optimality gap: lower is better. Probability of improvement: P(X > Y) "
+        "of a run of X over a run of Y on the same task, averaged over tasks.",
+        "",
+    ]
     agents = [a for a in pair_columns({r.agent for r in group_runs}) if any(r.agent == a for r in group_runs)]
     no_max = [t for t in tasks if ctx.facts[t].max_score is None and any(r.task == t for r in group_runs)]
     for group_budgets in budget_groups(group_runs, budgets):
@@ -80,9 +84,11 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
                 matrix, dropped = stats.score_matrix(cols)
                 matrices[agent] = (matrix, names)
                 if dropped:
-                    notes.append(f"{agent}: tasks have different numbers of runs; each task keeps its first "
-                                 f"{matrix.shape[0]} seeds ({dropped} scores left out) so the score matrix is "
-                                 "rectangular.")
+                    notes.append(
+                        f"{agent}: tasks have different numbers of runs; each task keeps its first "
+                        f"{matrix.shape[0]} seeds ({dropped} scores left out) so the score matrix is "
+                        "rectangular."
+                    )
         if not matrices:
             out += ["No task of this group has both runs and a max score: nothing to aggregate.", ""]
             continue
@@ -105,18 +111,22 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
         if single:
             notes.append(f"One run per task for {', '.join(single)}: nothing to resample, so no interval is given.")
         if few:
-            notes.append(f"Few runs per task for {', '.join(few)}: intervals from so few runs understate the "
-                         "uncertainty.")
+            notes.append(
+                f"Few runs per task for {', '.join(few)}: intervals from so few runs understate the uncertainty."
+            )
         if narrow:
-            notes.append(f"Few tasks for {', '.join(narrow)}: an aggregate over so few tasks mostly restates the "
-                         "per-task table.")
+            notes.append(
+                f"Few tasks for {', '.join(narrow)}: an aggregate over so few tasks mostly restates the per-task table."
+            )
         header = ["Agent", "Runs × tasks"] + (["Tasks"] if len(task_sets) > 1 else []) + list(stats.METRICS)
         out += md_table(header, rows, right=3 if len(task_sets) > 1 else 2)
         if len(task_sets) > 1:
             notes.insert(0, "Agents cover different tasks (see Tasks): compare rows only over the same tasks.")
         if no_max:
-            notes.append(f"Left out (no max_score in the runs' recorded task_spec, or in the registry for runs "
-                         f"without one): {', '.join(no_max)}.")
+            notes.append(
+                f"Left out (no max_score in the runs' recorded task_spec, or in the registry for runs "
+                f"without one): {', '.join(no_max)}."
+            )
         out += [""] + [f"- {n}" for n in notes] + ([""] if notes else [])
         # Probability of improvement of each +ResAct over its baseline, on the tasks both ran.
         poi_rows = []
@@ -132,8 +142,14 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
             y = matrices[base][0][:, [matrices[base][1].index(t) for t in common]]
             single = x.shape[0] == 1 and y.shape[0] == 1
             poi = stats.probability_of_improvement(x, y, 0 if single else min(options.reps, POI_REPS), options.seed)
-            poi_rows.append([f"{agent_label(twin)} > {agent_label(base)}", f"{len(common)}",
-                             f"{x.shape[0]} vs {y.shape[0]}", _ci(poi, single)])
+            poi_rows.append(
+                [
+                    f"{agent_label(twin)} > {agent_label(base)}",
+                    f"{len(common)}",
+                    f"{x.shape[0]} vs {y.shape[0]}",
+                    _ci(poi, single),
+                ]
+            )
         if poi_rows:
             out += md_table(["Probability of improvement", "Tasks", "Runs per task", "P(X > Y)"], poi_rows, right=1)
             out += [""]
@@ -144,8 +160,11 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
             if fewest >= MIN_FIGURE_RUNS:
                 out += _aggregate_figures(ctx, group, budget, used, matrices, estimates)
             else:
-                out += [f"No rliable figures here: an agent has {fewest} run{'s' if fewest != 1 else ''} per task, "
-                        f"and intervals and profiles need at least {MIN_FIGURE_RUNS} to show a spread.", ""]
+                out += [
+                    f"No rliable figures here: an agent has {fewest} run{'s' if fewest != 1 else ''} per task, "
+                    f"and intervals and profiles need at least {MIN_FIGURE_RUNS} to show a spread.",
+                    "",
+                ]
     return out
 
 
@@ -162,8 +181,11 @@ def _aggregate_figures(ctx, group, budget, used, matrices, estimates) -> list[st
         reps = min(ctx.options.reps, PROFILE_REPS) if matrix.shape[0] > 1 else 0
         profiles[agent_label(agent)] = stats.performance_profile(matrix, taus, reps, ctx.options.seed + i)
     profile = plots.performance_profiles(ctx.figure(f"rliable_profiles_{tag}.png"), taus, profiles, colors, title)
-    return [f"![rliable interval estimates, {group}, {used}]({ctx.link(intervals)}) "
-            f"![rliable performance profiles, {group}, {used}]({ctx.link(profile)})", ""]
+    return [
+        f"![rliable interval estimates, {group}, {used}]({ctx.link(intervals)}) "
+        f"![rliable performance profiles, {group}, {used}]({ctx.link(profile)})",
+        "",
+    ]
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -204,17 +226,22 @@ def curves_section(ctx: Context, group: str, tasks: list[str], tag: str = "") ->
     if not tasks or ctx.options.figures_dir is None:
         return []
     table = PAIR_TABLE.get(group)
-    out = ["### Learning curves", "",
-           "Evaluation return against environment steps: mean over seeds at each evaluation step, band = 95% "
-           "bootstrap CI of that mean (`rliable.library`, seeds resampled at each step; none with one seed)"
-           + ("; diamonds: the paper's mean ± std at its budgets." if table else "."), ""]
+    out = [
+        "### Learning curves",
+        "",
+        "Evaluation return against environment steps: mean over seeds at each evaluation step, band = 95% "
+        "bootstrap CI of that mean (`rliable.library`, seeds resampled at each step; none with one seed)"
+        + ("; diamonds: the paper's mean ± std at its budgets." if table else "."),
+        "",
+    ]
     images, beyond = [], set()
     for task in tasks:
         agents = [a for a in pair_columns({r.agent for r in ctx.runs if r.task == task}) if ctx.by_cell.get((a, task))]
         curves, points = [], []
         for i, agent in enumerate(agents):
-            steps, mean, low, high, n = _curve(ctx.by_cell[agent, task], min(ctx.options.reps, CURVE_REPS),
-                                               ctx.options.seed + i)
+            steps, mean, low, high, n = _curve(
+                ctx.by_cell[agent, task], min(ctx.options.reps, CURVE_REPS), ctx.options.seed + i
+            )
             curves.append(plots.Curve(agent_label(agent), steps, mean, low, high, n, ctx.colors.get(agent)))
             method = ctx.paper.method_of_agent(table, agent) if ctx.paper and table else None
             budgets = ctx.paper.budgets(table) if method else []
@@ -222,8 +249,9 @@ def curves_section(ctx: Context, group: str, tasks: list[str], tag: str = "") ->
             for budget in budgets:
                 score = ctx.paper.score(table, method, task, budget)
                 if score and budget <= steps.max():
-                    points.append(plots.PaperPoint(agent_label(agent), budget, score.mean, score.std,
-                                                   ctx.colors.get(agent)))
+                    points.append(
+                        plots.PaperPoint(agent_label(agent), budget, score.mean, score.std, ctx.colors.get(agent))
+                    )
                 elif score:
                     beyond.add(budget)
         name = f"curves_{tag + '_' if tag else ''}{task.replace('/', '__')}.png"
@@ -231,6 +259,9 @@ def curves_section(ctx: Context, group: str, tasks: list[str], tag: str = "") ->
         images.append(f"![learning curves, {task}]({ctx.link(path)})")
     out += [" ".join(images), ""]
     if beyond:
-        out += [f"The paper's points at {' and '.join(format_budget(b) for b in sorted(beyond))} lie beyond the steps "
-                "our runs reached and are not drawn (see the tables).", ""]
+        out += [
+            f"The paper's points at {' and '.join(format_budget(b) for b in sorted(beyond))} lie beyond the steps "
+            "our runs reached and are not drawn (see the tables).",
+            "",
+        ]
     return out

@@ -75,8 +75,9 @@ def _interval_estimates(
 
 def _aggregates(matrix: np.ndarray) -> np.ndarray:
     """IQM, mean and optimality gap (gamma = 1) of normalised scores, in the order of ``METRICS``."""
-    return np.array([metrics.aggregate_iqm(matrix), metrics.aggregate_mean(matrix),
-                     metrics.aggregate_optimality_gap(matrix)])
+    return np.array(
+        [metrics.aggregate_iqm(matrix), metrics.aggregate_mean(matrix), metrics.aggregate_optimality_gap(matrix)]
+    )
 
 
 def score_matrix(scores_by_task: list[list[float]]) -> tuple[np.ndarray, int]:

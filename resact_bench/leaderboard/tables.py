@@ -45,8 +45,11 @@ def pair_tables(ctx: Context, group: str, tasks: list[str], budgets: list[int | 
     agents = pair_columns(agents_run | set(always))
     out = ["### Each baseline beside its +ResAct (Table 1 layout)", ""]
     if table:
-        out += [f"Paper rows: the paper's {table.replace('table', 'Table ')}, 5 seeds, as printed."
-                + (" Table 3 reports DeepRAD and ResAct only." if table == "table3" else ""), ""]
+        out += [
+            f"Paper rows: the paper's {table.replace('table', 'Table ')}, 5 seeds, as printed."
+            + (" Table 3 reports DeepRAD and ResAct only." if table == "table3" else ""),
+            "",
+        ]
     out += [line for note in facts_lines(ctx, tasks) for line in (note, "")]
     runs = ctx.runs_of(agents, tasks)
     for group_budgets in budget_groups(runs, budgets):
@@ -65,8 +68,9 @@ def pair_tables(ctx: Context, group: str, tasks: list[str], budgets: list[int | 
         paper_missing = set()
         paper_budgets = [c.requested for c in group_budgets] if paper is not None else []
         for task in tasks:
-            rows.append([ctx.label(task), f"ours ({used})"]
-                        + [fmt_cell(cells[a, task], n_max, choice.used) for a in agents])
+            rows.append(
+                [ctx.label(task), f"ours ({used})"] + [fmt_cell(cells[a, task], n_max, choice.used) for a in agents]
+            )
             for budget in paper_budgets:
                 row = ["", f"paper ({format_budget(budget)})"]
                 for a in agents:
@@ -86,12 +90,14 @@ def pair_tables(ctx: Context, group: str, tasks: list[str], budgets: list[int | 
             rows.append(row)
         out += md_table(header, rows, right=2)
         if any(c is None for c in cells.values()):
-            notes.other.insert(0, f"ours, Average: {MISSING} where a column lacks a task (an average needs all "
-                                  f"{len(tasks)}).")
+            notes.other.insert(
+                0, f"ours, Average: {MISSING} where a column lacks a task (an average needs all {len(tasks)})."
+            )
         if paper_missing:
             names = ", ".join(f"{agent_label(a)} (`{a}`)" for a in agents if a in paper_missing)
-            notes.other.append(f"paper {MISSING}: not reported in the paper's {table.replace('table', 'Table ')}: "
-                               f"{names}.")
+            notes.other.append(
+                f"paper {MISSING}: not reported in the paper's {table.replace('table', 'Table ')}: {names}."
+            )
         out += notes.lines(len(tasks)) + [""]
     return out
 
@@ -108,10 +114,17 @@ def peer_tables(ctx: Context, table: str) -> list[str]:
     ours = list(PEER_AGENTS[table])
     methods = paper.methods(table)
     name = table.replace("table", "Table ")
-    title = "ResAct beside the paper-reported peers" + (" (Table 2 layout)" if table == "table2" else
-                                                        " (Table 3 layout)")
-    out = [f"### {title}", "", f"Paper columns: the paper's {name}, as printed (5 seeds). Our columns: "
-           + ", ".join(f"{agent_label(a).replace('DeepRAD +ResAct', 'ResAct')} = `{a}`" for a in ours) + ".", ""]
+    title = "ResAct beside the paper-reported peers" + (
+        " (Table 2 layout)" if table == "table2" else " (Table 3 layout)"
+    )
+    out = [
+        f"### {title}",
+        "",
+        f"Paper columns: the paper's {name}, as printed (5 seeds). Our columns: "
+        + ", ".join(f"{agent_label(a).replace('DeepRAD +ResAct', 'ResAct')} = `{a}`" for a in ours)
+        + ".",
+        "",
+    ]
     runs = ctx.runs_of(ours, tasks)
     shown: dict[int | None, str] = {}  # our step -> the budget whose table first showed our columns at it
     for budget in paper.budgets(table):
@@ -119,8 +132,10 @@ def peer_tables(ctx: Context, table: str) -> list[str]:
         heading, used, explain = budget_heading(choice)
         if runs and choice.used in shown:  # our columns would repeat the table above: show the paper's alone
             ours_here, heading = [], f"{format_budget(budget)} environment steps: the paper's columns alone"
-            explain = [f"Our columns would repeat the {shown[choice.used]} table's (our runs are read at {used} for "
-                       "both), so this table shows the paper's."]
+            explain = [
+                f"Our columns would repeat the {shown[choice.used]} table's (our runs are read at {used} for "
+                "both), so this table shows the paper's."
+            ]
         else:
             ours_here = ours
             shown[choice.used] = format_budget(budget)
@@ -130,8 +145,11 @@ def peer_tables(ctx: Context, table: str) -> list[str]:
         out += [*explain, ""] if explain else []
         out += [f"Ours: {provenance_line(runs, [c for c in cells.values() if c])}.", ""] if ours_here else []
         label = {a: ("ResAct" if a == "deeprad_resact" else agent_label(a)) for a in ours}
-        header = (["Task"] + [f"{m}<br>paper ({format_budget(budget)})" for m in methods]
-                  + [f"{label[a]}<br>ours ({used})" for a in ours_here])
+        header = (
+            ["Task"]
+            + [f"{m}<br>paper ({format_budget(budget)})" for m in methods]
+            + [f"{label[a]}<br>ours ({used})" for a in ours_here]
+        )
         rows = []
         refs = [next((s.reference for s in paper.scores if s.table == table and s.method == m), "") for m in methods]
         if any(refs):
@@ -153,8 +171,9 @@ def peer_tables(ctx: Context, table: str) -> list[str]:
         notes = Notes()
         note_cells(notes, cells, ctx, choice.used, lambda a: label[a])
         if any(c is None for c in cells.values()):
-            notes.other.insert(0, f"ours, Average: {MISSING} where a column lacks a task (an average needs all "
-                                  f"{len(tasks)}).")
+            notes.other.insert(
+                0, f"ours, Average: {MISSING} where a column lacks a task (an average needs all {len(tasks)})."
+            )
         out += notes.lines(len(tasks)) + [""]
     return out
 
@@ -171,10 +190,12 @@ def driving_tasks(ctx: Context) -> list[str]:
 
 def _metric_value(key: str, scale: float):
     """The value of one Table-4 metric in a record; ``episode_reward`` falls back to the evaluation's return."""
+
     def value(record):
         if key in record.metrics:
             return record.metrics[key] * scale
         return record.return_mean if key == "episode_reward" else None
+
     return value
 
 
@@ -190,12 +211,15 @@ def driving_table(ctx: Context) -> list[str]:
     """Table 4 layout: the paper's rows, then one row per (agent, driving task, budget) of ours."""
     paper = ctx.paper
     out = ["## Driving metrics (Table 4 layout)", ""]
-    out += ["Paper rows: the paper's Table 4, CARLA Town04 highway (after DBC), at 100k *training* steps (the caption "
-            "does not say whether these are agent or environment steps), as printed. Our rows: the highway-env "
-            "stand-in (`docs/suites.md`: reward and the five metrics rebuilt from highway-env's state, see "
-            "`resact_bench/backends/metrics.py`), a different simulator: compare orderings rather than values. Ours "
-            "are mean ± std over seeds of each run's evaluation mean of the per-episode metrics (`metrics` in "
-            "evals.jsonl); steer and brake are the backend's fractions printed in %.", ""]
+    out += [
+        "Paper rows: the paper's Table 4, CARLA Town04 highway (after DBC), at 100k *training* steps (the caption "
+        "does not say whether these are agent or environment steps), as printed. Our rows: the highway-env "
+        "stand-in (`docs/suites.md`: reward and the five metrics rebuilt from highway-env's state, see "
+        "`resact_bench/backends/metrics.py`), a different simulator: compare orderings rather than values. Ours "
+        "are mean ± std over seeds of each run's evaluation mean of the per-episode metrics (`metrics` in "
+        "evals.jsonl); steer and brake are the backend's fractions printed in %.",
+        "",
+    ]
     tasks = driving_tasks(ctx)
     known = {key for key, _, _, _ in DRIVING_METRICS}
     extra: list[str] = sorted({k for r in ctx.runs if r.task in tasks for e in r.evals for k in e.metrics} - known)
@@ -205,9 +229,11 @@ def driving_table(ctx: Context) -> list[str]:
         for method in paper.methods("table4"):
             cells = {d.metric: d for d in paper.driving if d.method == method}
             ref = next(iter(cells.values())).reference
-            rows.append([f"{method} ({ref})" if ref else method, "paper (CARLA, 100k)"]
-                        + [cells[m].cell if m in cells else MISSING for m, _, _, _ in DRIVING_METRICS]
-                        + [MISSING] * len(extra))
+            rows.append(
+                [f"{method} ({ref})" if ref else method, "paper (CARLA, 100k)"]
+                + [cells[m].cell if m in cells else MISSING for m, _, _, _ in DRIVING_METRICS]
+                + [MISSING] * len(extra)
+            )
     notes = Notes()
     provenance = []
     for task in tasks:
@@ -217,30 +243,40 @@ def driving_table(ctx: Context) -> list[str]:
             runs = ctx.runs_of(agents, [task])
             choice = resolve_budget(runs, budget)
             _, used, explain = budget_heading(choice)
-            provenance.append(f"- `{task}` at {format_budget(budget)}: {provenance_line(runs)}."
-                              + (f" {explain[0]}" if explain else ""))
+            provenance.append(
+                f"- `{task}` at {format_budget(budget)}: {provenance_line(runs)}."
+                + (f" {explain[0]}" if explain else "")
+            )
             for agent in agents:
                 runs_here = ctx.by_cell[agent, task]
                 columns = [(k, s, u) for k, _, s, u in DRIVING_METRICS] + [(k, 1.0, "") for k in extra]
                 cells = [make_cell(runs_here, choice.used, _metric_value(k, s)) for k, s, _ in columns]
-                rows.append([f"{agent_label(agent)} (`{agent}`)", f"ours (`{task}`, {used})"]
-                            + [_metric_text(c, u) for c, (_, _, u) in zip(cells, columns)])
+                rows.append(
+                    [f"{agent_label(agent)} (`{agent}`)", f"ours (`{task}`, {used})"]
+                    + [_metric_text(c, u) for c, (_, _, u) in zip(cells, columns)]
+                )
                 absent = [f"`{k}`" for c, (k, _, _) in zip(cells, columns) if c is None]
                 if absent:
-                    notes.other.append(f"{MISSING} ours, {agent} on {task}: no {', '.join(absent)} in its "
-                                       "evaluations' metrics.")
+                    notes.other.append(
+                        f"{MISSING} ours, {agent} on {task}: no {', '.join(absent)} in its evaluations' metrics."
+                    )
                 record = runs_here[0].at_budget(choice.used) if choice.used is not None else None
                 if record is not None and "episode_reward" not in record.metrics:
-                    notes.other.append(f"ours, {agent} on {task}: Episode reward is the evaluation return "
-                                       "(`return_mean`; no `episode_reward` metric).")
+                    notes.other.append(
+                        f"ours, {agent} on {task}: Episode reward is the evaluation return "
+                        "(`return_mean`; no `episode_reward` metric)."
+                    )
     notes.other += facts_lines(ctx, tasks)
     if extra:
-        notes.other.append(f"{MISSING} paper: {', '.join(f'`{k}`' for k in extra)}: not in the paper's Table 4 "
-                           "(our highway backend's extra metrics; means over episodes, so rates for 0/1 flags).")
+        notes.other.append(
+            f"{MISSING} paper: {', '.join(f'`{k}`' for k in extra)}: not in the paper's Table 4 "
+            "(our highway backend's extra metrics; means over episodes, so rates for 0/1 flags)."
+        )
     if not any(ctx.by_cell.get((a, t)) for t in tasks for a in {r.agent for r in ctx.runs}):
-        notes.other.append(f"{MISSING} ours: no runs on a driving task"
-                           + (f" ({', '.join(f'`{t}`' for t in tasks)})." if tasks else
-                              " (no highway task is registered)."))
+        notes.other.append(
+            f"{MISSING} ours: no runs on a driving task"
+            + (f" ({', '.join(f'`{t}`' for t in tasks)})." if tasks else " (no highway task is registered).")
+        )
     out += ["Ours:", *provenance, ""] if provenance else []
     out += md_table(header, rows, right=2)
     out += notes.lines(0) + [""]

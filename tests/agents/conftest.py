@@ -38,7 +38,11 @@ def run_agent(name: str, flags: list[str], *, timeout: float = 300, threads: int
         env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(threads)
     return subprocess.run(
         [sys.executable, str(AGENTS_DIR / f"{name}.py"), *flags],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout,
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 

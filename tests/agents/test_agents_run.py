@@ -39,12 +39,35 @@ class Case(NamedTuple):
 def flags(case: Case, out_dir: Path) -> list[str]:
     episode, learning_starts, total, eval_every = TINY[case.task]
     # RAD's geometry shrunk alike: render 36, translate the central 32 into a 36 canvas (officially 108, 100, 108)
-    sizes = ["--image-size", "36", "--crop-size", "32", "--translate-size", "36"] if "rad" in case.agent else [
-        "--image-size", "32"]
+    sizes = (
+        ["--image-size", "36", "--crop-size", "32", "--translate-size", "36"]
+        if "rad" in case.agent
+        else ["--image-size", "32"]
+    )
     return [
-        "--env", case.task, "--seed", "3", "--total-timesteps", str(total), "--learning-starts", str(learning_starts),
-        "--eval-every", str(eval_every), "--eval-episodes", "1", "--episode-env-steps", str(episode),
-        "--batch-size", "8", "--buffer-size", "1000", "--device", "cpu", "--out-dir", str(out_dir), *sizes,
+        "--env",
+        case.task,
+        "--seed",
+        "3",
+        "--total-timesteps",
+        str(total),
+        "--learning-starts",
+        str(learning_starts),
+        "--eval-every",
+        str(eval_every),
+        "--eval-episodes",
+        "1",
+        "--episode-env-steps",
+        str(episode),
+        "--batch-size",
+        "8",
+        "--buffer-size",
+        "1000",
+        "--device",
+        "cpu",
+        "--out-dir",
+        str(out_dir),
+        *sizes,
         *case.extra,
     ]
 

@@ -78,10 +78,25 @@ def test_every_field_has_a_one_line_help_string(agent, name):
 def test_defaults_are_the_official_settings(agent, name):
     args = agent(name).Args()
     official = dict(
-        batch_size=128, eval_episodes=10, device="auto", out_dir="runs", actor_lr=2e-4, critic_lr=2e-4, alpha_lr=1e-4,
-        alpha_beta=0.5, init_temperature=0.1, buffer_size=100_000, feature_dim=64, hidden_dim=1024,
-        learning_starts=10_000, critic_tau=0.01, encoder_tau=0.05, policy_frequency=2, target_network_frequency=2,
-        gamma=0.99, bf16="off",  # fp32, the official code's precision (bf16 only when asked for)
+        batch_size=128,
+        eval_episodes=10,
+        device="auto",
+        out_dir="runs",
+        actor_lr=2e-4,
+        critic_lr=2e-4,
+        alpha_lr=1e-4,
+        alpha_beta=0.5,
+        init_temperature=0.1,
+        buffer_size=100_000,
+        feature_dim=64,
+        hidden_dim=1024,
+        learning_starts=10_000,
+        critic_tau=0.01,
+        encoder_tau=0.05,
+        policy_frequency=2,
+        target_network_frequency=2,
+        gamma=0.99,
+        bf16="off",  # fp32, the official code's precision (bf16 only when asked for)
     )
     assert {key: getattr(args, key) for key in official} == official
     if "rad" in name:  # RAD's translate: render 108, translate the central 100 into a 108 canvas

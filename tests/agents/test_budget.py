@@ -32,11 +32,39 @@ def runs(agent_runner, tmp_path_factory):
 
     def run(task):
         budget, _ = CASES[task]
-        return agent_runner("sac_pixel", [
-            "--env", task, "--total-timesteps", str(budget), "--learning-starts", "4", "--eval-every", str(budget),
-            "--eval-episodes", "1", "--episode-env-steps", str(EPISODE), "--image-size", "16", "--batch-size", "4",
-            "--buffer-size", "200", "--hidden-dim", "32", "--feature-dim", "16", "--device", "cpu",
-            "--out-dir", str(out)], timeout=600, threads=1)
+        return agent_runner(
+            "sac_pixel",
+            [
+                "--env",
+                task,
+                "--total-timesteps",
+                str(budget),
+                "--learning-starts",
+                "4",
+                "--eval-every",
+                str(budget),
+                "--eval-episodes",
+                "1",
+                "--episode-env-steps",
+                str(EPISODE),
+                "--image-size",
+                "16",
+                "--batch-size",
+                "4",
+                "--buffer-size",
+                "200",
+                "--hidden-dim",
+                "32",
+                "--feature-dim",
+                "16",
+                "--device",
+                "cpu",
+                "--out-dir",
+                str(out),
+            ],
+            timeout=600,
+            threads=1,
+        )
 
     with concurrent.futures.ThreadPoolExecutor(2) as pool:
         procs = dict(zip(CASES, pool.map(run, CASES)))

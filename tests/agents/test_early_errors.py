@@ -26,18 +26,26 @@ CASES = {  # flags -> the start of the one line after "error: "
     "seed": (["--seed", "-1"], "--seed -1: must be an int >= 0"),
     "buffer": (["--buffer-size", "4"], "--buffer-size 4: must be >= 5 (the frame stack, 3, plus 2)"),
     "budget-zero": (["--total-timesteps", "0"], "--total-timesteps 0: must be an int >= 1"),
-    "budget-repeat": (["--total-timesteps", "1001", "--learning-starts", "8"],
-                      "--total-timesteps 1001: must be a multiple of dmc/cartpole_swingup's action repeat (8) "
-                      "environment steps, e.g. 1000 or 1008"),
-    "eval-repeat": (["--eval-every", "7"], "--eval-every 7: must be a multiple of dmc/cartpole_swingup's action "
-                                           "repeat (8) environment steps, e.g. 8"),
+    "budget-repeat": (
+        ["--total-timesteps", "1001", "--learning-starts", "8"],
+        "--total-timesteps 1001: must be a multiple of dmc/cartpole_swingup's action repeat (8) "
+        "environment steps, e.g. 1000 or 1008",
+    ),
+    "eval-repeat": (
+        ["--eval-every", "7"],
+        "--eval-every 7: must be a multiple of dmc/cartpole_swingup's action repeat (8) environment steps, e.g. 8",
+    ),
     "eval-episodes": (["--eval-episodes", "0"], "--eval-episodes 0: must be an int >= 1"),
     "eval-envs": (["--eval-envs", "4", "--eval-episodes", "3"], "--eval-envs 4: must be between 1 and --eval-episodes"),
     "eval-video": (["--eval-envs", "2", "--capture-video"], "--eval-envs 2: must be 1 with --capture-video"),
-    "warmup": (["--total-timesteps", "4000", "--learning-starts", "4000"],
-               "--learning-starts 4000: must be below the budget (--total-timesteps 4000), or the run never updates"),
-    "warmup-default": (["--learning-starts", "600000"], "--learning-starts 600000: must be below the budget "
-                                                        "(dmc/cartpole_swingup's largest budget, 500000)"),
+    "warmup": (
+        ["--total-timesteps", "4000", "--learning-starts", "4000"],
+        "--learning-starts 4000: must be below the budget (--total-timesteps 4000), or the run never updates",
+    ),
+    "warmup-default": (
+        ["--learning-starts", "600000"],
+        "--learning-starts 600000: must be below the budget (dmc/cartpole_swingup's largest budget, 500000)",
+    ),
     "image": (["--image-size", "12"], "--image-size 12: must be >= 15 px"),
     "episode": (["--episode-env-steps", "0"], "--episode-env-steps 0: must be an int >= 1"),
     "lr": (["--critic-lr", "0"], "--critic-lr 0.0: must be a learning rate > 0"),
@@ -51,7 +59,10 @@ CASES = {  # flags -> the start of the one line after "error: "
     "resume-overwrite": (["--resume", "--overwrite"], "--overwrite: not with --resume"),
 }
 RAD_CASES = {
-    "crop": (["--crop-size", "120", "--translate-size", "130"], "--crop-size 120: must be at most the rendered frames' side (--image-size 108)"),
+    "crop": (
+        ["--crop-size", "120", "--translate-size", "130"],
+        "--crop-size 120: must be at most the rendered frames' side (--image-size 108)",
+    ),
     "canvas": (["--translate-size", "90"], "--translate-size 90: must be at least --crop-size (100)"),
 }
 
@@ -107,8 +118,10 @@ def test_a_finished_run_says_how_to_run_again(agent, tmp_path, monkeypatch, caps
     run_dir = finished_run(tmp_path / "runs")
     Args = agent("sac_pixel").Args
     line = refused(Args, ["--out-dir", str(tmp_path / "runs")], tmp_path, monkeypatch, capsys)
-    assert line.startswith(f"--seed 1: {run_dir} already holds a finished run; to run it again, use another --seed "
-                           "or --out-dir, or --overwrite (moves it to "), line
+    assert line.startswith(
+        f"--seed 1: {run_dir} already holds a finished run; to run it again, use another --seed "
+        "or --out-dir, or --overwrite (moves it to "
+    ), line
     line = refused(Args, ["--out-dir", str(tmp_path / "runs"), "--resume"], tmp_path, monkeypatch, capsys)
     assert line.startswith(f"--resume: {run_dir} holds a finished run, there is nothing to resume"), line
     check_args(cli(Args, ["--out-dir", str(tmp_path / "runs"), "--seed", "2"]))  # another seed: free
@@ -131,8 +144,9 @@ def test_a_live_run_is_never_overwritten(agent, tmp_path, monkeypatch, capsys):
     run_dir = finished_run(tmp_path / "runs")
     lock = lock_run_dir(run_dir)  # as the run writing there holds it
     try:
-        line = refused(agent("sac_pixel").Args, ["--out-dir", str(tmp_path / "runs"), "--overwrite"], tmp_path,
-                       monkeypatch, capsys)
+        line = refused(
+            agent("sac_pixel").Args, ["--out-dir", str(tmp_path / "runs"), "--overwrite"], tmp_path, monkeypatch, capsys
+        )
     finally:
         lock.release()
     assert line.startswith(f"--seed 1: {run_dir} is being written by a live run (pid {os.getpid()}"), line
@@ -145,7 +159,8 @@ def test_overwrite_moves_the_old_run_beside_the_out_dir(agent, tmp_path, monkeyp
     moved = list((tmp_path / "runs.overwritten").glob("*/sac_pixel/dmc__cartpole_swingup/seed1/summary.json"))
     assert len(moved) == 1 and not run_dir.exists()
     assert capsys.readouterr().err.startswith(
-        "--overwrite: moved the earlier run runs/sac_pixel/dmc__cartpole_swingup/seed1 to runs.overwritten/")
+        "--overwrite: moved the earlier run runs/sac_pixel/dmc__cartpole_swingup/seed1 to runs.overwritten/"
+    )
 
 
 def run_each(agent_runner, jobs):
@@ -206,10 +221,35 @@ def test_a_run_that_fails_before_its_first_update_leaves_nothing_behind(agent_ru
     (tmp_path / "fails_task.py").write_text(textwrap.dedent(FAILING_MODULE))
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]))
     out = tmp_path / "runs"
-    proc = agent_runner("sac_pixel", [
-        "--env", "fails_task:mine/fails_at_3", "--learning-starts", "8", "--eval-every", "8", "--eval-episodes", "1",
-        "--batch-size", "4", "--buffer-size", "50", "--hidden-dim", "32", "--feature-dim", "16", "--image-size", "16",
-        "--device", "cpu", "--out-dir", str(out)], timeout=300, threads=1)
+    proc = agent_runner(
+        "sac_pixel",
+        [
+            "--env",
+            "fails_task:mine/fails_at_3",
+            "--learning-starts",
+            "8",
+            "--eval-every",
+            "8",
+            "--eval-episodes",
+            "1",
+            "--batch-size",
+            "4",
+            "--buffer-size",
+            "50",
+            "--hidden-dim",
+            "32",
+            "--feature-dim",
+            "16",
+            "--image-size",
+            "16",
+            "--device",
+            "cpu",
+            "--out-dir",
+            str(out),
+        ],
+        timeout=300,
+        threads=1,
+    )
     run_dir = run_dir_for(out, "sac_pixel", "mine/fails_at_3", 1)
     assert proc.returncode == 1 and "RuntimeError: the simulator broke" in proc.stderr, proc.stderr[-3000:]
     assert f"stopped before its first update: removed {run_dir}" in proc.stderr

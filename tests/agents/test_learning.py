@@ -51,9 +51,16 @@ def test_the_quick_start_is_the_learning_check():
     argv = quick_start()
     flags = dict(zip(argv[1::2], argv[2::2]))
     assert argv[0] == "agents/sac_pixel.py" and flags == {
-        "--env": TASK, "--total-timesteps": str(TOTAL), "--learning-starts": str(LEARNING_STARTS),
-        "--eval-every": str(EVAL_EVERY), "--eval-episodes": "1", "--image-size": "64", "--batch-size": "64",
-        "--buffer-size": "10000", "--out-dir": "runs/quickstart"}
+        "--env": TASK,
+        "--total-timesteps": str(TOTAL),
+        "--learning-starts": str(LEARNING_STARTS),
+        "--eval-every": str(EVAL_EVERY),
+        "--eval-episodes": "1",
+        "--image-size": "64",
+        "--batch-size": "64",
+        "--buffer-size": "10000",
+        "--out-dir": "runs/quickstart",
+    }
     assert f"{CARD_COMMAND}  " in README
 
 
@@ -74,9 +81,11 @@ def test_the_quick_start_learns_to_swing_the_pole(tmp_path, agent_runner, agent,
 
     before = records[0]["return_mean"]  # the untrained policy, at env step 0
     after = [r["return_mean"] for r in records if r["env_steps"] > LEARNING_STARTS]
-    print(f"\nsac_pixel on {TASK}: eval return {before:.1f} at step 0, then "
-          + ", ".join(f"{r['return_mean']:.0f} at {r['env_steps']}" for r in records[1:])
-          + f"; {wall_time_s:.0f} s wall time")
+    print(
+        f"\nsac_pixel on {TASK}: eval return {before:.1f} at step 0, then "
+        + ", ".join(f"{r['return_mean']:.0f} at {r['env_steps']}" for r in records[1:])
+        + f"; {wall_time_s:.0f} s wall time"
+    )
     assert max(after) >= max(SWINGING, before + MARGIN), (before, after)
 
     # the card's command, run next from the same directory, finds its run directory free (no collision)

@@ -17,7 +17,7 @@ def inputs(dtype=torch.float32, seed=0):
     g = torch.Generator().manual_seed(seed)
     obs = torch.randint(0, 256, (BATCH, *OBS_SHAPE), generator=g).to(dtype)
     prev_obs = torch.randint(0, 256, (BATCH, *OBS_SHAPE), generator=g).to(dtype)
-    prev_action = (torch.rand(BATCH, ACTION_DIM, generator=g, dtype=dtype) * 1.8 - 0.9)
+    prev_action = torch.rand(BATCH, ACTION_DIM, generator=g, dtype=dtype) * 1.8 - 0.9
     return obs, prev_obs, prev_action
 
 
@@ -46,7 +46,9 @@ def test_ral_log_prob_is_the_change_of_variables_density(agent, name):
     torch.testing.assert_close(log_prob.squeeze(-1), expected, atol=1e-4, rtol=0)
 
     # and the same density from torch.distributions' own tanh transform
-    squashed = TransformedDistribution(Independent(Normal(prev_action + delta_mean, log_std.exp()), 1), [TanhTransform()])
+    squashed = TransformedDistribution(
+        Independent(Normal(prev_action + delta_mean, log_std.exp()), 1), [TanhTransform()]
+    )
     torch.testing.assert_close(log_prob.squeeze(-1), squashed.log_prob(action), atol=1e-4, rtol=0)
     torch.testing.assert_close(mean_action, torch.tanh(prev_action + delta_mean))
 
@@ -166,8 +168,11 @@ def test_deepmdp_heads(agent, name):
     model = agent(name).latent_model(FEATURE_DIM, ACTION_DIM, FEATURE_DIM)
     kinds = [type(layer).__name__ for layer in model]
     assert kinds == ["Linear", "LayerNorm", "ReLU", "Linear"]
-    assert (model[0].in_features, model[0].out_features, model[3].out_features) == (FEATURE_DIM + ACTION_DIM, 512,
-                                                                                       FEATURE_DIM)
+    assert (model[0].in_features, model[0].out_features, model[3].out_features) == (
+        FEATURE_DIM + ACTION_DIM,
+        512,
+        FEATURE_DIM,
+    )
 
 
 @pytest.mark.parametrize("name", ("sac_pixel", "sac_pixel_resact"))

@@ -28,14 +28,20 @@ def test_defaults_are_unchanged_by_the_preset_machinery(agent, name):
     args_type = agent(name).Args
     assert cli(args_type, []) == tyro.cli(args_type, args=[]) == args_type()
     assert cli(args_type, ["--preset", "ours", "--env", "dmc/cheetah_run"]) == dataclasses.replace(
-        args_type(), env="dmc/cheetah_run")
+        args_type(), env="dmc/cheetah_run"
+    )
 
 
 @pytest.mark.parametrize("name", AGENTS)
-@pytest.mark.parametrize("preset, env, warmup", [("official-script", "dmc/cheetah_run", 40_000),
-                                                 ("official-script", "dmc/cartpole_swingup", 80_000),
-                                                 ("official-readme", "dmc/cheetah_run", 4_000),
-                                                 ("official-readme", "dmc/cartpole_swingup", 8_000)])
+@pytest.mark.parametrize(
+    "preset, env, warmup",
+    [
+        ("official-script", "dmc/cheetah_run", 40_000),
+        ("official-script", "dmc/cartpole_swingup", 80_000),
+        ("official-readme", "dmc/cheetah_run", 4_000),
+        ("official-readme", "dmc/cartpole_swingup", 8_000),
+    ],
+)
 def test_each_agent_takes_the_preset(agent, name, preset, env, warmup):
     args = cli(agent(name).Args, ["--preset", preset, "--env", env])
     assert (args.preset, args.env, args.learning_starts) == (preset, env, warmup)

@@ -1,6 +1,5 @@
 """Every DMC task through the full stack: check_env, rewards and frames equal to raw dm_control, seeding."""
 
-
 import numpy as np
 import pytest
 

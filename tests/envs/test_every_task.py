@@ -26,8 +26,11 @@ from tests.conftest import unexpected_check_env_warnings
 DEFAULT = {"dmc/finger_spin", "highway/carla_highway", "metaworld/reach", "pybullet/panda_reach"}
 TASKS = [pytest.param(name, marks=() if name in DEFAULT else pytest.mark.slow) for name in rb.list_tasks()]
 # rb.make's envs pass Gymnasium's checker in each suite's own tests; here gym.make's in the default run
-TASKS_AND_MAKERS = [pytest.param(name, how, marks=() if name in DEFAULT and how == "gym" else pytest.mark.slow)
-                    for name in rb.list_tasks() for how in ("rb", "gym")]
+TASKS_AND_MAKERS = [
+    pytest.param(name, how, marks=() if name in DEFAULT and how == "gym" else pytest.mark.slow)
+    for name in rb.list_tasks()
+    for how in ("rb", "gym")
+]
 SIZE = 16
 
 
@@ -96,38 +99,50 @@ def test_stable_baselines3_checker(name, how):
         warnings.simplefilter("always")
         sb3_checker.check_env(env)
     minimal = "The minimal resolution for an image is 36x36"  # our images are tiny to keep the test fast
-    assert [str(w.message) for w in caught if w.category is not DeprecationWarning and minimal not in str(w.message)] \
-        == []
+    assert [
+        str(w.message) for w in caught if w.category is not DeprecationWarning and minimal not in str(w.message)
+    ] == []
     env.close()
 
 
 def test_gym_make_refuses_render_modes_other_than_rgb_array():
-    with pytest.raises(InvalidOverrideError, match=re.escape(
-            "make('dmc/finger_spin'): render_mode must be 'rgb_array' (or None, the same), got 'human'")):
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape("make('dmc/finger_spin'): render_mode must be 'rgb_array' (or None, the same), got 'human'"),
+    ):
         gym.make("resact_bench/dmc-finger_spin-v0", render_mode="human")
 
 
-@pytest.mark.parametrize("name, size, why", [
-    ("dmc/finger_spin", 481, "the offscreen framebuffer of dm_control's finger model is 640x480"),
-    ("metaworld/reach", 1025, "larger frames cost seconds per step"),
-    ("highway/carla_highway", 1025, "pygame draws each frame on the CPU"),
-    ("pybullet/panda_reach", 513, "the tiny renderer draws each frame on the CPU"),
-])
+@pytest.mark.parametrize(
+    "name, size, why",
+    [
+        ("dmc/finger_spin", 481, "the offscreen framebuffer of dm_control's finger model is 640x480"),
+        ("metaworld/reach", 1025, "larger frames cost seconds per step"),
+        ("highway/carla_highway", 1025, "pygame draws each frame on the CPU"),
+        ("pybullet/panda_reach", 513, "the tiny renderer draws each frame on the CPU"),
+    ],
+)
 def test_image_size_has_an_upper_bound_per_backend(name, size, why):
     bound = size - 1
-    with pytest.raises(InvalidOverrideError, match=re.escape(
-            f"task {name}: image_size {size} is above the {rb.spec(name).backend} backend's bound of {bound} px "
-            f"({why}")) as err:
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape(
+            f"task {name}: image_size {size} is above the {rb.spec(name).backend} backend's bound of {bound} px ({why}"
+        ),
+    ) as err:
         _make(name, image_size=size)
     assert str(err.value).endswith(f"use image_size <= {bound}")
 
 
-@pytest.mark.parametrize("name, message", [
-    ("dmc/finger_spin", "dmc kwargs take domain and task"),
-    ("metaworld/reach", "unknown metaworld kwargs ['colour']"),
-    ("highway/carla_highway", "unknown highway kwargs ['colour']"),
-    ("pybullet/panda_reach", "pybullet kwargs take one key, env"),
-])
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("dmc/finger_spin", "dmc kwargs take domain and task"),
+        ("metaworld/reach", "unknown metaworld kwargs ['colour']"),
+        ("highway/carla_highway", "unknown highway kwargs ['colour']"),
+        ("pybullet/panda_reach", "pybullet kwargs take one key, env"),
+    ],
+)
 def test_every_backend_refuses_unknown_kwargs(name, message):
     with pytest.raises(InvalidOverrideError, match=re.escape(message)):
         _make(name, kwargs={"colour": "red"})

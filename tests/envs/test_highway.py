@@ -31,8 +31,9 @@ LENGTH = 5.0  # m, highway-env's car length (the bicycle model's wheelbase)
 
 def empty_road(episode_ticks, **kwargs):
     """The task with no traffic, one tick per agent step, tiny frames."""
-    return rb.make(TASK, action_repeat=1, image_size=16, episode_env_steps=episode_ticks,
-                   kwargs={"vehicles_count": 0, **kwargs})
+    return rb.make(
+        TASK, action_repeat=1, image_size=16, episode_env_steps=episode_ticks, kwargs={"vehicles_count": 0, **kwargs}
+    )
 
 
 def run(env, action, ticks):
@@ -48,7 +49,12 @@ def test_the_table_entry():
     assert TASK in rb.list_tasks(suite="highway")
     task = rb.spec(TASK)
     assert (task.episode_env_steps, task.action_repeat, task.image_size, task.budgets, task.paper_tables) == (
-        1000, 4, 84, (100_000,), ("table4",))
+        1000,
+        4,
+        84,
+        (100_000,),
+        ("table4",),
+    )
     assert task.kwargs["collision_weight"] == 1e-4 and task.kwargs["steer_weight"] == 1.0
     assert task.kwargs["ticks_per_second"] == 20
 
@@ -84,9 +90,17 @@ def test_drive_straight_at_constant_speed():
     env.reset(seed=0)
     n, (_, reward, terminated, truncated, info) = run(env, [0.0, 0.0], 40)
     assert (n, terminated, truncated) == (40, False, True)
-    assert info["episode_metrics"] == pytest.approx({
-        "episode_reward": 50.0, "distance_m": 50.0, "crash_intensity": 0.0, "average_steer": 0.0,
-        "average_brake": 0.0, "crashed": 0.0, "off_road": 0.0})
+    assert info["episode_metrics"] == pytest.approx(
+        {
+            "episode_reward": 50.0,
+            "distance_m": 50.0,
+            "crash_intensity": 0.0,
+            "average_steer": 0.0,
+            "average_brake": 0.0,
+            "crashed": 0.0,
+            "off_road": 0.0,
+        }
+    )
 
 
 def test_brake_hard():
@@ -98,9 +112,17 @@ def test_brake_hard():
     n, (_, _, terminated, truncated, info) = run(env, [0.0, -1.0], 120)
     assert (n, terminated, truncated) == (120, False, True)
     assert env.unwrapped.vehicle.speed == 0.0
-    assert info["episode_metrics"] == pytest.approx({
-        "episode_reward": 63.125, "distance_m": 63.125, "crash_intensity": 0.0, "average_steer": 0.0,
-        "average_brake": 1.0, "crashed": 0.0, "off_road": 0.0})
+    assert info["episode_metrics"] == pytest.approx(
+        {
+            "episode_reward": 63.125,
+            "distance_m": 63.125,
+            "crash_intensity": 0.0,
+            "average_steer": 0.0,
+            "average_brake": 1.0,
+            "crashed": 0.0,
+            "off_road": 0.0,
+        }
+    )
 
 
 def test_half_brake_counts_its_magnitude_and_throttle_none():
@@ -135,9 +157,17 @@ def test_steer_into_a_car():
     # perfectly inelastic impact of two 1500 kg cars: reduced mass 750 kg times the relative speed, 25 m/s
     impulse = MASS / 2 * V0
     assert impulse == 18750.0
-    assert metrics == pytest.approx({
-        "episode_reward": metrics["distance_m"] - 1e-4 * impulse - 1.0 * 0.5 * n, "distance_m": metrics["distance_m"],
-        "crash_intensity": impulse, "average_steer": 0.5, "average_brake": 0.0, "crashed": 1.0, "off_road": 0.0})
+    assert metrics == pytest.approx(
+        {
+            "episode_reward": metrics["distance_m"] - 1e-4 * impulse - 1.0 * 0.5 * n,
+            "distance_m": metrics["distance_m"],
+            "crash_intensity": impulse,
+            "average_steer": 0.5,
+            "average_brake": 0.0,
+            "crashed": 1.0,
+            "off_road": 0.0,
+        }
+    )
 
 
 def test_leaving_the_road_hits_the_guard_rail():
@@ -191,10 +221,17 @@ def test_closing_one_env_leaves_the_others_rendering():
 
 
 def test_frames_under_the_sdl_dummy_driver_are_not_black():
-    code = ("import resact_bench as rb; env = rb.make('highway/carla_highway', image_size=16); "
-            "print(env.reset(seed=0)[0].mean())")
-    out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "SDL_VIDEODRIVER": "dummy"},
-                         capture_output=True, text=True, check=True)
+    code = (
+        "import resact_bench as rb; env = rb.make('highway/carla_highway', image_size=16); "
+        "print(env.reset(seed=0)[0].mean())"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**os.environ, "SDL_VIDEODRIVER": "dummy"},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert float(out.stdout.strip().splitlines()[-1]) > 30
 
 
@@ -216,8 +253,12 @@ def test_same_seed_same_episode():
 
 
 def test_bad_kwargs_and_camera_say_what_is_allowed():
-    with pytest.raises(InvalidOverrideError, match=re.escape(
-            "task highway/carla_highway: unknown highway kwargs ['lanes']; allowed: ticks_per_second (default 20)")):
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape(
+            "task highway/carla_highway: unknown highway kwargs ['lanes']; allowed: ticks_per_second (default 20)"
+        ),
+    ):
         rb.make(TASK, kwargs={"lanes": 3})
     with pytest.raises(InvalidOverrideError, match=re.escape("highway kwarg vehicles_count must be an int >= 0")):
         rb.make(TASK, kwargs={"vehicles_count": -1})
@@ -238,6 +279,11 @@ def test_an_agent_run_records_the_five_driving_metrics(tmp_path):
     evals = run_tiny_agent(TASK, tmp_path, env_steps=48, episode_env_steps=24)
     assert [e["env_steps"] for e in evals] == [0, 48]
     for record in evals:
-        assert set(record["metrics"]) >= {"episode_reward", "distance_m", "crash_intensity", "average_steer",
-                                          "average_brake"}
+        assert set(record["metrics"]) >= {
+            "episode_reward",
+            "distance_m",
+            "crash_intensity",
+            "average_steer",
+            "average_brake",
+        }
         assert record["metrics"]["episode_reward"] == pytest.approx(record["return_mean"])

@@ -14,23 +14,31 @@ from resact_bench.errors import ResactBenchError, SimulatorNotInstalledError  # 
 DEFAULT_TASKS = ["dmc/finger_spin", "highway/carla_highway", "metaworld/reach", "pybullet/panda_reach"]
 
 NUMBERS = st.one_of(st.integers(-3, 12), st.sampled_from([0.5, True, "2", None, 10**6]))
-OVERRIDES = st.fixed_dictionaries({}, optional={
-    "action_repeat": NUMBERS,
-    "image_size": st.one_of(st.integers(-2, 40), st.sampled_from([480, 481, 512, 513, 1025, 10_000, 2.5, "84"])),
-    "frame_stack": NUMBERS,
-    "episode_env_steps": NUMBERS,
-    "camera": st.one_of(st.integers(-3, 5), st.sampled_from(["side", "front", "top_down", "corner2", "nowhere", 1.5])),
-    "kwargs": st.sampled_from([{}, {"unknown_key": 1}, "not a mapping"]),
-    "previous_step": st.sampled_from([True, False, 1]),
-})
+OVERRIDES = st.fixed_dictionaries(
+    {},
+    optional={
+        "action_repeat": NUMBERS,
+        "image_size": st.one_of(st.integers(-2, 40), st.sampled_from([480, 481, 512, 513, 1025, 10_000, 2.5, "84"])),
+        "frame_stack": NUMBERS,
+        "episode_env_steps": NUMBERS,
+        "camera": st.one_of(
+            st.integers(-3, 5), st.sampled_from(["side", "front", "top_down", "corner2", "nowhere", 1.5])
+        ),
+        "kwargs": st.sampled_from([{}, {"unknown_key": 1}, "not a mapping"]),
+        "previous_step": st.sampled_from([True, False, 1]),
+    },
+)
 
 
 @st.composite
 def actions(draw, dim):
     """An action of the right shape or not, of any dtype, with any values (NaN, infinities, huge, in range)."""
     shape = draw(st.sampled_from([(dim,), (dim,), (dim,), (), (dim + 1,), (1, dim), (0,)]))
-    values = st.one_of(st.floats(-1, 1, width=32), st.floats(allow_nan=True, allow_infinity=True, width=32),
-                       st.sampled_from([1e30, -1e30, 3.0]))
+    values = st.one_of(
+        st.floats(-1, 1, width=32),
+        st.floats(allow_nan=True, allow_infinity=True, width=32),
+        st.sampled_from([1e30, -1e30, 3.0]),
+    )
     flat = draw(st.lists(values, min_size=int(np.prod(shape)), max_size=int(np.prod(shape))))
     dtype = draw(st.sampled_from([np.float32, np.float32, np.float64, np.int64, bool]))
     with np.errstate(invalid="ignore", over="ignore"):

@@ -32,8 +32,17 @@ FAST = {"fast_render": True}
 
 def test_the_ten_tasks_and_their_settings():
     assert [rb.spec(n).kwargs["env_name"] for n in TASKS][:10] == [
-        "reach-v3", "push-v3", "pick-place-v3", "door-open-v3", "drawer-open-v3", "drawer-close-v3",
-        "button-press-topdown-v3", "window-open-v3", "window-close-v3", "peg-insert-side-v3"]
+        "reach-v3",
+        "push-v3",
+        "pick-place-v3",
+        "door-open-v3",
+        "drawer-open-v3",
+        "drawer-close-v3",
+        "button-press-topdown-v3",
+        "window-open-v3",
+        "window-close-v3",
+        "peg-insert-side-v3",
+    ]
     for name in TASKS:
         task = rb.spec(name)
         assert (task.episode_env_steps, task.camera, task.action_repeat, task.image_size) == (500, "corner2", 2, 84)
@@ -79,8 +88,10 @@ def test_frames_are_upright_and_not_mirrored(camera):
     right = np.cross(forward, [0.0, 0.0, 1.0])
     right /= np.linalg.norm(right)
     base = np.array([0.0, 0.7, 0.15])  # above the middle of the table
-    frames = {key: _blue_marker_at(env, p) for key, p in
-              {"base": base, "up": base + [0, 0, 0.15], "right": base + 0.15 * right}.items()}
+    frames = {
+        key: _blue_marker_at(env, p)
+        for key, p in {"base": base, "up": base + [0, 0, 0.15], "right": base + 0.15 * right}.items()
+    }
 
     def moves(frames):
         c = {k: _centre(f) for k, f in frames.items()}
@@ -177,17 +188,27 @@ def test_success_is_reported_once_per_episode():
 
 
 def test_bad_kwargs_and_camera_say_what_is_allowed():
-    with pytest.raises(InvalidOverrideError, match=re.escape(
-            "task metaworld/reach: 'reach-v2' is not a Meta-World v3 task name. Did you mean: reach-v3")):
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape("task metaworld/reach: 'reach-v2' is not a Meta-World v3 task name. Did you mean: reach-v3"),
+    ):
         rb.make("metaworld/reach", kwargs={"env_name": "reach-v2"})
-    with pytest.raises(InvalidOverrideError, match=re.escape(
-            "unknown metaworld kwargs ['seed']; allowed: env_name (required), task_set_seed (default 0)")):
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape("unknown metaworld kwargs ['seed']; allowed: env_name (required), task_set_seed (default 0)"),
+    ):
         rb.make("metaworld/reach", kwargs={"seed": 1})
-    with pytest.raises(InvalidOverrideError, match=re.escape(
-            "task metaworld/reach: camera 'corner9' does not exist in Meta-World; use one of ['topview', 'corner'")):
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape(
+            "task metaworld/reach: camera 'corner9' does not exist in Meta-World; use one of ['topview', 'corner'"
+        ),
+    ):
         rb.make("metaworld/reach", camera="corner9")
-    with pytest.raises(InvalidOverrideError, match=re.escape(
-            "episode_env_steps must be <= 500 (Meta-World's max_path_length), got 501")):
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape("episode_env_steps must be <= 500 (Meta-World's max_path_length), got 501"),
+    ):
         rb.make("metaworld/reach", episode_env_steps=501)
 
 
@@ -196,8 +217,10 @@ def test_missing_metaworld_names_the_pip_command(monkeypatch):
     for name in [m for m in sys.modules if m == "metaworld" or m.startswith("metaworld.")]:
         monkeypatch.setitem(sys.modules, name, None)
     monkeypatch.delitem(sys.modules, "resact_bench.backends.metaworld", raising=False)
-    with pytest.raises(SimulatorNotInstalledError, match=re.escape(
-            "task metaworld/reach needs the metaworld simulator, which could not be imported")) as err:
+    with pytest.raises(
+        SimulatorNotInstalledError,
+        match=re.escape("task metaworld/reach needs the metaworld simulator, which could not be imported"),
+    ) as err:
         rb.make("metaworld/reach")
     assert 'Install it with: pip install "resact-bench[metaworld]"' in str(err.value)
 

@@ -144,8 +144,11 @@ def test_push_succeeds_when_scripted():
         cube, goal = env._cube(), env._goal
         heading = (goal[:2] - cube[:2]) / np.linalg.norm(goal[:2] - cube[:2])
         behind = cube[:2] - 0.07 * heading
-        target = [np.array([*behind, 0.12]), np.array([*behind, 0.025]),
-                  np.array([*(goal[:2] - 0.03 * heading), 0.025])][phase]
+        target = [
+            np.array([*behind, 0.12]),
+            np.array([*behind, 0.025]),
+            np.array([*(goal[:2] - 0.03 * heading), 0.025]),
+        ][phase]
         if phase < 2 and np.linalg.norm(target - env._ee()) < 0.01:
             phase += 1
         _, reward, _, _, info = env.step(np.clip((target - env._command) / env.STEP_M, -1, 1))
@@ -189,12 +192,20 @@ def test_seeds_draw_the_initial_state():
 
 
 def test_bad_kwargs_and_camera_say_what_is_allowed():
-    with pytest.raises(InvalidOverrideError, match=re.escape(
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape(
             "task pybullet/panda_reach: pybullet kwargs take one key, env, one of ['half_cheetah_run', 'panda_reach', "
-            "'panda_push']; got {'env': 'panda_stack'}")):
+            "'panda_push']; got {'env': 'panda_stack'}"
+        ),
+    ):
         rb.make("pybullet/panda_reach", kwargs={"env": "panda_stack"})
-    with pytest.raises(InvalidOverrideError, match=re.escape(
-            "task pybullet/half_cheetah_run: camera 'front' does not exist for half_cheetah_run: use one of ['side']")):
+    with pytest.raises(
+        InvalidOverrideError,
+        match=re.escape(
+            "task pybullet/half_cheetah_run: camera 'front' does not exist for half_cheetah_run: use one of ['side']"
+        ),
+    ):
         rb.make("pybullet/half_cheetah_run", camera="front")
 
 

@@ -26,8 +26,15 @@ def test_score_at_budget_is_that_record_or_the_last_before(tmp_path, write):
 
 
 def test_budget_fallback_is_the_largest_step_all_runs_reached(tmp_path, write):
-    runs = _runs(tmp_path, write, [("rad", 1, [(0, 0.0), (100_000, 1.0)]), ("rad", 2, [(0, 0.0), (60_000, 1.0)]),
-                                   ("rad", 3, [(0, 0.0), (80_000, 1.0), (120_000, 2.0)])])
+    runs = _runs(
+        tmp_path,
+        write,
+        [
+            ("rad", 1, [(0, 0.0), (100_000, 1.0)]),
+            ("rad", 2, [(0, 0.0), (60_000, 1.0)]),
+            ("rad", 3, [(0, 0.0), (80_000, 1.0), (120_000, 2.0)]),
+        ],
+    )
     choice = resolve_budget(runs, 100_000)
     assert (choice.requested, choice.used, choice.fallback) == (100_000, 60_000, True)
     assert [r.seed for r in choice.limiting] == [2]
@@ -38,8 +45,9 @@ def test_budget_fallback_is_the_largest_step_all_runs_reached(tmp_path, write):
 
 
 def test_cell_is_mean_and_population_std_over_seeds(tmp_path, write):
-    runs = _runs(tmp_path, write, [("rad", s, [(0, 0.0), (100_000, v)]) for s, v in [(1, 100.0), (2, 200.0),
-                                                                                      (3, 600.0)]])
+    runs = _runs(
+        tmp_path, write, [("rad", s, [(0, 0.0), (100_000, v)]) for s, v in [(1, 100.0), (2, 200.0), (3, 600.0)]]
+    )
     cell = make_cell(runs, 100_000)
     assert cell.values == (100.0, 200.0, 600.0) and cell.seeds == (1, 2, 3) and cell.steps == (100_000,) * 3
     assert cell.mean == pytest.approx(300.0) and cell.std == pytest.approx(np.std([100, 200, 600]))
@@ -48,13 +56,24 @@ def test_cell_is_mean_and_population_std_over_seeds(tmp_path, write):
 
 def test_format_budget():
     assert [format_budget(b) for b in (100_000, 500_000, 1_000_000, 2_500_000, 60_000, 12_345, 0)] == [
-        "100K", "500K", "1M", "2.5M", "60K", "12,345", "0"]
+        "100K",
+        "500K",
+        "1M",
+        "2.5M",
+        "60K",
+        "12,345",
+        "0",
+    ]
 
 
 def test_task_facts_from_registry_then_config(tmp_path, write):
     facts = task_facts("dmc/finger_spin")
-    assert (facts.group, facts.budgets, facts.max_score, facts.source) == ("common6", (100_000, 500_000), 1000.0,
-                                                                           "registry")
+    assert (facts.group, facts.budgets, facts.max_score, facts.source) == (
+        "common6",
+        (100_000, 500_000),
+        1000.0,
+        "registry",
+    )
     spec = {"name": "mine/reach", "group": "mine", "budgets": [20_000], "max_score": 10.0, "paper_tables": []}
     write(tmp_path, "rad", "mine/reach", 1, [(0, 1.0)], task_spec=spec)
     runs, _ = load_runs([tmp_path])

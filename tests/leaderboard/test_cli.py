@@ -44,8 +44,10 @@ def test_cli_writes_markdown_figures_and_csv(tmp_path, write, capsys):
     # common6: 100K and 500K share one table (the runs stop at 100K), so one pair of rliable figures; hard5 has one
     # run per task: no figures, a sentence instead
     assert {Path(link).name for link in links} == {
-        "curves_dmc__finger_spin.png", "curves_dmc__walker_run.png",
-        "rliable_intervals_common6_100K.png", "rliable_profiles_common6_100K.png",
+        "curves_dmc__finger_spin.png",
+        "curves_dmc__walker_run.png",
+        "rliable_intervals_common6_100K.png",
+        "rliable_profiles_common6_100K.png",
     }
     assert "No rliable figures here: an agent has 1 run per task" in md
     for link in links:
@@ -92,8 +94,24 @@ def test_cli_strict_and_missing_paths(tmp_path, write, capsys):
 def test_python_dash_m_resact_bench_leaderboard(tmp_path, write):
     results = _results(tmp_path / "results", write)
     out = tmp_path / "README.md"
-    proc = subprocess.run([sys.executable, "-m", "resact_bench", "leaderboard", str(results), "--out", str(out),
-                           "--no-figures", "--reps", "50"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "resact_bench",
+            "leaderboard",
+            str(results),
+            "--out",
+            str(out),
+            "--no-figures",
+            "--reps",
+            "50",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert f"wrote {out} (7 runs, 0 input problems" in proc.stdout
     assert "| Finger, Spin | ours (100K) |" in out.read_text()
@@ -147,8 +165,10 @@ def test_analysis_figures_are_linked_when_there_are_some(tmp_path, write):
 def test_the_leaderboard_never_imports_torch(tmp_path, write):
     """Reading records and writing the document needs no learning stack (a machine without torch can aggregate)."""
     write(tmp_path / "results", "rad", "dmc/cartpole_swingup", 1, [(0, 5.0), (10_000, 120.0)])
-    script = ("import sys; from resact_bench.leaderboard.cli import main; "
-              f"code = main([{str(tmp_path / 'results')!r}, '--out', {str(tmp_path / 'board.md')!r}, '--reps', '20']); "
-              "assert code == 0, code; assert 'torch' not in sys.modules, 'torch was imported'")
+    script = (
+        "import sys; from resact_bench.leaderboard.cli import main; "
+        f"code = main([{str(tmp_path / 'results')!r}, '--out', {str(tmp_path / 'board.md')!r}, '--reps', '20']); "
+        "assert code == 0, code; assert 'torch' not in sys.modules, 'torch was imported'"
+    )
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]

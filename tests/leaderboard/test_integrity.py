@@ -15,8 +15,9 @@ from .conftest import dmc_spec
 
 def build(tmp_path, strict=True):
     out = tmp_path / "board" / "README.md"
-    code = main([str(tmp_path / "runs"), "--out", str(out), "--reps", "50", "--no-figures"]
-                + (["--strict"] if strict else []))
+    code = main(
+        [str(tmp_path / "runs"), "--out", str(out), "--reps", "50", "--no-figures"] + (["--strict"] if strict else [])
+    )
     return code, out.read_text()
 
 
@@ -28,27 +29,37 @@ def test_a_config_that_disagrees_with_its_directory_is_left_out(write, tmp_path)
     write(tmp_path / "runs", "rad", "dmc/finger_spin", 1, [(0, 1.0), (100_000, 500.0)])
     code, md = build(tmp_path)
     assert code == 1
-    assert ("does not match its directory: task 'dmc__walker_walk' in config.json, 'dmc__cartpole_swingup' in the "
-            "path; task 'dmc/walker_walk' in config.json, 'dmc/cartpole_swingup' in its task_spec (run left out)") in md
+    assert (
+        "does not match its directory: task 'dmc__walker_walk' in config.json, 'dmc__cartpole_swingup' in the "
+        "path; task 'dmc/walker_walk' in config.json, 'dmc/cartpole_swingup' in its task_spec (run left out)"
+    ) in md
     assert "| Walker, Walk | ours (100K) | — | — | — | — | — |" in md and "800" not in md
 
 
 def test_a_summary_that_disagrees_with_the_last_evaluation_is_reported(write, tmp_path):
     run = write(tmp_path / "runs", "rad", "dmc/finger_spin", 1, [(0, 1.0), (50_000, 500.0)])
-    (run / "summary.json").write_text(json.dumps({"schema": 1, "finished": True, "env_steps": 100_000,
-                                                  "wall_time_s": 1.0}))
+    (run / "summary.json").write_text(
+        json.dumps({"schema": 1, "finished": True, "env_steps": 100_000, "wall_time_s": 1.0})
+    )
     code, md = build(tmp_path)
     assert code == 1
     assert "finished at 100,000 environment steps, but the last evaluation is at 50,000" in md
 
 
 def test_an_unregistered_task_never_enters_a_registry_groups_tables(write, tmp_path):
-    write(tmp_path / "runs", "rad", "mine/cartpole_fast", 1, [(0, 1.0), (100_000, 999.0)],
-          task_spec=dmc_spec("mine/cartpole_fast", group="common6"))
+    write(
+        tmp_path / "runs",
+        "rad",
+        "mine/cartpole_fast",
+        1,
+        [(0, 1.0), (100_000, 999.0)],
+        task_spec=dmc_spec("mine/cartpole_fast", group="common6"),
+    )
     code, md = build(tmp_path)
     assert code == 1
-    assert "task 'mine/cartpole_fast' is not registered, but its recorded spec claims the registry's group " \
-           "'common6'" in md
+    assert (
+        "task 'mine/cartpole_fast' is not registered, but its recorded spec claims the registry's group 'common6'" in md
+    )
     common6 = md.split("## DMControl, 6 common tasks", 1)[1].split("\n## ", 1)[0]
     assert "mine/cartpole_fast" not in common6 and "999" not in common6
     ungrouped = md.split("## Tasks without a group", 1)[1].split("\n## ", 1)[0]
@@ -62,22 +73,31 @@ def test_consistent_runs_raise_no_problem(write, tmp_path):
 
 def test_a_run_is_bucketed_by_the_spec_it_recorded_not_by_the_table_now(write, tmp_path):
     # made when dmc/cartpole_swingup was a hard5 task with budgets 500K and 1M; the table has changed since
-    recorded = {**rb.spec("dmc/cartpole_swingup").to_dict(), "group": "hard5", "budgets": [500_000, 1_000_000],
-                "max_score": 500.0}
+    recorded = {
+        **rb.spec("dmc/cartpole_swingup").to_dict(),
+        "group": "hard5",
+        "budgets": [500_000, 1_000_000],
+        "max_score": 500.0,
+    }
     for seed in (1, 2):
-        write(tmp_path / "runs", "deeprad", "dmc/cartpole_swingup", seed, [(0, 1.0), (500_000, 321.0)],
-              task_spec=recorded)
+        write(
+            tmp_path / "runs", "deeprad", "dmc/cartpole_swingup", seed, [(0, 1.0), (500_000, 321.0)], task_spec=recorded
+        )
     code, md = build(tmp_path)
     assert code == 0  # a table edited after its runs is not an input problem
     hard5 = md.split("## DMControl, 5 hard tasks", 1)[1].split("\n## ", 1)[0]
     assert "| Cartpole, Swingup | ours (500K) | 321 ± 0 |" in hard5
-    assert ("**Task facts as recorded:** the runs of dmc/cartpole_swingup were made under group 'hard5' (the "
-            "registry now: 'common6'); budgets 500K, 1M (the registry now: 100K, 500K); max score 500 (the registry "
-            "now: 1000); they are shown as recorded, not as the registry says now.") in hard5
+    assert (
+        "**Task facts as recorded:** the runs of dmc/cartpole_swingup were made under group 'hard5' (the "
+        "registry now: 'common6'); budgets 500K, 1M (the registry now: 100K, 500K); max score 500 (the registry "
+        "now: 1000); they are shown as recorded, not as the registry says now."
+    ) in hard5
     common6 = md.split("## DMControl, 6 common tasks", 1)[1].split("\n## ", 1)[0]
     assert "321" not in common6 and "| Cartpole, Swingup | ours (100K) | — |" in common6
-    assert ("**Runs shown elsewhere:** the runs of dmc/cartpole_swingup record group 'hard5', budgets 500K, 1M, max "
-            "score 500, so they are shown in group `hard5`, not here.") in common6
+    assert (
+        "**Runs shown elsewhere:** the runs of dmc/cartpole_swingup record group 'hard5', budgets 500K, 1M, max "
+        "score 500, so they are shown in group `hard5`, not here."
+    ) in common6
     facts = task_facts("dmc/cartpole_swingup", load_runs([tmp_path / "runs"])[0])
     assert (facts.group, facts.budgets, facts.max_score) == ("hard5", (500_000, 1_000_000), 500.0)
 
@@ -91,8 +111,10 @@ def test_a_run_without_a_recorded_spec_falls_back_to_the_registry_and_says_so(wr
     assert code == 0
     hard5 = md.split("## DMControl, 5 hard tasks", 1)[1].split("\n## ", 1)[0]
     assert "| Walker, Run | ours (500K) | 432 | — | — | — |" in hard5
-    assert ("**Task facts from the registry:** no `task_spec` in the config.json of rad on dmc/walker_run (seed 1), "
-            "so its group, budgets and max score are the registry's as it is now") in hard5
+    assert (
+        "**Task facts from the registry:** no `task_spec` in the config.json of rad on dmc/walker_run (seed 1), "
+        "so its group, budgets and max score are the registry's as it is now"
+    ) in hard5
     facts = task_facts("dmc/walker_run", load_runs([tmp_path / "runs"])[0])
     assert facts.source == "registry" and [r.seed for r in facts.registry_fallback] == [1]
 
@@ -100,11 +122,19 @@ def test_a_run_without_a_recorded_spec_falls_back_to_the_registry_and_says_so(wr
 def test_runs_of_one_task_that_record_different_specs_are_reported(write, tmp_path):
     for seed in (1, 2):
         write(tmp_path / "runs", "rad", "dmc/finger_spin", seed, [(0, 1.0), (100_000, 500.0)])
-    odd = write(tmp_path / "runs", "rad", "dmc/finger_spin", 3, [(0, 1.0), (100_000, 600.0)],
-                task_spec={**rb.spec("dmc/finger_spin").to_dict(), "budgets": [200_000]})
+    odd = write(
+        tmp_path / "runs",
+        "rad",
+        "dmc/finger_spin",
+        3,
+        [(0, 1.0), (100_000, 600.0)],
+        task_spec={**rb.spec("dmc/finger_spin").to_dict(), "budgets": [200_000]},
+    )
     code, md = build(tmp_path)
     assert code == 1
-    assert (f"{odd / 'config.json'}: records group 'common6', budgets 200K, max score 1000 for task "
-            "'dmc/finger_spin', but most of its runs record group 'common6', budgets 100K, 500K, max score 1000: "
-            "this run is shown with them (a task is bucketed one way)") in md
+    assert (
+        f"{odd / 'config.json'}: records group 'common6', budgets 200K, max score 1000 for task "
+        "'dmc/finger_spin', but most of its runs record group 'common6', budgets 100K, 500K, max score 1000: "
+        "this run is shown with them (a task is bucketed one way)"
+    ) in md
     assert "| Finger, Spin | ours (100K) | — | — | — | — | 533 ± 47 |" in md  # all three seeds, in one bucket

@@ -11,8 +11,14 @@ from resact_bench.leaderboard.markdown import Options, render
 from resact_bench.leaderboard.paper import load_paper
 from resact_bench.leaderboard.runs import load_runs
 
-COMMON6 = ["dmc/cartpole_swingup", "dmc/reacher_easy", "dmc/cheetah_run", "dmc/walker_walk", "dmc/finger_spin",
-           "dmc/ball_in_cup_catch"]
+COMMON6 = [
+    "dmc/cartpole_swingup",
+    "dmc/reacher_easy",
+    "dmc/cheetah_run",
+    "dmc/walker_walk",
+    "dmc/finger_spin",
+    "dmc/ball_in_cup_catch",
+]
 PAPER = load_paper()
 
 
@@ -25,9 +31,9 @@ def _section(md: str, heading: str) -> str:
     """From the line ``heading`` to the next heading of the same or a higher level."""
     level = heading.split(" ")[0]
     start = md.index(heading + "\n")
-    rest = md[start + len(heading) + 1:]
+    rest = md[start + len(heading) + 1 :]
     ends = [m.start() for m in re.finditer(rf"^#{{1,{len(level)}}} ", rest, flags=re.M)]
-    return md[start: start + len(heading) + 1 + (ends[0] if ends else len(rest))]
+    return md[start : start + len(heading) + 1 + (ends[0] if ends else len(rest))]
 
 
 @pytest.fixture
@@ -49,13 +55,16 @@ def test_table1_layout_numbers_equal_hand_computed(known):
     table = _section(md, "#### 100K and 500K environment steps: ours shown at 100K (not all runs reached 500K)")
     # deeprad cartpole: mean(100, 300) = 200, population std 100; deeprad_resact: mean(100, 150) = 125, std 25
     assert "| Cartpole, Swingup | ours (100K) | — | — | — | — | — | — | 200 ± 100 | 125 ± 25 |" in table
-    assert ("|  | paper (100K) | 237 ± 49 | 446 ± 39 | 389 ± 44 | 482 ± 46 | 694 ± 28 | 785 ± 72 | 703 ± 36 | "
-            "819 ± 44 |") in table
+    assert (
+        "|  | paper (100K) | 237 ± 49 | 446 ± 39 | 389 ± 44 | 482 ± 46 | 694 ± 28 | 785 ± 72 | 703 ± 36 | 819 ± 44 |"
+    ) in table
     assert "| Ball in cup, Catch | ours (100K) | — | — | — | — | — | — | — | 625 ± 25 |" in table
     # Average of deeprad_resact: mean of 125, 225, ..., 625 = 375.0; deeprad lacks five tasks: no average
     assert "| **Average** | ours (100K) | — | — | — | — | — | — | — | 375.0 |" in table
     assert "|  | paper (100K) | 167.3 | 380.3 | 460.5 | 563.6 | 663.6 | 767.8 | 695.1 | 822.1 |" in table
-    assert "Ours: 14 runs, seeds 1, 2 (2 per cell) · hardware: Test GPU 80GB · precision: fp32 · commit: 0123456." in table
+    assert (
+        "Ours: 14 runs, seeds 1, 2 (2 per cell) · hardware: Test GPU 80GB · precision: fp32 · commit: 0123456." in table
+    )
     assert "no runs (reacher_easy, cheetah_run, walker_walk, finger_spin, ball_in_cup_catch)" in table
     assert "ours pixel SAC (`sac_pixel`)" in table and "no runs (all 6 tasks)" in table
 
@@ -63,11 +72,15 @@ def test_table1_layout_numbers_equal_hand_computed(known):
 def test_table2_layout_puts_our_resact_beside_the_peers(known):
     md = _render([known])
     table = _section(md, "### ResAct beside the paper-reported peers (Table 2 layout)")
-    assert ("| Task | CURL<br>paper (100K) | SVEA<br>paper (100K) | PlayVirtual<br>paper (100K) | "
-            "MLR<br>paper (100K) | PSRL<br>paper (100K) | TACO<br>paper (100K) | MaDi<br>paper (100K) | "
-            "ResAct<br>paper (100K) | ResAct<br>ours (100K) |") in table
-    assert "| Walker, Walk | 403 ± 24 | 747 ± 65 | 460 ± 173 | 643 ± 114 | 595 ± 104 | 601 ± 103 | 574 ± 94 | " \
-           "772 ± 65 | 425 ± 25 |" in table
+    assert (
+        "| Task | CURL<br>paper (100K) | SVEA<br>paper (100K) | PlayVirtual<br>paper (100K) | "
+        "MLR<br>paper (100K) | PSRL<br>paper (100K) | TACO<br>paper (100K) | MaDi<br>paper (100K) | "
+        "ResAct<br>paper (100K) | ResAct<br>ours (100K) |"
+    ) in table
+    assert (
+        "| Walker, Walk | 403 ± 24 | 747 ± 65 | 460 ± 173 | 643 ± 114 | 595 ± 104 | 601 ± 103 | 574 ± 94 | "
+        "772 ± 65 | 425 ± 25 |" in table
+    )
     assert "| **Average** | 559.7 | 739.0 | 729.8 | 772.8 | 711.1 | 730.7 | 695.0 | 822.1 | 375.0 |" in table
 
 
@@ -76,7 +89,9 @@ def test_budget_fallback_labels_what_was_measured(known):
     common6 = _section(md, "## DMControl, 6 common tasks (group `common6`)")
     assert "ours (500K)" not in common6  # never a score labelled with a budget it was not measured at
     # the runs stop at 100K, so the 100K and 500K tables would hold the same numbers: they are one table
-    assert common6.count("#### 100K and 500K environment steps: ours shown at 100K (not all runs reached 500K)") == 2  # the Table 1 layout and the aggregates
+    assert (
+        common6.count("#### 100K and 500K environment steps: ours shown at 100K (not all runs reached 500K)") == 2
+    )  # the Table 1 layout and the aggregates
     assert "#### 500K environment steps: ours shown" not in common6
     table = _section(md, "#### 100K and 500K environment steps: ours shown at 100K (not all runs reached 500K)")
     assert "| Cartpole, Swingup | ours (100K) | — | — | — | — | — | — | 200 ± 100 | 125 ± 25 |" in table
@@ -94,12 +109,12 @@ def test_budget_fallback_labels_what_was_measured(known):
 
 def test_fallback_to_the_earliest_stopping_run(tmp_path, write):
     for seed in (1, 2):
-        write(tmp_path, "rad", "dmc/finger_spin", seed, [(0, 1.0), (30_000, 5.0), (60_000, 10.0 * seed),
-                                                           (100_000, 99.0)])
+        write(
+            tmp_path, "rad", "dmc/finger_spin", seed, [(0, 1.0), (30_000, 5.0), (60_000, 10.0 * seed), (100_000, 99.0)]
+        )
     write(tmp_path, "rad_resact", "dmc/finger_spin", 1, [(0, 1.0), (60_000, 40.0)])  # stopped at 60K
     md = _render([tmp_path])
-    table = _section(md, "#### 100K and 500K environment steps: ours shown at 60K (not all runs reached 100K or "
-                         "500K)")
+    table = _section(md, "#### 100K and 500K environment steps: ours shown at 60K (not all runs reached 100K or 500K)")
     assert "the earliest to stop: rad_resact on dmc/finger_spin (seed 1)" in table
     assert "| Finger, Spin | ours (60K) | — | — | — | — | 15 ± 5 | 40 (n=1) | — | — |" in table
 
@@ -117,9 +132,12 @@ def test_aggregates_equal_hand_computed(known):
     section = _section(md, "### Aggregates over tasks (rliable)")
     # deeprad_resact normalised: 0.1 i and 0.1 i + 0.05 for i = 1..6: mean 0.375, IQM 0.375, optimality gap 0.625
     row = next(line for line in section.splitlines() if line.startswith("| DeepRAD +ResAct (`deeprad_resact`)"))
-    assert re.fullmatch(r"\| DeepRAD \+ResAct \(`deeprad_resact`\) \| 2 × 6 \| cartpole_swingup, reacher_easy, "
-                        r"cheetah_run, walker_walk, finger_spin, ball_in_cup_catch \| 0\.375 \[[\d.]+, [\d.]+\] \| "
-                        r"0\.375 \[[\d.]+, [\d.]+\] \| 0\.625 \[[\d.]+, [\d.]+\] \|", row), row
+    assert re.fullmatch(
+        r"\| DeepRAD \+ResAct \(`deeprad_resact`\) \| 2 × 6 \| cartpole_swingup, reacher_easy, "
+        r"cheetah_run, walker_walk, finger_spin, ball_in_cup_catch \| 0\.375 \[[\d.]+, [\d.]+\] \| "
+        r"0\.375 \[[\d.]+, [\d.]+\] \| 0\.625 \[[\d.]+, [\d.]+\] \|",
+        row,
+    ), row
     # P(resact > deeprad) on cartpole: (0.1, 0.15) vs (0.1, 0.3) = 1.5 / 4
     assert re.search(r"\| DeepRAD \+ResAct > DeepRAD \| 1 \| 2 vs 2 \| 0\.375 \[[\d.]+, [\d.]+\] \|", section)
     assert "Agents cover different tasks" in section
@@ -145,19 +163,37 @@ def test_malformed_line_is_reported_and_the_rest_aggregates(known):
 
 def test_driving_metrics_table4_layout(tmp_path, write):
     for seed, (ret, dist, steer) in ((1, (10.0, 100.0, 0.1)), (2, (30.0, 200.0, 0.3))):
-        metrics = {"episode_reward": ret, "distance_m": dist, "crash_intensity": 0.0, "average_steer": steer,
-                   "average_brake": 0.05, "crashed": float(seed == 2)}
-        write(tmp_path, "deeprad_resact", "highway/carla_highway", seed, [(0, 0.0, metrics), (100_000, ret, metrics)],
-              task_spec={})
+        metrics = {
+            "episode_reward": ret,
+            "distance_m": dist,
+            "crash_intensity": 0.0,
+            "average_steer": steer,
+            "average_brake": 0.05,
+            "crashed": float(seed == 2),
+        }
+        write(
+            tmp_path,
+            "deeprad_resact",
+            "highway/carla_highway",
+            seed,
+            [(0, 0.0, metrics), (100_000, ret, metrics)],
+            task_spec={},
+        )
     md = _render([tmp_path])
     section = _section(md, "## Driving metrics (Table 4 layout)")
-    assert ("| Method | Source | Episode reward ↑ | Distance (m) ↑ | Crash intensity ↓ | Average steer ↓ | "
-            "Average brake ↓ | `crashed` |") in section
-    assert ("| ResAct | paper (CARLA, 100k) | 283 ± 25.3 | 299 ± 24.6 | 2744 ± 122.6 | 7.07% ± 0.010% | "
-            "0.30% ± 0.029% | — |") in section
+    assert (
+        "| Method | Source | Episode reward ↑ | Distance (m) ↑ | Crash intensity ↓ | Average steer ↓ | "
+        "Average brake ↓ | `crashed` |"
+    ) in section
+    assert (
+        "| ResAct | paper (CARLA, 100k) | 283 ± 25.3 | 299 ± 24.6 | 2744 ± 122.6 | 7.07% ± 0.010% | "
+        "0.30% ± 0.029% | — |"
+    ) in section
     # steer 0.1, 0.3 -> 20% ± 10%; brake 0.05 -> 5% ± 0%; crashed 0, 1 -> a rate of 0.5 ± 0.5
-    assert ("| DeepRAD +ResAct (`deeprad_resact`) | ours (`highway/carla_highway`, 100K) | 20 ± 10 | 150 ± 50 | "
-            "0 ± 0 | 20% ± 10% | 5% ± 0% | 0.5 ± 0.5 |") in section
+    assert (
+        "| DeepRAD +ResAct (`deeprad_resact`) | ours (`highway/carla_highway`, 100K) | 20 ± 10 | 150 ± 50 | "
+        "0 ± 0 | 20% ± 10% | 5% ± 0% | 0.5 ± 0.5 |"
+    ) in section
     assert "- `highway/carla_highway` at 100K: 2 runs, seeds 1, 2 (2 per cell)" in section
     assert "`crashed`: not in the paper's Table 4" in section
 

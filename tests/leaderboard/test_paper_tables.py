@@ -17,7 +17,7 @@ PAPER_TXT = Path(os.environ.get("RESACT_PAPER_TXT", REPO.parent / "shared" / "re
 
 # Printed averages that disagree with the paper's own per-task column (also listed in leaderboard/paper/README.md).
 KNOWN_DISCREPANCIES = {
-    ("table2", "PSRL", 500_000): "printed 894.1; its six per-task scores (895, 932, 686, 930, 961, 988) average 898.67",
+    ("table2", "PSRL", 500_000): "printed 894.1; its six per-task scores (895, 932, 686, 930, 961, 988) average 898.67"
 }
 
 
@@ -88,8 +88,11 @@ def test_claims_of_the_text():
     # Table 3: "ResAct outperforms others on all tasks except for Walker Run, while ResAct significantly reduces the
     # standard deviation (21 vs 63)" -- true at 1M
     assert _best_count("table3", 1_000_000, "ResAct") == 4
-    run = {s.method: s for s in PAPER.scores if (s.table, s.task, s.budget_env_steps)
-           == ("table3", "dmc/walker_run", 1_000_000)}
+    run = {
+        s.method: s
+        for s in PAPER.scores
+        if (s.table, s.task, s.budget_env_steps) == ("table3", "dmc/walker_run", 1_000_000)
+    }
     assert max(run.values(), key=lambda s: s.mean).method == "TACO"
     assert (run["ResAct"].std, run["TACO"].std) == (21, 63)
     # Table 1: "ResAct is capable of bringing improvements to all baselines" (on every Average)

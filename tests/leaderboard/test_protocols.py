@@ -16,10 +16,16 @@ SETTINGS = {"image_size": 64, "batch_size": 64, "bf16": "off"}
 
 def declare(root: Path, **over) -> Path:
     root.mkdir(parents=True, exist_ok=True)
-    data = {"schema": 1, "name": "mini", "title": "a small test protocol", "budget": 2000,
-            "description": "Two agents on cartpole at a tiny budget.",
-            "reductions": ["2K environment steps (paper: 100K and 500K)", "64 px frames (paper: 84)"],
-            "settings": SETTINGS, **over}
+    data = {
+        "schema": 1,
+        "name": "mini",
+        "title": "a small test protocol",
+        "budget": 2000,
+        "description": "Two agents on cartpole at a tiny budget.",
+        "reductions": ["2K environment steps (paper: 100K and 500K)", "64 px frames (paper: 84)"],
+        "settings": SETTINGS,
+        **over,
+    }
     (root / "protocol.json").write_text(json.dumps(data))
     return root / "protocol.json"
 
@@ -35,8 +41,17 @@ def mini_runs(write, root: Path, seeds=(1, 2, 3), **over) -> None:
         for seed in seeds:
             run = write(root, agent, TASK, seed, [(0, 10.0), (1000, base / 2 + seed), (2000, base + seed)])
             twin = {"ral": True, "odl": True} if agent.endswith("_resact") else {}
-            set_args(run, **{**SETTINGS, "total_timesteps": 2000, "actor_lr": 2e-4, "exp_name": agent, **twin,
-                             **over.get(agent, {})})
+            set_args(
+                run,
+                **{
+                    **SETTINGS,
+                    "total_timesteps": 2000,
+                    "actor_lr": 2e-4,
+                    "exp_name": agent,
+                    **twin,
+                    **over.get(agent, {}),
+                },
+            )
 
 
 def build(tmp_path: Path, *inputs: Path, strict: bool = False) -> tuple[int, str]:
@@ -83,8 +98,9 @@ def test_a_pair_that_differs_in_more_than_resact_is_reported(write, tmp_path):
     mini_runs(write, tmp_path / "mini", seeds=(1,), sac_pixel_resact={"actor_lr": 1e-3})
     code, text = build(tmp_path, tmp_path / "mini", strict=True)
     assert code == 1
-    assert "sac_pixel and sac_pixel_resact on dmc/cartpole_swingup seed 1 differ in actor_lr, not only in RAL/ODL" \
-        in text
+    assert (
+        "sac_pixel and sac_pixel_resact on dmc/cartpole_swingup seed 1 differ in actor_lr, not only in RAL/ODL" in text
+    )
 
 
 def test_same_agent_task_seed_under_two_protocols_are_not_duplicates(write, tmp_path):
@@ -95,11 +111,14 @@ def test_same_agent_task_seed_under_two_protocols_are_not_duplicates(write, tmp_
     assert code == 0 and "duplicate run" not in text
 
 
-@pytest.mark.parametrize("over, message", [
-    ({"budget": 0}, "budget must be > 0"),
-    ({"reductions": []}, "reductions must say how the protocol departs"),
-    ({"title": None}, "missing or mistyped: title"),
-])
+@pytest.mark.parametrize(
+    "over, message",
+    [
+        ({"budget": 0}, "budget must be > 0"),
+        ({"reductions": []}, "reductions must say how the protocol departs"),
+        ({"title": None}, "missing or mistyped: title"),
+    ],
+)
 def test_bad_declarations_are_refused_with_the_field(tmp_path, over, message):
     with pytest.raises(ValueError, match=message):
         read_protocol(declare(tmp_path, **over))

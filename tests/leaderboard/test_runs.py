@@ -16,7 +16,10 @@ def test_parent_dirs_are_walked_and_runs_sorted(tmp_path, write):
     runs, problems = load_runs([tmp_path])
     assert problems == []
     assert [(r.agent, r.task, r.seed) for r in runs] == [
-        ("deeprad", "dmc/cheetah_run", 1), ("rad", "dmc/finger_spin", 1), ("rad", "dmc/finger_spin", 2)]
+        ("deeprad", "dmc/cheetah_run", 1),
+        ("rad", "dmc/finger_spin", 1),
+        ("rad", "dmc/finger_spin", 2),
+    ]
     # a run directory itself, and the same one reached twice, count once
     run_dir = tmp_path / "a" / "rad" / "dmc__finger_spin" / "seed1"
     dirs, problems = find_run_dirs([run_dir, tmp_path / "a"])
@@ -87,8 +90,9 @@ def test_config_must_name_agent_task_and_seed(tmp_path, write):
     (run_dir / "config.json").write_text(json.dumps({"schema": 1, "agent": "rad", "task": 3, "seed": "1"}))
     runs, problems = load_runs([tmp_path])
     assert runs == []
-    assert str(problems[0]) == (f"{run_dir / 'config.json'}: needs a str agent, a str task and an int seed; got "
-                                "task=3, seed='1' (run ignored)")
+    assert str(problems[0]) == (
+        f"{run_dir / 'config.json'}: needs a str agent, a str task and an int seed; got task=3, seed='1' (run ignored)"
+    )
 
 
 def test_long_csv_has_one_row_per_evaluation(tmp_path, write):
@@ -98,8 +102,10 @@ def test_long_csv_has_one_row_per_evaluation(tmp_path, write):
     path = write_evals_csv(runs, tmp_path / "evals.csv", relative_to=tmp_path)
     rows = list(csv.DictReader(open(path, encoding="utf-8")))
     assert [(r["task"], r["seed"], r["env_steps"], r["return_mean"], r["metric:distance_m"]) for r in rows] == [
-        ("dmc/finger_spin", "2", "0", "4.0", ""), ("highway/carla_highway", "1", "0", "1.0", "3.0"),
-        ("highway/carla_highway", "1", "10", "2.0", "")]
+        ("dmc/finger_spin", "2", "0", "4.0", ""),
+        ("highway/carla_highway", "1", "0", "1.0", "3.0"),
+        ("highway/carla_highway", "1", "10", "2.0", ""),
+    ]
     assert rows[0]["git_commit"] == "0123456789abcdef" and rows[0]["hardware"] == "Test GPU 80GB"
     assert rows[0]["run_dir"] == "runs/rad/dmc__finger_spin/seed2"
 
@@ -117,14 +123,26 @@ def test_reads_what_runlog_writes(tmp_path):
 
     log = RunLogger(tmp_path, "deeprad_resact", "dmc/finger_spin", 3, Args(seed=3), device="cpu", source=tmp_path)
     for env_steps, ret in ((0, 1.0), (50_000, 120.0)):
-        log.log_eval(env_steps, env_steps // 2, EvalResult(
-            returns=[ret, ret], return_mean=ret, return_std=0.0, mad_mean=0.1, episode_env_steps=[1000, 1000],
-            metrics={"success": 1.0}, wall_time_s=0.1))
+        log.log_eval(
+            env_steps,
+            env_steps // 2,
+            EvalResult(
+                returns=[ret, ret],
+                return_mean=ret,
+                return_std=0.0,
+                mad_mean=0.1,
+                episode_env_steps=[1000, 1000],
+                metrics={"success": 1.0},
+                wall_time_s=0.1,
+            ),
+        )
     log.close()
     runs, problems = load_runs([tmp_path])
     assert problems == [] and len(runs) == 1
     run = runs[0]
     assert (run.agent, run.task, run.seed, run.finished) == ("deeprad_resact", "dmc/finger_spin", 3, True)
     assert [(r.env_steps, r.agent_steps, r.return_mean, r.episodes, r.metrics) for r in run.evals] == [
-        (0, 0, 1.0, 2, {"success": 1.0}), (50_000, 25_000, 120.0, 2, {"success": 1.0})]
+        (0, 0, 1.0, 2, {"success": 1.0}),
+        (50_000, 25_000, 120.0, 2, {"success": 1.0}),
+    ]
     assert run.config["task_spec"]["max_score"] == 1000.0 and run.hardware.startswith("CPU: ")

@@ -30,8 +30,10 @@ def test_step_after_the_episode_ended_needs_a_reset(ending, flag):
         env.step(ACTION)
         *_, terminated, truncated, _ = env.step(ACTION)
         assert (terminated, truncated) == ((True, False) if ending == "terminated" else (False, True))
-        with pytest.raises(ResetNeededError, match=re.escape(
-                f"step() after the episode ended ({flag}): call reset() to start the next one")):
+        with pytest.raises(
+            ResetNeededError,
+            match=re.escape(f"step() after the episode ended ({flag}): call reset() to start the next one"),
+        ):
             env.step(ACTION)
         assert inner.t == 2  # the refused step never reached the env
 

@@ -22,7 +22,9 @@ def test_frames_are_channel_first_render():
 
 def test_wrong_frame_size_says_what_was_expected():
     env = PixelObservation(ActionEchoEnv(), 8, 8)
-    with pytest.raises(ValueError, match=re.escape("render() returned (4, 4, 3), expected an array of shape (8, 8, 3)")):
+    with pytest.raises(
+        ValueError, match=re.escape("render() returned (4, 4, 3), expected an array of shape (8, 8, 3)")
+    ):
         env.reset()
 
 

@@ -26,6 +26,8 @@ budget all of them reached, and its header says so; a missing cell is ``—`` an
 
 from __future__ import annotations
 
+import json
+
 from pathlib import Path
 
 import resact_bench as rb
@@ -123,8 +125,8 @@ def _protocol_section(ctx: Context, protocol: Protocol) -> list[str]:
         "",
         protocol.description,
         "",
-        f"**Not the paper's protocol.** Every number in this section was measured under these reductions, the "
-        f"same for both sides of each pair (only RAL/ODL differ; checked from each run's `config.json`):",
+        "**Not the paper's protocol.** Every number in this section was measured under these reductions, the "
+        "same for both sides of each pair (only RAL/ODL differ; checked from each run's `config.json`):",
         "",
     ]
     out += [f"- {r}" for r in protocol.reductions] + [""]
@@ -142,8 +144,46 @@ def _protocol_section(ctx: Context, protocol: Protocol) -> list[str]:
     return out
 
 
+ANALYSIS_CAPTIONS = {
+    "mad": "Mean Action Distance against normalised return (the paper's Fig. 1a): a point per agent and evaluation "
+    "budget, a line per agent across budgets.",
+    "residuals": "The policy mean's actions a_t and their differences a_t - a_{t-1} over rollouts (Fig. 1b); for a "
+    "ResAct agent the differences are its residuals.",
+    "attention": "Spatial attention of the encoder's last conv layer over frames of one rollout (Fig. 5): o_t, and "
+    "with ODL the o_{t-1} stack and the difference.",
+    "tsne": "t-SNE of the latents z_t of rollouts (Fig. 2), coloured by the action and, for RAL agents, by the "
+    "residual.",
+}
+"""One sentence per analysis (``resact-bench analyze <name>`` writes ``<name>.png``) saying what its figure shows."""
+
+
+def _analysis_runs(figure: Path) -> str:
+    """Which policies the figure's numbers (``<name>.json`` beside it) came from: each run's checkpoint step."""
+    numbers = figure.with_suffix(".json")
+    try:
+        runs = json.loads(numbers.read_text()).get("runs", []) if numbers.is_file() else []
+    except (OSError, ValueError, AttributeError):
+        return ""
+    policies = [
+        f"{r['label']} (checkpoint at {r['checkpoint_env_steps']:,} env steps)"
+        for r in runs
+        if isinstance(r, dict) and "label" in r and isinstance(r.get("checkpoint_env_steps"), int)
+    ]
+    if policies:
+        return f" Policies: {', '.join(policies)}."
+    reach: dict[str, int] = {}  # mad's points: each agent's evaluation records, to the furthest env step plotted
+    for point in json.loads(numbers.read_text()).get("points", []) if numbers.is_file() else []:
+        if isinstance(point, dict) and isinstance(point.get("env_steps"), list) and point["env_steps"]:
+            seeds = point.get("seeds", [])
+            label = f"{point.get('agent')} seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
+            reach[label] = max(reach.get(label, 0), *point["env_steps"])
+    records = [f"{label} (evaluations up to {steps:,} env steps)" for label, steps in sorted(reach.items())]
+    return f" Records: {', '.join(records)}." if records else ""
+
+
 def _analyses_section(ctx: Context) -> list[str]:
-    """Links to the figures ``resact-bench analyze`` wrote into ``<figures>/analyses/``, when there are any."""
+    """Links to the figures ``resact-bench analyze`` wrote into ``<figures>/analyses/``, when there are any, each
+    with the sentence saying what it shows and the checkpoints it came from."""
     folder = ctx.options.figures_dir / "analyses" if ctx.options.figures_dir is not None else None
     figures = sorted(folder.glob("*.png")) if folder is not None and folder.is_dir() else []
     if not figures:
@@ -156,7 +196,12 @@ def _analyses_section(ctx: Context) -> list[str]:
         "commands):",
         "",
     ]
-    return out + [f"![{p.stem}]({ctx.link(p)})" for p in figures] + [""]
+    for figure in figures:
+        caption = ANALYSIS_CAPTIONS.get(figure.stem, "")
+        out += [f"![{figure.stem}]({ctx.link(figure)})", ""]
+        if caption or _analysis_runs(figure):
+            out += [(caption + _analysis_runs(figure)).strip(), ""]
+    return out
 
 
 def _runs_section(ctx: Context) -> list[str]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -172,3 +173,31 @@ def test_the_leaderboard_never_imports_torch(tmp_path, write):
     )
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+def test_analyses_are_captioned_with_what_they_show_and_their_checkpoints(tmp_path, write):
+    from resact_bench.leaderboard.markdown import ANALYSIS_CAPTIONS
+
+    write(tmp_path / "results", "rad", "dmc/cartpole_swingup", 1, [(0, 5.0), (10_000, 120.0)])
+    out = tmp_path / "board" / "README.md"
+    folder = out.parent / "figures" / "analyses"
+    folder.mkdir(parents=True)
+    for name in ("residuals", "tsne"):
+        (folder / f"{name}.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    runs = [
+        {"label": "rad_resact seed1", "checkpoint_env_steps": 25_000},
+        {"label": "rad seed1", "checkpoint_env_steps": 40_000},
+    ]
+    (folder / "residuals.json").write_text(json.dumps({"episodes": 2, "runs": runs}))
+    assert main([str(tmp_path / "results"), "--out", str(out), "--reps", "50"]) == 0
+    md = out.read_text()
+    policies = (
+        "Policies: rad_resact seed1 (checkpoint at 25,000 env steps), rad seed1 (checkpoint at 40,000 env steps)."
+    )
+    assert f"{ANALYSIS_CAPTIONS['residuals']} {policies}" in md
+    assert ANALYSIS_CAPTIONS["tsne"] + "\n" in md  # no numbers beside it: the caption alone
+    (folder / "mad.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    points = [{"agent": "rad", "seeds": [1], "env_steps": [0]}, {"agent": "rad", "seeds": [1], "env_steps": [10_000]}]
+    (folder / "mad.json").write_text(json.dumps({"points": points}))
+    assert main([str(tmp_path / "results"), "--out", str(out), "--reps", "50"]) == 0
+    assert f"{ANALYSIS_CAPTIONS['mad']} Records: rad seed 1 (evaluations up to 10,000 env steps)." in out.read_text()

@@ -105,6 +105,7 @@ class TrainingProgress:
         device: Any = None,
         disable: bool = False,
         mininterval: float | None = None,
+        step_label: str = "agent step with its update",
     ) -> None:
         if (
             isinstance(total_env_steps, bool)
@@ -115,6 +116,7 @@ class TrainingProgress:
         if mininterval is None:
             mininterval = _TTY_REFRESH_S if sys.stderr.isatty() else _LOG_REFRESH_S
         self.total_env_steps = int(total_env_steps)
+        self.step_label = step_label  # what one timed step is, in the estimate line (a rollout has no update)
         self.action_repeat, self.learning_starts = int(action_repeat), int(learning_starts)
         self.eval_every, self.eval_episodes, self.eval_envs = eval_every, int(eval_episodes), int(eval_envs)
         self.device = device
@@ -322,7 +324,7 @@ class TrainingProgress:
         total_s = now_s = time.perf_counter() - self._start
         total_s += self._remaining_s(learn_s)
         on = f" on {self.device}" if self.device is not None else ""
-        parts = [f"{learn_s:.3g} s per agent step with its update"]
+        parts = [f"{learn_s:.3g} s per {self.step_label}"]
         if not math.isnan(self._step_s["warmup"]):
             parts.append(f"{self._step_s['warmup']:.3g} s per warm-up step")
         parts.append(

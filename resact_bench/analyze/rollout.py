@@ -283,7 +283,11 @@ def rollout(
     rows: dict[str, list] = {"actions": [], "prev_actions": [], "latents": [], "episode": [], "step": []}
     returns, observations, env_steps = [], [], 0
     bar = TrainingProgress(
-        episodes * env.task_spec.episode_env_steps, desc=f"{policy.label} {policy.task} rollout", disable=not progress
+        episodes * env.task_spec.episode_env_steps,
+        desc=f"{policy.label} {policy.task} rollout",
+        action_repeat=env.task_spec.action_repeat,
+        disable=not progress,
+        step_label="policy step",
     )
     try:
         for i in range(episodes):

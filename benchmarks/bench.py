@@ -147,10 +147,9 @@ class torch_threads:
 
 
 def loadavg() -> list[float] | None:
-    try:
-        return [round(x, 2) for x in os.getloadavg()]
-    except OSError:  # pragma: no cover
-        return None
+    from resact_bench.provenance import load_average
+
+    return load_average()
 
 
 # ---------------------------------------------------------------------------------------------------------------------

@@ -47,7 +47,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from resact_bench.agent_files import AGENTS, FRAME_STACK, load_agent, make_agent_learner, synthetic_replay
+from resact_bench.agent_files import (
+    AGENTS,
+    FRAME_STACK,
+    load_agent,
+    make_agent_learner,
+    prepared_learner,
+    synthetic_replay,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1
@@ -316,7 +323,6 @@ def sync_free(module, agent_args, learner, buffer, fast, device) -> str:
 
 
 def time_updates(args: argparse.Namespace, budget: Budget) -> dict[str, Any]:
-    from resact_bench.fastpath import select_fast_path
     from resact_bench.replay import ReplayBuffer
 
     device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -325,9 +331,7 @@ def time_updates(args: argparse.Namespace, budget: Budget) -> dict[str, Any]:
         module = load_agent(agent)
         agent_args = small_args(module, args.quick, args.update_batch)
         size = agent_args.image_size or 84
-        fast = select_fast_path(device, bf16="off", channels_last=True)
-        learner = make_agent_learner(module, agent_args, device=device)
-        fast.prepare(*[m for m in learner.values() if isinstance(m, torch.nn.Module)])
+        learner, fast = prepared_learner(module, agent_args, device=device, bf16="off")
         buffer = fill(
             ReplayBuffer(400, (3, size, size), FRAME_STACK, 6, seed=0, device=device if device != "cpu" else None),
             size,
@@ -562,8 +566,9 @@ def machine() -> dict[str, Any]:
             capability=f"{props.major}.{props.minor}",
             gpu_count=torch.cuda.device_count(),
         )
-    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
-    info["git_commit"] = commit.strip() or None
+    from resact_bench.provenance import git_state
+
+    info["git_commit"] = git_state(REPO)["git_commit"]
     return info
 
 

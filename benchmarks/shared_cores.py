@@ -85,10 +85,9 @@ def policy_environ(name: str) -> dict[str, str]:
 
 
 def loadavg() -> list[float] | None:
-    try:
-        return [round(x, 2) for x in os.getloadavg()]
-    except OSError:  # pragma: no cover
-        return None
+    from resact_bench.provenance import load_average
+
+    return load_average()
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -268,9 +267,8 @@ def previous_translate(imgs, size: int, generator):
 def worker_loaded(config: dict[str, Any]) -> dict[str, Any]:
     import torch
 
-    from resact_bench.agent_files import load_agent, make_agent_learner, synthetic_replay
+    from resact_bench.agent_files import load_agent, prepared_learner, synthetic_replay
     from resact_bench.augment import center_crop, center_translate, random_translate
-    from resact_bench.fastpath import select_fast_path
 
     module = load_agent(config["agent"])
     agent_args = module.Args(batch_size=config["batch"])
@@ -281,9 +279,7 @@ def worker_loaded(config: dict[str, Any]) -> dict[str, Any]:
     batch = buffer.sample(config["batch"])
     frames = center_crop(batch.prev_obs, batch.obs, batch.next_obs, out_size=crop)
     arrays = [f.numpy() for f in frames]
-    learner = make_agent_learner(module, agent_args)
-    fast = select_fast_path("cpu", bf16="off", channels_last=agent_args.channels_last)
-    fast.prepare(*[m for m in learner.values() if isinstance(m, torch.nn.Module)])
+    learner, fast = prepared_learner(module, agent_args, bf16="off")
     actor = learner["actor"]
     obs = {
         "pixels": batch.obs[0].numpy(),
@@ -515,28 +511,18 @@ RUNNERS = {"pair": bench_pair, "lone": bench_lone, "loaded": bench_loaded}
 
 
 def machine() -> dict[str, Any]:
+    """What the figures were measured on: ``resact_bench.provenance``'s facts and the thread environment."""
     import torch
 
-    cpu = None
-    try:
-        cpu = next(
-            (
-                line.split(":", 1)[1].strip()
-                for line in Path("/proc/cpuinfo").read_text().splitlines()
-                if line.startswith("model name")
-            ),
-            None,
-        )
-    except OSError:  # pragma: no cover
-        pass
-    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
+    from resact_bench import provenance
+
     return {
-        "cpu": cpu or platform.processor(),
+        "cpu": provenance.host()["cpu"],
         "cores": cores(),
         "torch_version": torch.__version__,
         "python": platform.python_version(),
         "thread_env": {k: os.environ.get(k) for k in THREAD_VARS},
-        "git_commit": commit.strip() or None,
+        "git_commit": provenance.git_state(REPO)["git_commit"],
         "loadavg_at_start": loadavg(),
     }
 

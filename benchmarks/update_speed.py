@@ -27,8 +27,7 @@ from typing import Any
 
 import torch
 
-from resact_bench.agent_files import AGENTS, load_agent, make_agent_learner, synthetic_replay
-from resact_bench.fastpath import select_fast_path
+from resact_bench.agent_files import AGENTS, load_agent, prepared_learner, synthetic_replay
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -49,9 +48,7 @@ class Learner:
     def __init__(self, module: Any, batch_size: int):
         self.module = module
         self.args = dataclasses.replace(module.Args(), batch_size=batch_size)
-        self.fast = select_fast_path("cpu", bf16="off", channels_last=self.args.channels_last)
-        self.learner = make_agent_learner(module, self.args, seed=0)
-        self.fast.prepare(*[m for m in self.learner.values() if isinstance(m, torch.nn.Module)])
+        self.learner, self.fast = prepared_learner(module, self.args, bf16="off")
 
     def update(self, batch: Any, step: int, seed: int) -> dict[str, Any]:
         torch.manual_seed(seed)  # the policy's samples and the augmentation draw the same numbers in both versions

@@ -99,18 +99,31 @@ def synthetic_replay(
     return buffer
 
 
-def seconds_per_update(module: Any, agent_args: Any, device: str = "cpu", updates: int = 2) -> float:
-    """Mean seconds of the agent's update at ``agent_args.batch_size`` on ``device``, in its default fast path
-    (``--channels-last``, ``--bf16``), after one warm-up update; ``updates`` even so the delayed actor counts half."""
+def prepared_learner(
+    module: Any, agent_args: Any, seed: int = 0, device: str = "cpu", *, bf16: str | None = None
+) -> tuple[dict[str, Any], Any]:
+    """``make_agent_learner`` in the agent's fast path (``--channels-last``; ``--bf16``, or ``bf16`` if given), as a
+    run trains it: the learner, and the ``FastPath`` whose ``autocast()`` its updates run in."""
     import torch
 
     from resact_bench.fastpath import select_fast_path
 
     fast = select_fast_path(
-        device, bf16=getattr(agent_args, "bf16", "off"), channels_last=getattr(agent_args, "channels_last", True)
+        device,
+        bf16=getattr(agent_args, "bf16", "off") if bf16 is None else bf16,
+        channels_last=getattr(agent_args, "channels_last", True),
     )
-    learner = make_agent_learner(module, agent_args, device=device)
+    learner = make_agent_learner(module, agent_args, seed=seed, device=device)
     fast.prepare(*[m for m in learner.values() if isinstance(m, torch.nn.Module)])
+    return learner, fast
+
+
+def seconds_per_update(module: Any, agent_args: Any, device: str = "cpu", updates: int = 2) -> float:
+    """Mean seconds of the agent's update at ``agent_args.batch_size`` on ``device``, in its default fast path
+    (``--channels-last``, ``--bf16``), after one warm-up update; ``updates`` even so the delayed actor counts half."""
+    import torch
+
+    learner, fast = prepared_learner(module, agent_args, device=device)
     buffer = synthetic_replay(agent_args.image_size or 84, steps=max(60, 2 * agent_args.batch_size // 3))
 
     def one(step: int) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import datetime
 import importlib.metadata
+import os
 import platform
 import socket
 import subprocess
@@ -88,6 +89,15 @@ def host() -> dict[str, Any]:
     from resact_bench.fastpath import cpu_model  # beside the CPU probes fastpath's bf16 choice reads
 
     return {"hostname": socket.gethostname(), "cpu": cpu_model(), "python": platform.python_version()}
+
+
+def load_average() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages, rounded (None where the OS has none): beside every timing, since on
+    shared cores a figure is only as good as the load it was taken under."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:  # pragma: no cover
+        return None
 
 
 def gpu_names() -> list[str]:

@@ -349,7 +349,8 @@ class TrainingRun:
             self._loss_check.flush()
             raise NonFiniteActionError(
                 f"training stopped: the policy gave a non-finite action {action} at env step "
-                f"{c.env_steps} (its losses were finite so far)"
+                f"{c.env_steps} (its losses were finite so far). Check the observations and the action rule for NaN; "
+                "--resume continues from the last checkpoint, which was taken while the losses were finite."
             )
         overlapped = learn is not None and self.args.overlap and len(self._replay_buffer) > 0
         fit_to_budget(self.env, c.env_steps, self.total_env_steps, self.task.action_repeat)

@@ -10,6 +10,12 @@ on this checkout's library: the figure is what the agent files' own code changed
     python benchmarks/update_speed.py --reference <commit> --quick       # batch 16, two rounds: a smoke test
 
 One torch thread by default (``--threads``): at two, a loaded 2-core machine measures its scheduler, not the update.
+
+Then, unless ``--no-allocator``, every agent again after ``resact_bench.allocator.keep_freed_memory()``, the policy a
+training run applies (``TrainingRun``): the ``run`` columns are what an update costs inside a run, and ``speed-up in
+a run`` is the reference with glibc's default allocator (as the reference's runs had it) against the current agent
+file with the run's policy. The policy is process-wide and cannot be undone, so every agent's first round comes before
+it; the two rounds are not interleaved with each other, which on a shared machine makes that ratio the noisier one.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import resource
 import statistics
 import subprocess
 import sys
@@ -28,6 +35,7 @@ from typing import Any
 import torch
 
 from resact_bench.agent_files import AGENTS, load_agent, prepared_learner, synthetic_replay
+from resact_bench.allocator import keep_freed_memory
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -78,13 +86,15 @@ def compare_agent(name: str, reference_dir: Path, batch_size: int, updates: int,
 
     # speed: interleaved blocks of `updates` updates each, the median per update
     times: dict[str, list[float]] = {"reference": [], "current": []}
+    faults: dict[str, list[float]] = {"reference": [], "current": []}  # minor page faults: memory faulted in afresh
     step = updates + 1
     for _ in range(rounds):
         for label, version in (("reference", ref), ("current", new)):
-            start = time.perf_counter()
+            start, start_faults = time.perf_counter(), resource.getrusage(resource.RUSAGE_SELF).ru_minflt
             for k, batch in enumerate(batches):
                 version.update(batch, step + k, seed=step + k)
             times[label].append((time.perf_counter() - start) / len(batches))
+            faults[label].append((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start_faults) / len(batches))
         step += len(batches)
     ref_s, new_s = statistics.median(times["reference"]), statistics.median(times["current"])
     return {
@@ -98,24 +108,44 @@ def compare_agent(name: str, reference_dir: Path, batch_size: int, updates: int,
         "losses_equal": worst == 0.0,
         "parameters_equal": params_equal,
         "times": times,
+        "page_faults_per_update": {label: statistics.median(counts) for label, counts in faults.items()},
     }
 
 
-def format_table(rows: list[dict[str, Any]], commit: str) -> str:
+def format_table(rows: list[dict[str, Any]], commit: str, in_run: dict[str, dict[str, Any]] | None = None) -> str:
+    """The markdown table; ``in_run``: each agent's row measured again under the run's allocator policy."""
+    run_header = " run: reference s | run: current s | speed-up in a run |" if in_run else ""
+    title = (
+        f"update speed: agents/ of {commit} (reference) vs this checkout, CPU fp32, {torch.get_num_threads()} thread(s)"
+    )
+    if in_run:
+        title += f"; the run columns under the run's policy: {next(iter(in_run.values()))['allocator']}"
     lines = [
-        f"update speed: agents/ of {commit} (reference) vs this checkout, CPU fp32, "
-        f"{torch.get_num_threads()} thread(s)",
+        title,
         "",
-        "| agent | batch | px | reference s/update | current s/update | speed-up | losses equal | params equal |",
-        "|---|---:|---:|---:|---:|---:|:---:|:---:|",
+        "| agent | batch | px | reference s/update | current s/update | speed-up |"
+        + run_header
+        + " losses equal | params equal |",
+        "|---|---:|---:|---:|---:|---:|" + ("---:|---:|---:|" if in_run else "") + ":---:|:---:|",
     ]
     for r in rows:
-        lines.append(
-            f"| {r['agent']} | {r['batch_size']} | {r['image_size']} | {r['reference_s']:.3f} | "
-            f"{r['current_s']:.3f} | {r['speedup']:.2f}x | "
-            f"{'yes' if r['losses_equal'] else 'max rel ' + format(r['losses_max_rel_diff'], '.1e')} | "
-            f"{'yes' if r['parameters_equal'] else 'no'} |"
-        )
+        cells = [r["agent"], r["batch_size"], r["image_size"], f"{r['reference_s']:.3f}", f"{r['current_s']:.3f}"]
+        cells.append(f"{r['speedup']:.2f}x")
+        runs = [r] + ([in_run[r["agent"]]] if in_run else [])
+        if in_run:
+            kept = in_run[r["agent"]]
+            cells += [
+                f"{kept['reference_s']:.3f}",
+                f"{kept['current_s']:.3f}",
+                f"{r['reference_s'] / kept['current_s']:.2f}x",
+            ]
+        equal = all(x["losses_equal"] for x in runs)
+        worst = max(x["losses_max_rel_diff"] for x in runs)
+        cells += [
+            "yes" if equal else f"max rel {worst:.1e}",
+            "yes" if all(x["parameters_equal"] for x in runs) else "no",
+        ]
+        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
     return "\n".join(lines)
 
 
@@ -128,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=None, help="interleaved blocks per version (default 5, quick 2)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     p.add_argument("--quick", action="store_true", help="batch 16, 2 updates, 2 rounds: checks it runs")
+    p.add_argument("--no-allocator", action="store_true", help="skip the second round under the run's allocator policy")
     p.add_argument("--out", type=Path, help="write the rows as JSON here")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -137,10 +168,11 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(names) - set(AGENTS))
     if unknown:
         p.error(f"--agents: unknown {unknown}; the agents are {', '.join(AGENTS)}")
-    rows = []
+    rows: list[dict[str, Any]] = []
+    in_run: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         reference_dir = reference_agents(args.reference, names, Path(tmp))
-        for name in names:
+        for name in names:  # glibc's default allocator: the agent files alone
             rows.append(compare_agent(name, reference_dir, batch_size, updates, rounds))
             r = rows[-1]
             print(
@@ -148,12 +180,25 @@ def main(argv: list[str] | None = None) -> int:
                 f"losses equal: {r['losses_equal']}",
                 flush=True,
             )
-    print(format_table(rows, args.reference))
+        if not args.no_allocator:
+            policy = keep_freed_memory()  # what TrainingRun does; process-wide, so after every agent's first round
+            print(policy, flush=True)
+            for r in rows:
+                kept = in_run[r["agent"]] = {**compare_agent(r["agent"], reference_dir, batch_size, updates, rounds)}
+                kept["allocator"] = policy
+                print(
+                    f"{r['agent']} in a run: {r['reference_s']:.3f} (reference, default allocator) -> "
+                    f"{kept['current_s']:.3f} s/update ({r['reference_s'] / kept['current_s']:.2f}x); page faults "
+                    f"per update {r['page_faults_per_update']['current']:,.0f} -> "
+                    f"{kept['page_faults_per_update']['current']:,.0f}",
+                    flush=True,
+                )
+    print(format_table(rows, args.reference, in_run or None))
     if args.out:
-        args.out.write_text(
-            json.dumps({"reference": args.reference, "threads": args.threads, "rows": rows}, indent=1) + "\n"
-        )
-    return 0 if all(r["losses_equal"] and r["parameters_equal"] for r in rows) else 1
+        record = {"reference": args.reference, "threads": args.threads, "rows": rows, "in_run": list(in_run.values())}
+        args.out.write_text(json.dumps(record, indent=1) + "\n")
+    every = rows + list(in_run.values())
+    return 0 if all(r["losses_equal"] and r["parameters_equal"] for r in every) else 1
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@
 - ``host()``: ``hostname``, ``cpu`` (the model name) and ``python``.
 - ``gpu_names()``: every visible CUDA device; ``device_facts(device)``: torch version, device, its GPU, bf16 support.
 - ``threads()``: torch's thread counts, usable cores, load average, threading variables.
+- ``resact_bench.allocator.applied_policy()`` (in ``run_provenance``): whether freed tensor memory is kept for reuse.
 - ``precision_of(bf16, device)``: the update's precision for a ``--bf16`` choice, and why.
 - ``run_provenance(device, source, bf16)``: the content of a run's ``provenance.json`` (``docs/run_records.md``).
 - ``utc_now()``: the timestamp format of every run record.
@@ -26,6 +27,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from resact_bench.allocator import applied_policy
 from resact_bench.records import SCHEMA_VERSION
 
 if TYPE_CHECKING:
@@ -157,6 +159,7 @@ def run_provenance(device: str | torch.device, source: str | Path, bf16: str | N
         # the update's precision this run chose (--bf16; fp32 by default), and the threads torch runs with
         **dict(zip(("precision", "precision_reason"), precision_of(bf16, device))),
         "threads": threads(),
+        "allocator": applied_policy(),  # resact_bench.allocator: whether freed tensor memory is kept for reuse
         "started_at": utc_now(),
         "argv": list(sys.argv),
     }

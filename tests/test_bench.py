@@ -178,3 +178,42 @@ def test_shared_cores_refuses_unknown_sections_and_policies():
     assert proc.returncode == 2 and "--sections: unknown ['gpu']" in proc.stderr
     proc = run_shared("--policies", "spin,lazy", "--out", "-", timeout=60)
     assert proc.returncode == 2 and "unknown thread policy 'lazy'" in proc.stderr
+
+
+# benchmarks/update_speed.py: each agent file against a reference commit's, numerics first, then timed (benchmarks/
+# README.md, "Update speed"). A smoke run against the checkout's own HEAD: no timing is asserted.
+
+UPDATE_SPEED = BENCH.parent / "update_speed.py"
+
+
+def test_update_speed_quick_checks_numerics_then_times_both_allocator_rounds(tmp_path):
+    out = tmp_path / "speed.json"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(UPDATE_SPEED),
+            "--reference",
+            "HEAD",
+            "--quick",
+            "--agents",
+            "sac_pixel",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    if "no agents/sac_pixel.py there" in proc.stderr:
+        pytest.skip("not a git checkout with history: no reference commit to read")
+    edited = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "agents/sac_pixel.py"], cwd=BENCH.parent.parent)
+    assert proc.returncode == (1 if edited.returncode else 0), proc.stderr[-3000:]
+    record = json.loads(out.read_text())
+    (row,), (in_run,) = record["rows"], record["in_run"]
+    for r in (row, in_run):  # the agent file as committed (CI's clean clone): the same numbers, exactly
+        assert r["agent"] == "sac_pixel" and r["batch_size"] == 16
+        assert edited.returncode or (r["losses_equal"] and r["parameters_equal"])
+        assert len(r["times"]["reference"]) == len(r["times"]["current"]) == 2
+        assert set(r["page_faults_per_update"]) == {"reference", "current"}
+    assert in_run["allocator"].startswith("allocator: ")  # the run's policy, applied before the second round
+    assert "| sac_pixel | 16 | 84 |" in proc.stdout and "speed-up in a run" in proc.stdout

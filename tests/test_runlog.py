@@ -91,6 +91,7 @@ def test_files_follow_schema_1(tmp_path):
         "precision",
         "precision_reason",
         "threads",
+        "allocator",
         "hostname",
         "started_at",
         "argv",
@@ -99,6 +100,7 @@ def test_files_follow_schema_1(tmp_path):
     assert (prov["precision"], prov["precision_reason"]) == ("fp32", "the agent has no --bf16 flag")
     assert prov["threads"]["torch_threads"] == torch.get_num_threads() and "OMP_WAIT_POLICY" in prov["threads"]["env"]
     assert prov["schema"] == 1 and prov["device"] == "cpu" and prov["gpu"] is None
+    assert prov["allocator"].startswith("allocator: "), prov["allocator"]  # what this process did, or that it did not
     assert prov["resact_bench_version"] == rb.__version__ and prov["torch_version"].startswith("2.")
     assert prov["started_at"].endswith("+00:00") and prov["cpu"]
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True)

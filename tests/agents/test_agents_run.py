@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import json
+import platform
 from pathlib import Path
 from typing import NamedTuple
 
@@ -140,6 +141,8 @@ def test_agent_runs_end_to_end(finished_runs, case):
     assert config["task_spec"]["image_size"] == (36 if "rad" in case.agent else 32)
     provenance = json.loads((run.run_dir / "provenance.json").read_text())
     assert provenance["device"] == "cpu" and provenance["precision"] == "fp32"  # the default, whatever the CPU
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":  # resact_bench.allocator's policy, applied
+        assert provenance["allocator"].startswith("allocator: glibc malloc keeps freed blocks"), provenance["allocator"]
 
     tags = tensorboard_tags(run.run_dir)  # the first update logs its losses: the updates ran
     assert {"losses/qf_loss", "losses/actor_loss", "losses/alpha", "charts/episodic_return"} <= tags

@@ -44,6 +44,7 @@ import numpy as np
 import torch
 
 from resact_bench.agent_files import ACTION_DIM, load_agent, make_agent_learner, synthetic_replay
+from resact_bench.allocator import applied_policy, keep_freed_memory
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1
@@ -172,6 +173,7 @@ def machine() -> dict[str, Any]:
         "torch_threads": threads["torch_threads"],
         "torch_interop_threads": threads["torch_interop_threads"],
         "thread_env": threads["env"],
+        "allocator": applied_policy(),
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "mkldnn": torch.backends.mkldnn.is_available(),
         "bf16": bf16,
@@ -1104,6 +1106,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
         from resact_bench.fastpath import set_threads
 
         set_threads(args.threads)
+    print(keep_freed_memory(), flush=True)  # as a training run does (TrainingRun): the updates timed are a run's
     if any(s in args.sections for s in ("env", "overlap")):
         from resact_bench.rendering import ensure_mujoco_gl
 

@@ -55,6 +55,7 @@ from resact_bench.agent_files import (
     prepared_learner,
     synthetic_replay,
 )
+from resact_bench.allocator import keep_freed_memory
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1
@@ -722,6 +723,7 @@ def write(args: argparse.Namespace, result: dict[str, Any], budget: Budget) -> N
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    print(keep_freed_memory(), flush=True)  # as a training run does (TrainingRun): the CPU updates timed are a run's
     budget = Budget(args.budget_s)
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     skipped = {"rows": [], "status": "skipped: not in --parts"}

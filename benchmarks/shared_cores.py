@@ -215,7 +215,9 @@ def worker_lone(config: dict[str, Any]) -> dict[str, Any]:
     import torch
 
     from resact_bench.agent_files import load_agent, seconds_per_update
+    from resact_bench.allocator import keep_freed_memory
 
+    keep_freed_memory()  # as a training run does (TrainingRun): the update timed is a run's
     module = load_agent(config["agent"])
     agent_args = module.Args(
         batch_size=config["batch"], **({"image_size": config["image_size"]} if config.get("image_size") else {})

@@ -327,11 +327,12 @@ class TrainingProgress:
         parts = [f"{learn_s:.3g} s per {self.step_label}"]
         if not math.isnan(self._step_s["warmup"]):
             parts.append(f"{self._step_s['warmup']:.3g} s per warm-up step")
-        parts.append(
-            "evaluations not measured yet"
-            if math.isnan(self._eval_s)
-            else f"{format_duration(self._eval_s)} per evaluation"
-        )
+        if self.eval_every:  # a rollout (resact_bench.analyze) has no evaluations to speak of
+            parts.append(
+                "evaluations not measured yet"
+                if math.isnan(self._eval_s)
+                else f"{format_duration(self._eval_s)} per evaluation"
+            )
         text = (
             f"estimate: this run takes about {format_duration(total_s)}{on} ({format_duration(now_s)} so far; "
             f"{', '.join(parts)})"

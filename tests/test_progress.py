@@ -45,6 +45,17 @@ def evaluate(bar, clock, seconds, env_steps):
     bar.update(env_steps, eval_return=1.5)
 
 
+def test_a_rollout_estimate_speaks_of_policy_steps_only(clock, capsys):
+    """``resact_bench.analyze``'s rollouts: no updates, no evaluations, so the estimate names neither."""
+    bar = TrainingProgress(2000, "rollout", action_repeat=8, disable=True, step_label="policy step")
+    for env_steps in range(8, 2001, 8):
+        clock.now += 0.05
+        bar.update(env_steps)
+    line = capsys.readouterr().out.strip()
+    assert line.startswith("estimate: this run takes about") and "0.05 s per policy step" in line, line
+    assert "evaluation" not in line and "update" not in line, line
+
+
 def test_the_budget_in_environment_and_agent_steps():
     assert quick_start_bar().budget_text(batch_size=64) == (
         "budget: 4,000 env steps = 500 agent steps (action repeat 8): 125 of random actions (--learning-starts "

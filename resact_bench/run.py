@@ -203,7 +203,7 @@ class TrainingRun:
         self.args = args
         self.device = resolve_device(args.device)
         print(configure_threads(self.device, args.threads), flush=True)  # resact_bench.threads: the policy and why
-        print(keep_freed_memory(), flush=True)  # resact_bench.allocator: an update's tensors reuse the last one's memory
+        print(keep_freed_memory(), flush=True)  # resact_bench.allocator: each update reuses the last one's memory
         overrides = {"image_size": args.image_size, "episode_env_steps": args.episode_env_steps}
         overrides = {key: value for key, value in overrides.items() if value is not None}
 

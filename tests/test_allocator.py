@@ -18,14 +18,17 @@ FAULTS = textwrap.dedent("""
     import json, resource, sys, torch
     from resact_bench.allocator import keep_freed_memory
     line = keep_freed_memory() if sys.argv[1] == "policy" else None
-    def faults_per_tensor(rounds=5):
-        start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    def faults_per_tensor(rounds=7):  # the median over tensors: a one-off growth of the heap is not the policy
+        counts = []
         for _ in range(rounds):
+            start = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
             x = torch.ones(25_000_000)  # 100 MB, written: every page touched
             del x
-        return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start) / rounds
-    faults_per_tensor()  # the first one faults in either case
-    print(json.dumps({"line": line, "faults": faults_per_tensor()}))
+            counts.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - start)
+        return sorted(counts)[rounds // 2], counts
+    faults_per_tensor()  # the first ones fault in either case
+    faults, counts = faults_per_tensor()
+    print(json.dumps({"line": line, "faults": faults, "counts": counts}))
 """)
 
 

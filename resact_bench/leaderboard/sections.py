@@ -140,15 +140,16 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
                 continue
             x = matrices[twin][0][:, [matrices[twin][1].index(t) for t in common]]
             y = matrices[base][0][:, [matrices[base][1].index(t) for t in common]]
-            single = x.shape[0] == 1 and y.shape[0] == 1
+            # one run on either side: the bootstrap would resample the other side only, an interval that hides
+            # the single run's own spread (e.g. [0.000, 0.000] for 1 run below both of 2)
+            runs = (x.shape[0], y.shape[0])
+            single = min(runs) == 1
             poi = stats.probability_of_improvement(x, y, 0 if single else min(options.reps, POI_REPS), options.seed)
+            cell = _ci(poi, single)
+            if single and max(runs) > 1:
+                cell = cell.replace("1 run per task", "1 run per task on one side")
             poi_rows.append(
-                [
-                    f"{agent_label(twin)} > {agent_label(base)}",
-                    f"{len(common)}",
-                    f"{x.shape[0]} vs {y.shape[0]}",
-                    _ci(poi, single),
-                ]
+                [f"{agent_label(twin)} > {agent_label(base)}", f"{len(common)}", f"{runs[0]} vs {runs[1]}", cell]
             )
         if poi_rows:
             out += md_table(["Probability of improvement", "Tasks", "Runs per task", "P(X > Y)"], poi_rows, right=1)

@@ -152,6 +152,15 @@ def test_one_run_per_task_gives_no_interval(tmp_path, write):
     assert "One run per task for `rad`: nothing to resample" in section
 
 
+def test_probability_of_improvement_with_one_run_on_one_side_gives_no_interval(tmp_path, write):
+    """1 +ResAct run below both of 2 baseline runs: resampling the baseline alone would say [0.000, 0.000]."""
+    write(tmp_path, "rad_resact", "dmc/finger_spin", 1, [(0, 0.0), (100_000, 100.0)])
+    for seed, score in ((1, 500.0), (2, 600.0)):
+        write(tmp_path, "rad", "dmc/finger_spin", seed, [(0, 0.0), (100_000, score)])
+    section = _section(_render([tmp_path]), "### Aggregates over tasks (rliable)")
+    assert "| RAD +ResAct > RAD | 1 | 1 vs 2 | 0.000 (no CI: 1 run per task on one side) |" in section
+
+
 def test_malformed_line_is_reported_and_the_rest_aggregates(known):
     evals = known / "deeprad" / "dmc__cartpole_swingup" / "seed1" / "evals.jsonl"
     with open(evals, "a") as f:

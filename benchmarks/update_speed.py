@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
             policy = keep_freed_memory()  # what TrainingRun does; process-wide, so after every agent's first round
             print(policy, flush=True)
             for r in rows:
-                kept = in_run[r["agent"]] = {**compare_agent(r["agent"], reference_dir, batch_size, updates, rounds)}
+                kept = in_run[r["agent"]] = compare_agent(r["agent"], reference_dir, batch_size, updates, rounds)
                 kept["allocator"] = policy
                 print(
                     f"{r['agent']} in a run: {r['reference_s']:.3f} (reference, default allocator) -> "

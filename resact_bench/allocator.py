@@ -4,22 +4,23 @@ torch's CPU tensors come from ``malloc``. glibc serves an allocation above its m
 only up to 32 MiB as large blocks are freed) with a fresh ``mmap`` and unmaps it when freed, and it returns a free
 heap top above its trim threshold to the OS. An update of the paper's size allocates and frees the same activation
 and gradient tensors every time (a batch-128 feature map of the first conv layer is 27.5 MB at 84 px, 46 MB at
-108 px), so each update faulted its memory in afresh, page by page, zeroed by the kernel: on the 2-core VM
-(``benchmarks/README.md``, "Allocator"), one thread, batch 128, ``rad`` (108 px) took 274,560 page faults and 1.07 s
-of system time per 3.7 s update; with the thresholds raised, 7,000 faults, 0.03 s and 2.4 s. At 84 px the ResAct
-agents gain ~7%; at 64 px, batch 64 (the tensors under 32 MiB), nothing. The numbers are unchanged: only where the
-memory comes from.
+108 px), so each update faulted its memory in afresh, page by page, zeroed by the kernel: on the 2-core VM, one
+thread, batch 128, ``rad`` (108 px) took 404,410 page faults and 5.1 s an update; with the thresholds raised, none and
+2.4 s (``sac_pixel_resact``, 84 px: 94,538 faults, 3.4 s against 2.8 s; ``benchmarks/README.md``, "Allocator"). At
+64 px, batch 64 (the tensors under 32 MiB) it gains nothing. The numbers are unchanged: only where the memory comes
+from.
 
 The policy, one call, at any time before the run's first update (``TrainingRun`` makes it)::
 
     from resact_bench.allocator import keep_freed_memory
-    print(keep_freed_memory())  # "allocator: glibc malloc keeps freed memory ..."
+    print(keep_freed_memory())  # "allocator: glibc malloc keeps freed blocks up to 1024 MiB for reuse ..."
 
 It sets glibc's ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` to 1 GiB (``mallopt``; an mmap threshold of 32 MiB
-where an older glibc refuses more), so the blocks an update frees stay in the heap for the next one. The cost: the process keeps its peak heap until it exits, which is what its next
-update needs anyway. It leaves the allocator alone where the environment already tunes it (``MALLOC_*_`` variables,
-``GLIBC_TUNABLES`` with ``glibc.malloc``; a preloaded jemalloc or tcmalloc in ``LD_PRELOAD``) and where the C library
-is not glibc (macOS, musl, Windows): the line it returns says which.
+where an older glibc refuses more), so the blocks an update frees stay in the heap for the next one. The cost: the
+process keeps its peak heap until it exits, which is what its next update needs anyway. It leaves the allocator alone
+where the environment already tunes it (``MALLOC_*_`` variables, ``GLIBC_TUNABLES`` with ``glibc.malloc``; a
+preloaded jemalloc, tcmalloc or mimalloc in ``LD_PRELOAD``) and where the C library is not glibc (macOS, musl,
+Windows): the line it returns says which.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import ctypes
 import os
 import platform
 
-__all__ = ["FALLBACK_BYTES", "KEPT_BYTES", "TUNING_ENV", "applied_policy", "keep_freed_memory"]
+__all__ = ["FALLBACK_BYTES", "KEPT_BYTES", "PRELOADED_ALLOCATORS", "TUNING_ENV", "applied_policy", "keep_freed_memory"]
 
 KEPT_BYTES = 1 << 30
 """The mmap and trim thresholds the policy sets: blocks up to 1 GiB come from (and go back to) the heap."""
@@ -38,6 +39,9 @@ FALLBACK_BYTES = 32 << 20
 
 TUNING_ENV = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_", "MALLOC_MMAP_MAX_")
 """glibc's own environment variables for these settings: a user who sets one has chosen, and is left alone."""
+
+PRELOADED_ALLOCATORS = ("jemalloc", "tcmalloc", "mimalloc")
+"""Allocators that replace malloc when named in ``LD_PRELOAD``: then glibc's thresholds are not the ones in use."""
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt's parameter numbers (glibc <malloc.h>)
 
@@ -57,7 +61,7 @@ def _chosen_elsewhere() -> str | None:
     if "glibc.malloc" in os.environ.get("GLIBC_TUNABLES", ""):
         return "GLIBC_TUNABLES sets glibc.malloc"
     preload = os.environ.get("LD_PRELOAD", "")
-    if any(name in preload for name in ("jemalloc", "tcmalloc", "mimalloc")):
+    if any(name in preload for name in PRELOADED_ALLOCATORS):
         return f"LD_PRELOAD replaces malloc ({preload})"
     return None
 

@@ -12,7 +12,9 @@ import textwrap
 
 import pytest
 
-MALLOC_VARS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_", "MALLOC_MMAP_MAX_", "LD_PRELOAD")
+from resact_bench.allocator import TUNING_ENV
+
+MALLOC_VARS = (*TUNING_ENV, "GLIBC_TUNABLES", "LD_PRELOAD")  # the variables the policy defers to, cleared
 
 FAULTS = textwrap.dedent("""
     import json, resource, sys, torch
@@ -33,7 +35,7 @@ FAULTS = textwrap.dedent("""
 
 
 def fresh(mode: str, **env: str) -> dict:
-    environ = {k: v for k, v in os.environ.items() if k not in MALLOC_VARS and k != "GLIBC_TUNABLES"}
+    environ = {k: v for k, v in os.environ.items() if k not in MALLOC_VARS}
     environ.update(env)
     proc = subprocess.run(
         [sys.executable, "-c", FAULTS, mode], env=environ, capture_output=True, text=True, timeout=300

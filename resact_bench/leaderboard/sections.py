@@ -40,8 +40,9 @@ PROFILE_REPS = 2000
 CURVE_REPS = 1000
 
 
-def _ci(e: stats.Estimate, single: bool) -> str:
-    return f"{e.point:.3f}" + (" (no CI: 1 run per task)" if single else f" [{e.low:.3f}, {e.high:.3f}]")
+def _ci(e: stats.Estimate, single: bool, why: str = "1 run per task") -> str:
+    """The estimate with its interval, or, where ``single``, with why there is none."""
+    return f"{e.point:.3f}" + (f" (no CI: {why})" if single else f" [{e.low:.3f}, {e.high:.3f}]")
 
 
 def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[int | None]) -> list[str]:
@@ -145,9 +146,7 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
             runs = (x.shape[0], y.shape[0])
             single = min(runs) == 1
             poi = stats.probability_of_improvement(x, y, 0 if single else min(options.reps, POI_REPS), options.seed)
-            cell = _ci(poi, single)
-            if single and max(runs) > 1:
-                cell = cell.replace("1 run per task", "1 run per task on one side")
+            cell = _ci(poi, single, "1 run per task" + (" on one side" if max(runs) > 1 else ""))
             poi_rows.append(
                 [f"{agent_label(twin)} > {agent_label(base)}", f"{len(common)}", f"{runs[0]} vs {runs[1]}", cell]
             )

@@ -5,6 +5,8 @@ records without the learning stack; ``resact_bench.runlog`` writes them.
 - ``run_dir_for(out_dir, agent, task, seed)``: the path of a run's directory.
 - ``existing_results(run_dir)``: ``"finished"``, ``"unfinished"`` or None: what a new run must not overwrite.
 - ``read_evals(run_dir)``: the valid lines of ``evals.jsonl``, and an ``EvalsProblem`` per line skipped.
+- ``flag_changes(run_dir, args)``: the flags a resumed run gives differently from its ``config.json``, split into
+  those that change only how it runs (``RESUME_MAY_CHANGE``) and those that change what it learns.
 """
 
 from __future__ import annotations
@@ -14,9 +16,42 @@ import os
 from pathlib import Path
 from typing import Any, NamedTuple
 
-__all__ = ["SCHEMA_VERSION", "EvalsProblem", "check_record", "existing_results", "read_evals", "run_dir_for"]
+__all__ = [
+    "RESUME_MAY_CHANGE",
+    "SCHEMA_VERSION",
+    "EvalsProblem",
+    "FlagChanges",
+    "check_record",
+    "existing_results",
+    "flag_changes",
+    "read_evals",
+    "run_dir_for",
+]
 
 SCHEMA_VERSION = 1
+
+RESUME_MAY_CHANGE = frozenset(
+    {
+        "out_dir",
+        "device",
+        "threads",
+        "eval_envs",
+        "compile",
+        "channels_last",
+        "replay_on_device",
+        "checkpoint_every",
+        "track",
+        "wandb_project_name",
+        "wandb_entity",
+        "capture_video",
+    }
+)
+"""Flags a resumed run may give otherwise than its start did: where and how fast it runs, not what it learns or what
+its records measure (budget, evaluation schedule and every algorithm flag must stay). Each change is recorded in
+``provenance.json``'s ``resumes``."""
+
+_THIS_COMMAND = frozenset({"resume", "resume_with_changes", "overwrite"})
+"""Flags about the command itself, not the run: never compared."""
 
 
 def _task_name(task: str) -> str:
@@ -123,3 +158,37 @@ def read_evals(run_dir: str | os.PathLike) -> tuple[list[dict[str, Any]], list[E
             problem = f"last line cut short, no final newline (the run was interrupted while writing): {problem}"
         problems.append(EvalsProblem(path, number, problem))
     return records, problems
+
+
+class FlagChanges(NamedTuple):
+    """What a resume changes against ``config.json``: ``{flag field: [recorded, given]}`` for each kind of flag (a
+    field the record lacks, e.g. one added by a later commit, is recorded as ``None``)."""
+
+    runtime: dict[str, list[Any]]
+    """Fields in ``RESUME_MAY_CHANGE``: how the run goes on, not what it computes."""
+    learning: dict[str, list[Any]]
+    """Every other field: the resumed run would no longer be the run its ``config.json`` describes."""
+    unrecorded: frozenset[str] = frozenset()
+    """The changed fields ``config.json`` lacks (the run was started by a commit without them)."""
+
+
+def flag_changes(run_dir: str | os.PathLike, args: dict[str, Any]) -> FlagChanges | None:
+    """The fields of ``args`` (an agent's flags as a dict) that differ from the ``args`` of ``run_dir``'s
+    ``config.json``; None when there is no readable ``config.json`` to compare with.
+
+    Values are compared as ``config.json`` holds them (JSON: a path is its string, a tuple a list).
+    """
+    try:
+        recorded = json.loads((Path(run_dir) / "config.json").read_text())["args"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if not isinstance(recorded, dict):
+        return None
+    given = json.loads(json.dumps(args, default=str))
+    runtime: dict[str, list[Any]] = {}
+    learning: dict[str, list[Any]] = {}
+    for field in sorted(set(given) - _THIS_COMMAND):
+        if given[field] != recorded.get(field):
+            kind = runtime if field in RESUME_MAY_CHANGE else learning
+            kind[field] = [recorded.get(field), given[field]]
+    return FlagChanges(runtime, learning, frozenset(f for f in {*runtime, *learning} if f not in recorded))

@@ -111,6 +111,8 @@ class RunArgs:
     """environment steps (action repeat included) between checkpoints, each at the next episode end; 0: none"""
     resume: bool = False
     """continue the run in its run directory from checkpoint.pt (one without results starts afresh)"""
+    resume_with_changes: bool = False
+    """with --resume, go on even where an algorithm flag differs from the run's config.json (recorded in provenance)"""
     overwrite: bool = False
     """start afresh where the run directory holds results, after moving them to <out_dir>.overwritten/<time>/"""
     track: bool = False

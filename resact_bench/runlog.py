@@ -33,16 +33,17 @@ import torch
 
 from resact_bench.errors import UnknownTaskError
 from resact_bench.provenance import run_provenance, utc_now
-from resact_bench.registry import spec as _registry_spec
 from resact_bench.records import (  # re-exported: the records' paths and reader live in the torch-free module
     SCHEMA_VERSION,
     EvalsProblem,
     _task_name,
     check_record,
     existing_results,
+    flag_changes,
     read_evals,
     run_dir_for,
 )
+from resact_bench.registry import spec as _registry_spec
 from resact_bench.runlock import lock_run_dir
 from resact_bench.torch_utils import resolve_device
 
@@ -207,6 +208,8 @@ class RunLogger:
             "task_spec": None if task_spec is None else _as_dict("task_spec", task_spec),
         }
         provenance = run_provenance(device, Path(source), args_dict.get("bf16"))
+        if resume and (self.run_dir / "provenance.json").exists():
+            self._record_resume(provenance, args_dict, resume_state)
         for name, content in (("config.json", config), ("provenance.json", provenance)):
             if not (resume and (self.run_dir / name).exists()):
                 _write_json_atomic(self.run_dir / name, content)
@@ -227,6 +230,26 @@ class RunLogger:
         self._t0 = time.monotonic() - (0.0 if resume_state is None else float(resume_state["wall_time_s"]))
         self._env_steps = 0 if resume_state is None else int(resume_state["env_steps"])
         self._closed = False
+
+    def _record_resume(
+        self, provenance: dict[str, Any], args_dict: dict[str, Any], resume_state: Mapping[str, Any] | None
+    ) -> None:
+        """Append this process to ``provenance.json``'s ``resumes``: where, with which code and threads, from which
+        env step, and which flags it gave otherwise than ``config.json`` (``records.flag_changes``)."""
+        path = self.run_dir / "provenance.json"
+        try:
+            recorded = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return  # unreadable: left as it is, as before (the leaderboard reports it)
+        if not isinstance(recorded, dict):
+            return
+        changes = flag_changes(self.run_dir, args_dict)
+        segment = {k: v for k, v in provenance.items() if k != "schema"}
+        segment["env_steps"] = None if resume_state is None else int(resume_state["env_steps"])
+        segment["changed_flags"] = {} if changes is None else {**changes.runtime, **changes.learning}
+        earlier = recorded.get("resumes")
+        recorded["resumes"] = [*(earlier if isinstance(earlier, list) else []), segment]
+        _write_json_atomic(path, recorded)
 
     def _refuse_existing_results(self) -> None:
         results = existing_results(self.run_dir)

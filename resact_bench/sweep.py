@@ -356,7 +356,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--agents", required=True, help="comma list of agent files in agents/, e.g. deeprad,deeprad_resact")
     p.add_argument("--envs", required=True, help="comma list of tasks, groups (dmc/common6) or suites (dmc)")
-    p.add_argument("--seeds", default="5", help="a count (5 -> seeds 1..5) or a comma list (0,3,7); default 5")
+    p.add_argument(
+        "--seeds", default="5", help="a count (5 -> seeds 1..5) or a comma list (0,3,7; one seed alone: 7,); default 5"
+    )
     p.add_argument("--out-dir", default="runs", help="root of the run directories (default runs/)")
     p.add_argument("--agents-dir", default=str(AGENTS_DIR), help="where the agent files are (default: agents/)")
     p.add_argument("--launcher", choices=("local", "ray", "slurm"), default="local")

@@ -29,6 +29,7 @@ from typing import Any
 from resact_bench.checkpoint import CHECKPOINT_NAME
 from resact_bench.errors import UnknownTaskError
 from resact_bench.evaluate import eval_envs_problems
+from resact_bench.records import flag_changes
 from resact_bench.registry import TaskSpec, spec
 from resact_bench.runlock import describe_holder, run_dir_holder
 from resact_bench.runlog import existing_results, run_dir_for
@@ -82,7 +83,8 @@ def arg_problems(args: Any) -> list[str]:
     Checked: the task exists; every count and size is in range; budgets and ``--eval-every`` are multiples of the
     task's action repeat and ``--learning-starts`` lies below the budget; evaluation settings fit together; the frames
     are large enough for the encoder (and RAD's crop and canvas); ``--device`` is valid and available; ``--out-dir``
-    is writable; the run directory holds no results (unless ``--resume`` or ``--overwrite``) and no live run.
+    is writable; the run directory holds no results (unless ``--resume`` or ``--overwrite``) and no live run; a
+    ``--resume`` gives the flags the run started with (``records.flag_changes``), unless ``--resume-with-changes``.
     """
     fields = vars(args)
     problems: list[str] = []
@@ -198,6 +200,10 @@ def _run_dir_problems(fields: dict[str, Any]) -> list[str]:
             f"--resume: {run_dir} holds evaluations but no {CHECKPOINT_NAME} (the run stopped before its first "
             f"checkpoint, see --checkpoint-every), so it cannot be continued; to run it again, {again}"
         ]
+    if results == "unfinished" and resume and not fields.get("resume_with_changes"):
+        problems = _changed_flag_problems(run_dir, fields)
+        if problems:
+            return problems
     if results is not None and not resume and not overwrite:
         what = (
             "a finished run"
@@ -207,6 +213,34 @@ def _run_dir_problems(fields: dict[str, Any]) -> list[str]:
         )
         return [f"--seed {fields['seed']}: {run_dir} already holds {what}; to run it again, {again}"]
     return []
+
+
+def _given(field: str, value: Any) -> str:
+    """A flag as one types it: ``--batch-size 64``, ``--no-odl``."""
+    if isinstance(value, bool):
+        return _flag(field) if value else "--no-" + field.replace("_", "-")
+    return f"{_flag(field)} {value}"
+
+
+def _changed_flag_problems(run_dir: Path, fields: dict[str, Any]) -> list[str]:
+    """One line per flag that would change what a resumed run learns (``records.flag_changes``)."""
+    changes = flag_changes(run_dir, fields)
+    if changes is None:
+        return []  # no config.json to compare with: RunLogger writes one
+    problems = []
+    for field, (recorded, given) in changes.learning.items():
+        started = (
+            "its config.json does not record this flag (the run was started by an older commit, provenance.json's "
+            "git_commit): resume it with that commit"
+            if field in changes.unrecorded
+            else f"it was started with {_given(field, recorded)} (its config.json): give that"
+        )
+        problems.append(
+            f"{_given(field, given)}: a resumed run goes on with the flags it started with, so that its records "
+            f"describe one run; {started}, or add --resume-with-changes to go on with {_given(field, given)} "
+            f"anyway (e.g. a lower learning rate after a NaN; provenance.json's resumes then records the change)"
+        )
+    return problems
 
 
 def overwritten_dir(out_dir: str | os.PathLike, run_dir: Path, now: datetime.datetime | None = None) -> Path:

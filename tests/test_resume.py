@@ -194,6 +194,8 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_run(runs, agent):
     summary = json.loads((resumed["run_dir"] / "summary.json").read_text())
     assert summary["finished"] is True and summary["env_steps"] == TOTAL
     assert not (resumed["run_dir"] / "replay").exists()  # a finished run's replay ring is deleted
+    (resume,) = json.loads((resumed["run_dir"] / "provenance.json").read_text())["resumes"]  # the resume, recorded
+    assert resume["env_steps"] == checkpoint["env_steps"] and resume["changed_flags"] == {}
 
 
 def test_a_run_resumed_from_the_previous_checkpoint_equals_the_uninterrupted_run(runs):

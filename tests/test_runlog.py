@@ -337,3 +337,27 @@ def test_provenance_records_the_precision_the_run_chose(tmp_path, bf16, precisio
     assert prov["precision"] == precision and prov["precision_reason"].startswith(
         "fp32 (bf16='off', the default)" if bf16 == "off" else "bf16 forced (bf16='on')"
     )
+
+
+def test_each_resume_is_recorded_in_provenance(tmp_path):
+    """config.json stays the start's; provenance.json's resumes gains one entry per resume: its own provenance, the
+    env step it resumed from, and the flags it gave otherwise (paths compared as config.json holds them)."""
+    log = make_logger(tmp_path)
+    log.log_eval(0, 0, RESULT)
+    state = log.state_dict()
+    log.close(finished=False)
+    first = json.loads((log.run_dir / "provenance.json").read_text())
+    config = (log.run_dir / "config.json").read_bytes()
+    moved = dataclasses.replace(Args(), device="cpu", out_dir=tmp_path / "runs")  # the same directory, spelt absolute
+    with RunLogger(
+        tmp_path / "runs", "rad_resact", "dmc/cartpole_swingup", 3, moved, source=REPO, resume_state=state
+    ) as resumed:
+        resumed.log_eval(1000, 125, RESULT)
+    make_logger(tmp_path, resume=True).close(finished=False)  # a resume without a checkpoint's state
+    provenance = json.loads((log.run_dir / "provenance.json").read_text())
+    assert (log.run_dir / "config.json").read_bytes() == config
+    assert {k: v for k, v in provenance.items() if k != "resumes"} == first
+    one, two = provenance["resumes"]
+    assert one["env_steps"] == 0 and one["changed_flags"] == {"out_dir": ["runs", str(tmp_path / "runs")]}
+    assert two["env_steps"] is None and two["changed_flags"] == {}
+    assert "schema" not in one and one["git_commit"] == first["git_commit"] and one["started_at"] >= first["started_at"]

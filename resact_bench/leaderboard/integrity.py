@@ -9,6 +9,8 @@
     appended after the end): reported, kept;
   * a task the registry does not know whose recorded spec claims a registry group (``common6``...): reported, and
     ``aggregate.task_facts`` keeps it out of that group's tables;
+  * a run resumed with flags that change what it learns (``--resume-with-changes``, ``provenance.json``'s
+    ``resumes``): reported, kept;
   * runs of one task whose recorded specs disagree on its group, budgets or max score (``aggregate.run_facts``; a run
     without a recorded spec counts with the registry's): a task is shown one way, as most of its runs recorded it, so
     the others are reported, kept.
@@ -22,6 +24,7 @@ import re
 
 from resact_bench.leaderboard.aggregate import registry_groups, run_facts, task_facts
 from resact_bench.leaderboard.runs import Problem, Run
+from resact_bench.records import RESUME_MAY_CHANGE
 
 __all__ = ["check_runs"]
 
@@ -39,6 +42,19 @@ def _layout_mismatch(run: Run) -> str | None:
     if isinstance(spec, dict) and isinstance(spec.get("name"), str) and spec["name"] != run.task:
         wrong.append(f"task {run.task!r} in config.json, {spec['name']!r} in its task_spec")
     return "; ".join(wrong) or None
+
+
+def _learning_flags_changed_on_resume(run: Run) -> str:
+    """``"batch_size 64 -> 128 at 40,000 env steps"``, for each flag outside ``RESUME_MAY_CHANGE`` a resume changed."""
+    changed = []
+    for segment in run.segments[1:]:
+        flags = segment.get("changed_flags")
+        at = segment.get("env_steps")
+        where = f" at {at:,} env steps" if isinstance(at, int) else ""
+        for field, values in flags.items() if isinstance(flags, dict) else ():
+            if field not in RESUME_MAY_CHANGE and isinstance(values, list) and len(values) == 2:
+                changed.append(f"{field} {values[0]} -> {values[1]}{where}")
+    return ", ".join(changed)
 
 
 def check_runs(runs: list[Run], problems: list[Problem]) -> list[Run]:
@@ -60,6 +76,15 @@ def check_runs(runs: list[Run], problems: list[Problem]) -> list[Run]:
                     f"finished at {summary['env_steps']:,} environment "
                     f"steps, but the last evaluation is at {run.max_env_steps:,} (records missing or "
                     "added after the end)",
+                )
+            )
+        if changed := _learning_flags_changed_on_resume(run):
+            problems.append(
+                Problem(
+                    run.path / "provenance.json",
+                    None,
+                    f"resumed with flags that change what it learns ({changed}; --resume-with-changes): its "
+                    "config.json describes only its start (run kept)",
                 )
             )
         kept.append(run)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -102,22 +103,27 @@ class Run:
         return best
 
     @property
-    def hardware(self) -> str:
+    def segments(self) -> list[dict[str, Any]]:
+        """``provenance.json`` and then each of its ``resumes``: the processes the run went through, in order."""
         prov = self.provenance or {}
-        if prov.get("gpu"):
-            return str(prov["gpu"])
-        if prov.get("cpu"):
-            return f"CPU: {prov['cpu']}"
-        return "unknown (no provenance.json)" if self.provenance is None else "unknown"
+        resumes = prov.get("resumes")
+        return [prov, *(r for r in resumes if isinstance(r, dict))] if isinstance(resumes, list) else [prov]
+
+    @property
+    def hardware(self) -> str:
+        """The GPU or CPU the run used; a run resumed elsewhere names each in turn (``A, then B``)."""
+        if self.provenance is None:
+            return "unknown (no provenance.json)"
+        return _in_turn(_hardware(segment) for segment in self.segments)
 
     @property
     def precision(self) -> str:
         """``fp32`` or ``bf16``: the update's precision, as provenance.json records it (``precision``); for records
         older than that field, from ``--bf16`` (``auto``: what ``bf16_supported`` says the device chose); an agent
         without the flag trains in fp32."""
-        recorded = (self.provenance or {}).get("precision")
-        if isinstance(recorded, str) and recorded:
-            return recorded
+        recorded = [segment.get("precision") for segment in self.segments]
+        if all(isinstance(r, str) and r for r in recorded):
+            return _in_turn(recorded)
         choice = self.config.get("args", {}).get("bf16")
         if choice == "auto":
             supported = (self.provenance or {}).get("bf16_supported")
@@ -126,11 +132,28 @@ class Run:
 
     @property
     def commit(self) -> str:
-        prov = self.provenance or {}
-        commit = prov.get("git_commit")
-        if not commit:
-            return "unknown"
-        return str(commit)[:7] + ("-dirty" if prov.get("git_dirty") else "")
+        """The short commit of the agent's checkout (``-dirty`` with local changes); of each process in turn."""
+        return _in_turn(_commit(segment) for segment in self.segments)
+
+
+def _in_turn(values: Iterable[str]) -> str:
+    """``"A"``, or ``"A, then B"`` where a resumed run changed it (each distinct value once, in order)."""
+    return ", then ".join(dict.fromkeys(values))
+
+
+def _hardware(prov: Mapping[str, Any]) -> str:
+    if prov.get("gpu"):
+        return str(prov["gpu"])
+    if prov.get("cpu"):
+        return f"CPU: {prov['cpu']}"
+    return "unknown"
+
+
+def _commit(prov: Mapping[str, Any]) -> str:
+    commit = prov.get("git_commit")
+    if not commit:
+        return "unknown"
+    return str(commit)[:7] + ("-dirty" if prov.get("git_dirty") else "")
 
 
 def protocol_file(run_dir: str | Path) -> Path | None:

@@ -254,3 +254,36 @@ def test_a_run_that_fails_before_its_first_update_leaves_nothing_behind(agent_ru
     assert proc.returncode == 1 and "RuntimeError: the simulator broke" in proc.stderr, proc.stderr[-3000:]
     assert f"stopped before its first update: removed {run_dir}" in proc.stderr
     assert not run_dir.exists()
+
+
+def unfinished_run_with_checkpoint(out_dir, args):
+    """An unfinished run started with ``args``: its config.json, one evaluation, a checkpoint to resume from."""
+    run_dir = finished_run(out_dir)
+    (run_dir / "summary.json").unlink()
+    (run_dir / "checkpoint.pt").write_bytes(b"")  # the flag check only needs it to exist
+    (run_dir / "config.json").write_text(json.dumps({"schema": 1, "args": vars(args)}, default=str))
+    return run_dir
+
+
+def test_a_resume_goes_on_with_the_flags_the_run_started_with(agent, tmp_path, monkeypatch, capsys):
+    """A flag that changes what the run learns is refused on --resume (unless --resume-with-changes); one that changes
+    only how it runs (threads, device, checkpoints) is not."""
+    Args = agent("sac_pixel").Args
+    start = ["--out-dir", str(tmp_path / "runs"), "--batch-size", "64"]
+    run_dir = unfinished_run_with_checkpoint(tmp_path / "runs", cli(Args, start))
+    line = refused(Args, [*start[:2], "--resume"], tmp_path, monkeypatch, capsys)
+    assert line.startswith(
+        "--batch-size 128: a resumed run goes on with the flags it started with, so that its records describe one "
+        "run; it was started with --batch-size 64 (its config.json): give that, or add --resume-with-changes"
+    ), line
+    check_args(cli(Args, [*start, "--resume", "--threads", "2", "--checkpoint-every", "5000", "--device", "cpu"]))
+    check_args(cli(Args, [*start[:2], "--resume", "--resume-with-changes"]))  # the user's choice, recorded
+
+    config = json.loads((run_dir / "config.json").read_text())
+    del config["args"]["gamma"]  # as a run started by a commit without the flag records it
+    (run_dir / "config.json").write_text(json.dumps(config))
+    line = refused(Args, [*start, "--resume", "--gamma", "0.9"], tmp_path, monkeypatch, capsys)
+    assert line.startswith("--gamma 0.9: a resumed run goes on with the flags it started with"), line
+    assert "its config.json does not record this flag (the run was started by an older commit" in line
+    line = refused(Args, [*start, "--resume"], tmp_path, monkeypatch, capsys)  # its default may not be the old code's
+    assert line.startswith("--gamma 0.99: a resumed run goes on with the flags it started with"), line

@@ -138,3 +138,28 @@ def test_runs_of_one_task_that_record_different_specs_are_reported(write, tmp_pa
         "this run is shown with them (a task is bucketed one way)"
     ) in md
     assert "| Finger, Spin | ours (100K) | — | — | — | — | 533 ± 47 |" in md  # all three seeds, in one bucket
+
+
+def test_a_run_resumed_elsewhere_or_with_other_flags_says_so(write, tmp_path):
+    """provenance.json's resumes: each process's hardware and commit are named; a flag that changes what the run
+    learns (--resume-with-changes) is reported, a runtime one (threads) is not."""
+    from .conftest import PROVENANCE
+
+    elsewhere = {**PROVENANCE, "gpu": None, "cpu": "Other CPU", "git_commit": "fedcba9876543210", "precision": "fp32"}
+    resumes = [
+        {**elsewhere, "env_steps": 40_000, "changed_flags": {"threads": [None, 2]}},
+        {**elsewhere, "env_steps": 60_000, "changed_flags": {"critic_lr": [0.0002, 0.0001], "threads": [None, 1]}},
+    ]
+    run = write(tmp_path / "runs", "rad", "dmc/finger_spin", 1, [(0, 1.0), (100_000, 500.0)])
+    (run / "provenance.json").write_text(json.dumps({**PROVENANCE, "precision": "fp32", "resumes": resumes}))
+    (loaded,), _ = load_runs([tmp_path / "runs"])
+    assert loaded.hardware == "Test GPU 80GB, then CPU: Other CPU"
+    assert loaded.commit == "0123456, then fedcba9" and loaded.precision == "fp32"
+    code, md = build(tmp_path)
+    assert code == 1  # --strict: an input problem
+    assert (
+        "resumed with flags that change what it learns (critic_lr 0.0002 -> 0.0001 at 60,000 env steps; "
+        "--resume-with-changes): its config.json describes only its start (run kept)"
+    ) in md
+    assert "threads" not in md.split("resumed with flags")[1].split("\n")[0]
+    assert "hardware: Test GPU 80GB, then CPU: Other CPU" in md

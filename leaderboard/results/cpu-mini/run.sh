@@ -4,9 +4,20 @@
 # command after an interruption and the sweep skips finished runs and resumes the others from their checkpoints.
 #
 #   bash leaderboard/results/cpu-mini/run.sh [RUNS_DIR]      (default: $HOME/resact-runs/cpu-mini)
+#
+# On a new machine (its runs folder empty) the runs already committed here are not run again: their records are
+# copied into the runs folder first, where the sweep reads them as finished (summary.json says so).
 set -euo pipefail
 runs=${1:-$HOME/resact-runs/cpu-mini}
+here=$(cd "$(dirname "$0")" && pwd)
 mkdir -p "$runs"
+while IFS= read -r summary; do
+  rel=$(dirname "${summary#"$here"/}")
+  if [ ! -e "$runs/$rel" ]; then
+    mkdir -p "$runs/$rel" && cp "$here/$rel"/*.json* "$runs/$rel/"
+    echo "committed, not run again: $rel"
+  fi
+done < <(find "$here" -name summary.json | sort)
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 common=(--envs dmc/cartpole_swingup --jobs 2 --out-dir "$runs" --
         --total-timesteps 50000 --image-size 64 --batch-size 64 --bf16 off --no-overlap --device cpu

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 __all__ = [
+    "COMMAND_FLAGS",
     "RESUME_MAY_CHANGE",
     "SCHEMA_VERSION",
     "EvalsProblem",
@@ -50,8 +51,8 @@ RESUME_MAY_CHANGE = frozenset(
 its records measure (budget, evaluation schedule and every algorithm flag must stay). Each change is recorded in
 ``provenance.json``'s ``resumes``."""
 
-_THIS_COMMAND = frozenset({"resume", "resume_with_changes", "overwrite"})
-"""Flags about the command itself, not the run: never compared."""
+COMMAND_FLAGS = frozenset({"resume", "resume_with_changes", "overwrite"})
+"""Flags about the command that started or resumed a run, not about the run: never compared."""
 
 
 def _task_name(task: str) -> str:
@@ -187,7 +188,7 @@ def flag_changes(run_dir: str | os.PathLike, args: dict[str, Any]) -> FlagChange
     given = json.loads(json.dumps(args, default=str))
     runtime: dict[str, list[Any]] = {}
     learning: dict[str, list[Any]] = {}
-    for field in sorted(set(given) - _THIS_COMMAND):
+    for field in sorted(set(given) - COMMAND_FLAGS):
         if given[field] != recorded.get(field):
             kind = runtime if field in RESUME_MAY_CHANGE else learning
             kind[field] = [recorded.get(field), given[field]]

@@ -27,28 +27,15 @@ from pathlib import Path
 from typing import Any
 
 from resact_bench.leaderboard.runs import PROTOCOL_FILE, Problem, Run, protocol_file
+from resact_bench.records import COMMAND_FLAGS, RESUME_MAY_CHANGE
 
 __all__ = ["PROTOCOL_FILE", "Protocol", "read_protocol", "assign_protocols", "LOGISTICS"]
 
-LOGISTICS = frozenset(
-    {
-        "exp_name",
-        "env",
-        "seed",
-        "resume",
-        "out_dir",
-        "track",
-        "wandb_project_name",
-        "wandb_entity",
-        "capture_video",
-        "checkpoint_every",
-        "eval_envs",
-        "ral",
-        "odl",
-    }
-)
-"""``Args`` fields that may differ between the two sides of a pair: where the run goes, how it is logged, and the
-two switches of ResAct itself (a baseline file has no ``ral``/``odl``)."""
+LOGISTICS = frozenset({"exp_name", "env", "seed", "preset", "ral", "odl"}) | RESUME_MAY_CHANGE | COMMAND_FLAGS
+"""``Args`` fields that may differ between the two sides of a pair: which run it is, how and where it runs and is logged
+(``records.RESUME_MAY_CHANGE``: threads, device, checkpoints...), the command's own flags (``records.COMMAND_FLAGS``),
+the preset's name (its values are compared field by field), and the two switches of ResAct itself (a baseline file
+has no ``ral``/``odl``). Runs of commits before some of these flags existed then pair with later ones."""
 
 
 @dataclass(frozen=True)

@@ -103,6 +103,19 @@ def test_a_pair_that_differs_in_more_than_resact_is_reported(write, tmp_path):
     )
 
 
+def test_a_pair_across_commits_differs_only_where_it_learns_otherwise(write, tmp_path):
+    """One side started by an older commit, without the run flags added since (threads, compile, preset, overwrite),
+    the other with them, on another device: a fair pair; an algorithm flag still makes it unfair."""
+    declare(tmp_path / "mini")
+    later = {"threads": 2, "compile": False, "preset": "ours", "overwrite": False, "device": "cuda"}
+    mini_runs(write, tmp_path / "mini", seeds=(1,), sac_pixel_resact=later)
+    code, text = build(tmp_path, tmp_path / "mini", strict=True)
+    assert code == 0 and "not only in RAL/ODL" not in text
+    set_args(tmp_path / "mini" / "sac_pixel_resact" / "dmc__cartpole_swingup" / "seed1", gamma=0.9)
+    code, text = build(tmp_path, tmp_path / "mini", strict=True)
+    assert code == 1 and "seed 1 differ in gamma, not only in RAL/ODL" in text
+
+
 def test_same_agent_task_seed_under_two_protocols_are_not_duplicates(write, tmp_path):
     declare(tmp_path / "mini")
     mini_runs(write, tmp_path / "mini", seeds=(1,))

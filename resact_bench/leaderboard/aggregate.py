@@ -275,10 +275,13 @@ def _counted(counter: Counter) -> str:
 
 
 def provenance_line(runs: list[Run], cells: Iterable[Cell] = ()) -> str:
-    """``seeds 1–5 (5 per cell) · hardware: ... · commit: ...`` for the runs behind a table."""
+    """``seeds 1–5 (5 per cell) · hardware: ... · commit: ...`` for the runs behind a table.
+
+    Runs per cell come from ``cells`` where given, else from the runs of each (agent, task).
+    """
     if not runs:
         return "no runs"
-    counts = sorted({c.n for c in cells}) or [len({r.seed for r in runs})]
+    counts = sorted({c.n for c in cells}) or sorted(set(Counter((r.agent, r.task) for r in runs).values()))
     per_cell = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}–{counts[-1]}"
     hardware = _counted(Counter(run.hardware for run in runs))
     precision = _counted(Counter(run.precision for run in runs))

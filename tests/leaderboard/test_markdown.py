@@ -145,6 +145,16 @@ def test_aggregates_equal_hand_computed(known):
     assert "Few tasks for `deeprad` (1 task)" in section
 
 
+def test_aggregate_header_counts_runs_per_cell_not_distinct_seeds(tmp_path, write):
+    """3 baseline seeds beside 2 +ResAct seeds: the header says 2–3 per cell, not the 3 distinct seeds."""
+    for seed in (1, 2, 3):
+        write(tmp_path, "rad", "dmc/finger_spin", seed, [(0, 0.0), (100_000, 100.0 * seed)])
+    for seed in (1, 2):
+        write(tmp_path, "rad_resact", "dmc/finger_spin", seed, [(0, 0.0), (100_000, 100.0 * seed)])
+    section = _section(_render([tmp_path]), "### Aggregates over tasks (rliable)")
+    assert "Ours: 5 runs, seeds 1–3 (2–3 per cell) · " in section
+
+
 def test_one_run_per_task_gives_no_interval(tmp_path, write):
     write(tmp_path, "rad", "dmc/finger_spin", 1, [(0, 0.0), (100_000, 500.0)])
     section = _section(_render([tmp_path]), "### Aggregates over tasks (rliable)")

@@ -116,6 +116,7 @@ def interval_estimates(
         row_height=max(0.45, 1.6 / len(algorithms)),
         xlabel="Normalised score",
         xlabel_y_coordinate=-0.25,
+        max_ticks=3,  # rliable's 4 collide across panels when the scores carry 3 decimals
     )
     fig.suptitle(title, y=1.0 + 0.5 / fig.get_figheight())
     return _save(fig, path)

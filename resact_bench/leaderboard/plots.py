@@ -116,7 +116,9 @@ def interval_estimates(
         row_height=max(0.45, 1.6 / len(algorithms)),
         xlabel="Normalised score",
         xlabel_y_coordinate=-0.25,
-        max_ticks=3,  # rliable's 4 collide across panels when the scores carry 3 decimals
+        # rliable's 4 ticks and 0.11 gap let one panel's last label run into the next one's first
+        max_ticks=3,
+        wspace=0.3,
     )
     fig.suptitle(title, y=1.0 + 0.5 / fig.get_figheight())
     return _save(fig, path)

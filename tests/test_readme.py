@@ -1,6 +1,7 @@
 """The README stays true: its task table is the registry's, and CI runs its install and test commands."""
 
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -54,3 +55,16 @@ def test_cli_lists_tasks():
         [sys.executable, "-m", "resact_bench", "tasks", "--group", "nope"], capture_output=True, text=True
     )
     assert bad.returncode == 2 and "unknown group 'nope'" in bad.stderr
+
+
+def test_cpu_mini_status_table_is_generated_from_its_records(tmp_path):
+    """The results README's Status table is status.py's, from the committed records; a row edited by hand fails."""
+    folder = ROOT / "leaderboard" / "results" / "cpu-mini"
+    copy = shutil.copytree(folder, tmp_path / "cpu-mini")
+    check = [sys.executable, str(copy / "status.py"), "--check"]
+    done = subprocess.run(check, check=False, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr + "; run `python leaderboard/results/cpu-mini/status.py`"
+    readme = copy / "README.md"
+    readme.write_text(readme.read_text().replace("| `sac_pixel` | 1 | 204.3 |", "| `sac_pixel` | 1 | 240.3 |", 1))
+    done = subprocess.run(check, check=False, capture_output=True, text=True)
+    assert done.returncode == 1 and "out of date" in done.stderr

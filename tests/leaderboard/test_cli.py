@@ -59,6 +59,31 @@ def test_cli_writes_markdown_figures_and_csv(tmp_path, write, capsys):
     assert "[evals.csv](evals.csv)" in md
 
 
+def test_an_agent_with_too_few_runs_leaves_the_figures_to_the_others(tmp_path, write, monkeypatch):
+    """A pair with 3 runs a side keeps its rliable figures when a third agent has only 1 run so far; the page says
+    who is left out of them."""
+    from resact_bench.leaderboard import plots
+
+    drawn = []
+    for name in ("interval_estimates", "performance_profiles"):
+        original = getattr(plots, name)
+
+        def spy(path, *args, _original=original, **kwargs):
+            drawn.append((Path(path).name, sorted(next(a for a in args if isinstance(a, dict)))))
+            return _original(path, *args, **kwargs)
+
+        monkeypatch.setattr(plots, name, spy)
+    results = _results(tmp_path / "results", write)
+    write(results, "rad", "dmc/finger_spin", 1, [(0, 5.0), (50_000, 250.0), (100_000, 450.0)])
+    out = tmp_path / "board" / "README.md"
+    assert main([str(results), "--out", str(out), "--reps", "50", "--strict"]) == 0
+    md = out.read_text()
+    assert "![rliable interval estimates, common6, 100K](figures/rliable_intervals_common6_100K.png)" in md
+    assert "Not in the figures: `rad` (1 run per task); intervals and profiles need at least 3 runs" in md
+    pair = sorted(["DeepRAD", "DeepRAD +ResAct"])
+    assert drawn == [("rliable_intervals_common6_100K.png", pair), ("rliable_profiles_common6_100K.png", pair)]
+
+
 def test_cli_output_is_identical_run_to_run(tmp_path, write):
     results = tmp_path / "results"
     for agent in ("deeprad", "deeprad_resact"):

@@ -34,7 +34,11 @@ def small_args(module):
 @pytest.mark.parametrize("name", AGENTS)
 def test_fast_path_losses_match_fp32(name):
     module = load_agent(name)
-    fast = select_fast_path("cpu", bf16="auto")  # --bf16 auto: channels_last, bf16 only with the hardware
+    # --channels-last in fp32 (--bf16 off, the default): a layout change, equal to fp32 to rounding on every CPU. Not
+    # --bf16 auto, which on a CPU with bf16 in hardware (avx512_bf16/amx_bf16) is bf16, and bf16 is meant to differ from
+    # fp32 by more than this tolerance (next test); the benchmark's learner section measures it.
+    fast = select_fast_path("cpu", bf16="off")
+    assert fast.channels_last and fast.dtype == torch.float32
     check = bench.check_agent_fast_path(module, small_args(module), fast, BATCH)
     assert check.passed, str(check)
     assert check.outputs and all(key.startswith(("[0].losses/", "[1].losses/")) for key in check.outputs)

@@ -68,3 +68,21 @@ def test_cpu_mini_status_table_is_generated_from_its_records(tmp_path):
     readme.write_text(readme.read_text().replace("| `sac_pixel` | 1 | 204.3 |", "| `sac_pixel` | 1 | 240.3 |", 1))
     done = subprocess.run(check, check=False, capture_output=True, text=True)
     assert done.returncode == 1 and "out of date" in done.stderr
+
+
+def test_cpu_mini_pair_figures_are_pairs_py_output():
+    """The pair figures the results README quotes beyond the leaderboard's (Mann-Whitney, Welch, curve means) are
+    what pairs.py prints from the committed records."""
+    folder = ROOT / "leaderboard" / "results" / "cpu-mini"
+    done = subprocess.run([sys.executable, str(folder / "pairs.py")], check=False, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    readme = (folder / "README.md").read_text()
+    for printed, quoted in [
+        ("rad_resact: 3 runs; at 50,000: 252.3 ± 15.2", "+ResAct 252.3 ± 15.2"),
+        ("rad: 3 runs; at 50,000: 211.5 ± 13.7", "RAD 211.5 ± 13.7"),
+        ("Mann-Whitney U = 9, p = 0.05 one-sided, 0.10 two-sided", "(U = 9) gives p = 0.05 one-sided, 0.10 two-sided"),
+        ("Welch t = 2.82 (4.0 df), p = 0.049 two-sided", "p = 0.049 two-sided (t = 2.82, 4.0 df"),
+        ("evaluations at 15,000-50,000: 190.0", "RAD 173.0, +ResAct 190.0"),
+        ("evaluations at 15,000-50,000: 167.4", "pixel SAC\n  158.7, +ResAct 167.4"),
+    ]:
+        assert printed in done.stdout and quoted in readme, (printed, quoted)

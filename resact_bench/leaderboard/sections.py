@@ -157,7 +157,7 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
             out += ["Probability of improvement: no agent has both itself and its +ResAct twin in this group.", ""]
         if options.figures_dir is not None:
             # an agent with too few runs is left out of the figures, not the others with it
-            shown = {a for a, (m, _) in matrices.items() if m.shape[0] >= MIN_FIGURE_RUNS}
+            shown = {a: v for a, v in matrices.items() if v[0].shape[0] >= MIN_FIGURE_RUNS}
             if shown:
                 left_out = [_runs_per_task(a, m) for a, (m, _) in matrices.items() if a not in shown]
                 if left_out:
@@ -166,7 +166,7 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
                         f"{MIN_FIGURE_RUNS} runs per task to show a spread.",
                         "",
                     ]
-                out += _aggregate_figures(ctx, group, budget, used, matrices, estimates, shown)
+                out += _aggregate_figures(ctx, group, budget, used, shown, estimates)
             else:
                 fewest = min(m.shape[0] for m, _ in matrices.values())
                 out += [
@@ -181,20 +181,18 @@ def _runs_per_task(agent: str, matrix) -> str:
     return f"`{agent}` ({matrix.shape[0]} run{'s' if matrix.shape[0] != 1 else ''} per task)"
 
 
-def _aggregate_figures(ctx, group, budget, used, matrices, estimates, shown) -> list[str]:
-    """The interval and profile figures of the agents in ``shown``, the others of ``matrices`` left out."""
+def _aggregate_figures(ctx, group, budget, used, matrices, estimates) -> list[str]:
+    """The interval and profile figures of the agents in ``matrices`` (``estimates`` may hold more agents)."""
     from resact_bench.leaderboard import plots
 
     tag = f"{group}_{format_budget(budget) if budget is not None else 'last'}"
-    colors = {agent_label(a): ctx.colors.get(a) for a in shown}
+    colors = {agent_label(a): ctx.colors.get(a) for a in matrices}
     title = f"{GROUP_TITLES.get(group, group)}, ours at {used} environment steps"
-    estimates = {agent_label(a): estimates[agent_label(a)] for a in matrices if a in shown}
+    estimates = {agent_label(a): estimates[agent_label(a)] for a in matrices}
     intervals = plots.interval_estimates(ctx.figure(f"rliable_intervals_{tag}.png"), estimates, colors, title)
-    taus = np.linspace(0.0, max(1.0, max(float(m.max()) for a, (m, _) in matrices.items() if a in shown)), 101)
+    taus = np.linspace(0.0, max(1.0, max(float(m.max()) for m, _ in matrices.values())), 101)
     profiles = {}
     for i, (agent, (matrix, _)) in enumerate(matrices.items()):
-        if agent not in shown:
-            continue
         reps = min(ctx.options.reps, PROFILE_REPS) if matrix.shape[0] > 1 else 0
         profiles[agent_label(agent)] = stats.performance_profile(matrix, taus, reps, ctx.options.seed + i)
     profile = plots.performance_profiles(ctx.figure(f"rliable_profiles_{tag}.png"), taus, profiles, colors, title)

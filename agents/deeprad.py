@@ -11,7 +11,7 @@ update. RAD's augmentation: as in RAD's code and the official ResAct settings (`
 a sample; acting and evaluation place the central 100 px at the canvas' centre.
 This is the "DeepRAD" baseline of Liu, Peng and Tian, "Visual Reinforcement Learning with Residual Action" (ResAct,
 Table 1). Networks, initialisation and update order follow RAD's `curl_sac.py` (github.com/MishaLaskin/rad); the
-defaults are the official ResAct settings (github.com/LiuZhenxian123/ResAct, `run_cheetah.sh`).
+defaults are per task, as the sources published them (`--help` with `--env` shows them; resact_bench/presets.py).
 Parent file: rad.py; this file adds the transition and reward losses, nothing else.
 
     python agents/deeprad.py --env dmc/finger_spin
@@ -49,18 +49,18 @@ class Args(RunArgs):
     """the batch size of samples from the replay memory"""
     buffer_size: int = 100_000
     """the replay memory buffer size (frame slots: one per agent step, plus one per episode start)"""
-    learning_starts: int = 10_000
-    """environment steps of uniform random actions before learning starts (simulator steps, action repeat included)"""
+    learning_starts: int = 8_000
+    """environment steps (action repeat included) of random actions before learning; per task: 1000 agent steps"""
     gamma: float = 0.99
     """the discount factor gamma"""
     critic_tau: float = 0.01
     """target smoothing coefficient of the Q-networks"""
     encoder_tau: float = 0.05
     """target smoothing coefficient of the critic's encoder"""
-    actor_lr: float = 2e-4
-    """the learning rate of the actor optimizer"""
-    critic_lr: float = 2e-4
-    """the learning rate of the critic optimizer (Q-networks and encoder)"""
+    actor_lr: float = 1e-3
+    """the learning rate of the actor optimizer (per task, --preset sources: 2e-4 on cheetah)"""
+    critic_lr: float = 1e-3
+    """the learning rate of the critic optimizer (Q-networks and encoder; per task: 2e-4 on cheetah)"""
     alpha_lr: float = 1e-4
     """the learning rate of the temperature optimizer"""
     alpha_beta: float = 0.5
@@ -71,12 +71,12 @@ class Args(RunArgs):
     """update the actor and the temperature every this many agent steps (delayed)"""
     target_network_frequency: int = 2
     """soft-update the target critic every this many agent steps"""
-    feature_dim: int = 64
-    """size of the encoder's output (the latent z_t)"""
+    feature_dim: int = 50
+    """size of the encoder's output (the latent z_t; per task, --preset sources: 64 on cheetah)"""
     hidden_dim: int = 1024
     """width of the actor's and the critics' hidden layers"""
-    encoder_lr: float = 2e-4
-    """the learning rate of the encoder optimizer of the DeepMDP losses (the critic's encoder)"""
+    encoder_lr: float = 1e-3
+    """the learning rate of the encoder optimizer of the DeepMDP losses (the critic's encoder; 2e-4 on cheetah)"""
     decoder_lr: float = 1e-3
     """the learning rate of the transition and reward models (official `--decoder_lr` default)"""
     crop_size: int = 100

@@ -5,7 +5,7 @@ temperature and delayed actor/target updates. A conv encoder (4 conv 3x3, 32 cha
 FC + LayerNorm) is trained by the critic loss only; the actor reuses its conv layers and trains its own FC + LayerNorm.
 This is the "pixel SAC" baseline of Liu, Peng and Tian, "Visual Reinforcement Learning with Residual Action" (ResAct,
 Table 1). Networks, initialisation and update order follow RAD's `curl_sac.py` (github.com/MishaLaskin/rad); the
-defaults are the official ResAct settings (github.com/LiuZhenxian123/ResAct, `run_cheetah.sh`).
+defaults are per task, as the sources published them (`--help` with `--env` shows them; resact_bench/presets.py).
 Parent file: none. Every other agent file is a copy of this one, and `diff` shows what it adds.
 No augmentation and no auxiliary loss: frames are rendered at the task table's size (84 px for DMC).
 
@@ -40,18 +40,18 @@ class Args(RunArgs):
     """the batch size of samples from the replay memory"""
     buffer_size: int = 100_000
     """the replay memory buffer size (frame slots: one per agent step, plus one per episode start)"""
-    learning_starts: int = 10_000
-    """environment steps of uniform random actions before learning starts (simulator steps, action repeat included)"""
+    learning_starts: int = 8_000
+    """environment steps (action repeat included) of random actions before learning; per task: 1000 agent steps"""
     gamma: float = 0.99
     """the discount factor gamma"""
     critic_tau: float = 0.01
     """target smoothing coefficient of the Q-networks"""
     encoder_tau: float = 0.05
     """target smoothing coefficient of the critic's encoder"""
-    actor_lr: float = 2e-4
-    """the learning rate of the actor optimizer"""
-    critic_lr: float = 2e-4
-    """the learning rate of the critic optimizer (Q-networks and encoder)"""
+    actor_lr: float = 1e-3
+    """the learning rate of the actor optimizer (per task, --preset sources: 2e-4 on cheetah)"""
+    critic_lr: float = 1e-3
+    """the learning rate of the critic optimizer (Q-networks and encoder; per task: 2e-4 on cheetah)"""
     alpha_lr: float = 1e-4
     """the learning rate of the temperature optimizer"""
     alpha_beta: float = 0.5
@@ -62,8 +62,8 @@ class Args(RunArgs):
     """update the actor and the temperature every this many agent steps (delayed)"""
     target_network_frequency: int = 2
     """soft-update the target critic every this many agent steps"""
-    feature_dim: int = 64
-    """size of the encoder's output (the latent z_t)"""
+    feature_dim: int = 50
+    """size of the encoder's output (the latent z_t; per task, --preset sources: 64 on cheetah)"""
     hidden_dim: int = 1024
     """width of the actor's and the critics' hidden layers"""
 

@@ -188,7 +188,7 @@ def flag_changes(run_dir: str | os.PathLike, args: dict[str, Any]) -> FlagChange
     given = json.loads(json.dumps(args, default=str))
     runtime: dict[str, list[Any]] = {}
     learning: dict[str, list[Any]] = {}
-    for field in sorted(set(given) - COMMAND_FLAGS):
+    for field in sorted(set(given) - COMMAND_FLAGS - {"preset"}):  # a preset's name: its values are compared
         if given[field] != recorded.get(field):
             kind = runtime if field in RESUME_MAY_CHANGE else learning
             kind[field] = [recorded.get(field), given[field]]

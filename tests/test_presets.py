@@ -15,22 +15,58 @@ from resact_bench.presets import PRESETS, UnknownPresetError, cli, preset_args, 
 class Args:
     env: str = "dmc/cartpole_swingup"
     """the task"""
-    preset: str = "ours"
+    preset: str = "sources"
     """named defaults"""
     seed: int = 1
     """seed"""
-    learning_starts: int = 10_000
+    learning_starts: int = 8_000
     """warm-up, environment steps"""
-    feature_dim: int = 64
+    feature_dim: int = 50
     """latent size"""
-    actor_lr: float = 2e-4
+    actor_lr: float = 1e-3
     """actor lr"""
 
 
-def test_ours_sets_nothing_and_needs_no_task():
-    assert resolve("ours", "no-such/task") == {}
-    assert preset_args(Args, "ours") == Args()
-    assert cli(Args, []) == Args()
+def test_the_default_is_the_sources_row_of_the_default_task():
+    assert preset_args(Args, "sources") == Args() == cli(Args, [])
+
+
+@pytest.mark.parametrize(
+    "env, row, warmup",
+    [
+        ("dmc/cheetah_run", "dmc/cheetah_run", 40_000),
+        ("dmc/cartpole_swingup", "dmc", 8_000),
+        ("dmc/hopper_hop", "dmc", 4_000),
+        ("highway/carla_highway", "highway", 4_000),
+        ("metaworld/reach", "metaworld", 2_000),
+        ("pybullet/panda_reach", "pybullet", 2_000),
+    ],
+)
+def test_sources_takes_the_task_row_then_the_suite_row(env, row, warmup):
+    assert presets.source_row(env).applies_to == row
+    values = resolve("sources", env)
+    assert values["learning_starts"] == warmup
+    assert values["actor_lr"] == values["critic_lr"] == values["encoder_lr"] == (2e-4 if "cheetah" in env else 1e-3)
+    assert values["feature_dim"] == (64 if "cheetah" in env else 50)
+
+
+def test_a_task_of_an_unknown_suite_takes_the_catch_all_row():
+    assert presets.source_row("mine/reach").applies_to == "*"
+    assert presets.source_row("my_pkg.tasks:mine/reach").applies_to == "*"
+
+
+def test_cheetah_everywhere_is_the_old_defaults_and_needs_no_task():
+    values = resolve("cheetah-everywhere", "no-such/task")
+    assert (values["learning_starts"], values["feature_dim"], values["actor_lr"]) == (10_000, 64, 2e-4)
+    assert preset_args(Args, "cheetah-everywhere") == Args(
+        preset="cheetah-everywhere", learning_starts=10_000, feature_dim=64, actor_lr=2e-4
+    )
+
+
+def test_help_names_each_value_and_its_source():
+    text = presets.describe("sources", "dmc/finger_spin", ["actor_lr", "feature_dim", "learning_starts"])
+    assert "dmc/finger_spin" in text and "actor_lr = 0.001  (RAD run.sh, CURL run.sh, RAD appendix)" in text
+    assert "learning_starts = 2000  (1000 agent steps x action repeat 2" in text and "encoder_lr" not in text
 
 
 @pytest.mark.parametrize("name, agent_steps", [("official-script", 10_000), ("official-readme", 1_000)])
@@ -79,13 +115,22 @@ def test_explicit_flags_override_the_preset():
 
 
 def test_unknown_preset_is_a_clear_error(capsys):
-    with pytest.raises(UnknownPresetError, match="the presets are: ours, official-script, official-readme"):
+    with pytest.raises(
+        UnknownPresetError, match="the presets are: sources, cheetah-everywhere, official-script, official-readme"
+    ):
         resolve("offical-script", "dmc/cheetah_run")
     with pytest.raises(SystemExit) as exit_info:
         cli(Args, ["--preset", "offical-script"])
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert "unknown preset 'offical-script'" in err and "official-readme" in err and "Traceback" not in err
+
+
+def test_unknown_task_is_a_clear_error_naming_the_env(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli(Args, ["--env", "dmc/no_such_task"])  # the default preset needs the task's row and action repeat
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "--env dmc/no_such_task: unknown task 'dmc/no_such_task'" in err
 
 
 def test_unknown_task_where_the_preset_needs_its_action_repeat(capsys):
@@ -97,5 +142,5 @@ def test_unknown_task_where_the_preset_needs_its_action_repeat(capsys):
 
 
 def test_every_preset_is_named_and_documented():
-    assert list(PRESETS)[0] == "ours" and all(p.name == key and p.description for key, p in PRESETS.items())
+    assert list(PRESETS)[0] == "sources" and all(p.name == key and p.description for key, p in PRESETS.items())
     assert all(name in presets.__doc__ for name in PRESETS)

@@ -75,22 +75,23 @@ def test_every_field_has_a_one_line_help_string(agent, name):
 
 
 @pytest.mark.parametrize("name", AGENTS)
-def test_defaults_are_the_official_settings(agent, name):
+def test_defaults_are_the_sources_settings_of_the_default_task(agent, name):
+    """``Args()`` is cartpole's row of the per-task table (RAD and CURL's settings; resact_bench.presets.SOURCES)."""
     args = agent(name).Args()
     official = dict(
         batch_size=128,
         eval_episodes=10,
         device="auto",
         out_dir="runs",
-        actor_lr=2e-4,
-        critic_lr=2e-4,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
         alpha_lr=1e-4,
         alpha_beta=0.5,
         init_temperature=0.1,
         buffer_size=100_000,
-        feature_dim=64,
+        feature_dim=50,
         hidden_dim=1024,
-        learning_starts=10_000,
+        learning_starts=8_000,  # 1000 agent steps at cartpole's action repeat 8
         critic_tau=0.01,
         encoder_tau=0.05,
         policy_frequency=2,
@@ -104,4 +105,4 @@ def test_defaults_are_the_official_settings(agent, name):
     else:
         assert args.image_size is None  # the task table's (84 for DMC)
     if name.startswith("deep"):
-        assert (args.encoder_lr, args.decoder_lr) == (2e-4, 1e-3)
+        assert (args.encoder_lr, args.decoder_lr) == (1e-3, 1e-3)

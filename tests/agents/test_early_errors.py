@@ -70,10 +70,9 @@ RAD_CASES = {
 def refused(agent_args, argv, tmp_path, monkeypatch, capsys) -> str:
     """The one line ``check_args`` prints for ``argv`` (asserting exit 2 and that nothing was written)."""
     monkeypatch.chdir(tmp_path)
-    args = cli(agent_args, argv)
     before = sorted(p.name for p in tmp_path.iterdir())
-    with pytest.raises(SystemExit) as stop:
-        check_args(args)
+    with pytest.raises(SystemExit) as stop:  # an unknown task stops in cli: the default preset needs its row
+        check_args(cli(agent_args, argv))
     assert stop.value.code == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1, lines

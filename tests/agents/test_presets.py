@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 import tyro
 
-from resact_bench.presets import PRESETS, cli
+import resact_bench as rb
+from resact_bench.presets import PRESETS, cli, source_row, sources_markdown
 
 from .conftest import AGENTS, REPO
 
@@ -24,12 +25,45 @@ DEEPMDP_ONLY = {"encoder_lr", "decoder_lr"}  # the DeepMDP losses' optimisers: s
 
 
 @pytest.mark.parametrize("name", AGENTS)
-def test_defaults_are_unchanged_by_the_preset_machinery(agent, name):
+def test_args_defaults_are_the_sources_row_of_the_default_task(agent, name):
     args_type = agent(name).Args
     assert cli(args_type, []) == tyro.cli(args_type, args=[]) == args_type()
-    assert cli(args_type, ["--preset", "ours", "--env", "dmc/cheetah_run"]) == dataclasses.replace(
-        args_type(), env="dmc/cheetah_run"
+    assert args_type().env == "dmc/cartpole_swingup" and args_type().preset == "sources"
+
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_every_dmc_task_takes_its_row_of_the_sources_table(agent, name):
+    """Each DMControl task's defaults, as an agent's command line resolves them, against the table's row."""
+    args_type = agent(name).Args
+    fields = {f.name for f in dataclasses.fields(args_type)}
+    for task in rb.list_tasks(suite="dmc"):
+        row = source_row(task)
+        assert row.applies_to == (task if task == "dmc/cheetah_run" else "dmc"), task
+        args = cli(args_type, ["--env", task])
+        expected = {k: s.value for k, s in row.values.items() if k in fields}
+        assert {k: getattr(args, k) for k in expected} == expected, task
+        assert args.learning_starts == row.warmup_agent_steps.value * rb.spec(task).action_repeat, task
+
+
+def test_the_sources_table_in_protocol_doc_is_the_code_table():
+    assert sources_markdown() in PROTOCOL, (
+        "docs/protocol.md's sources table differs from resact_bench.presets.SOURCES: paste the output of "
+        "`python -c 'from resact_bench.presets import sources_markdown; print(sources_markdown())'`"
     )
+
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_cheetah_everywhere_is_the_defaults_before_the_sources_table(agent, name):
+    """The old defaults (cpu-mini's) one flag away: run_cheetah.sh's numbers, warm-up 10K environment steps."""
+    args = cli(agent(name).Args, ["--preset", "cheetah-everywhere", "--env", "dmc/finger_spin"])
+    assert (args.learning_starts, args.feature_dim, args.actor_lr, args.critic_lr, args.batch_size) == (
+        10_000,
+        64,
+        2e-4,
+        2e-4,
+        128,
+    )
+    assert getattr(args, "encoder_lr", 2e-4) == 2e-4
 
 
 @pytest.mark.parametrize("name", AGENTS)
@@ -64,14 +98,14 @@ def test_presets_set_only_fields_the_agents_have(agent):
 
 def test_preset_help_names_every_preset():
     source = (REPO / "resact_bench" / "run.py").read_text()  # RunArgs, which every agent's Args extends
-    help_line = source.split('    preset: str = "ours"\n', 1)[1].splitlines()[0]
+    help_line = source.split('    preset: str = "sources"\n', 1)[1].splitlines()[0]
     assert all(preset in help_line for preset in PRESETS), help_line
 
 
 def test_unknown_preset_stops_an_agent_with_the_list(agent_runner):
     proc = agent_runner("rad", ["--preset", "paper"], timeout=120, threads=1)
     assert proc.returncode == 2, proc.stderr
-    assert "unknown preset 'paper'; the presets are: ours, official-script, official-readme" in proc.stderr
+    assert "unknown preset 'paper'; the presets are: sources, cheetah-everywhere, official-script" in proc.stderr
     assert "Traceback" not in proc.stderr
 
 

@@ -21,6 +21,6 @@ done < <(find "$here" -name summary.json | sort)
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 common=(--envs dmc/cartpole_swingup --jobs 2 --out-dir "$runs" --
         --total-timesteps 50000 --image-size 64 --batch-size 64 --bf16 off --no-overlap --device cpu
-        --eval-every 5000 --eval-episodes 10 --checkpoint-every 5000)
+        --eval-every 5000 --eval-episodes 10 --checkpoint-every 5000 --preset cheetah-everywhere)
 nice -n 19 resact-bench sweep --agents sac_pixel,sac_pixel_resact --seeds 5 "${common[@]}"
 nice -n 19 resact-bench sweep --agents rad,rad_resact --seeds 3 "${common[@]}" --crop-size 59 --translate-size 64

@@ -61,9 +61,11 @@ def test_cpu_mini_status_table_is_generated_from_its_records(tmp_path):
     """The results README's Status table is status.py's, from the committed records; a row edited by hand fails."""
     folder = ROOT / "leaderboard" / "results" / "cpu-mini"
     copy = shutil.copytree(folder, tmp_path / "cpu-mini")
-    check = [sys.executable, str(copy / "status.py"), "--check"]
+    check = [sys.executable, str(folder.parent / "status.py"), str(copy), "--check"]
     done = subprocess.run(check, check=False, capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr + "; run `python leaderboard/results/cpu-mini/status.py`"
+    assert done.returncode == 0, (
+        done.stderr + "; run `python leaderboard/results/status.py leaderboard/results/cpu-mini`"
+    )
     readme = copy / "README.md"
     readme.write_text(readme.read_text().replace("| `sac_pixel` | 1 | 204.3 |", "| `sac_pixel` | 1 | 240.3 |", 1))
     done = subprocess.run(check, check=False, capture_output=True, text=True)

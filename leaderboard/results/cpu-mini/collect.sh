@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Copy the records of every finished cpu-mini run (config, provenance, evaluations, summary; never checkpoints,
 # replay or TensorBoard events) from the runs folder into this folder, at the same relative paths, then rebuild the
-# leaderboard and this folder's README Status table (status.py). Unfinished runs are left where they are.
+# leaderboard and this folder's README Status table (../status.py). Unfinished runs are left where they are.
 #
 #   bash leaderboard/results/cpu-mini/collect.sh [RUNS_DIR]      (default: $HOME/resact-runs/cpu-mini)
 set -euo pipefail
@@ -17,5 +17,5 @@ while IFS= read -r summary; do
   copied=$((copied + 1))
 done < <(find "$runs" -name summary.json | sort)
 echo "copied the records of $copied finished runs from $runs into $here"
-python "$here/status.py"
+python "$here/../status.py" "$here"
 cd "$here/../../.." && resact-bench leaderboard leaderboard/results --out leaderboard/README.md

@@ -1,10 +1,13 @@
-"""Rewrite the Status table of this folder's README from the committed run records.
+"""Rewrite the Status table of a campaign folder's README from its committed run records.
 
-The table was kept by hand and drifted from the records (a run count one too high in the top-level README). Here it
-is rebuilt from each finished run's ``evals.jsonl``, ``summary.json`` and ``provenance.json``, between the README's
-``<!-- status:begin -->`` and ``<!-- status:end -->`` markers, with the line of what is left. ``collect.sh`` runs it.
+A campaign folder (``cpu-mini``, ``cpu-100k``, ...) holds a ``protocol.json`` whose ``plan`` says how many seeds of
+each agent the campaign runs (``{"rad": 5, ...}``) and whose ``budget`` is every run's length. The table was once kept
+by hand and drifted from the records (a run count one too high in the top-level README). Here it is rebuilt from each
+finished run's ``evals.jsonl``, ``summary.json`` and ``provenance.json``, between the README's
+``<!-- status:begin -->`` and ``<!-- status:end -->`` markers, with the line of what is left. Each folder's
+``collect.sh`` runs it.
 
-    python leaderboard/results/cpu-mini/status.py [--check]      (--check: exit 1 if the README is not up to date)
+    python leaderboard/results/status.py FOLDER [--check]      (--check: exit 1 if the README is not up to date)
 """
 
 from __future__ import annotations
@@ -16,12 +19,12 @@ from pathlib import Path
 
 from resact_bench.leaderboard.runs import Run, load_runs
 
-HERE = Path(__file__).resolve().parent
-README = HERE / "README.md"
 BEGIN, END = "<!-- status:begin -->", "<!-- status:end -->"
-TASK = "dmc/cartpole_swingup"
-# The campaign's plan, as run.sh launches it: agent -> seeds.
-PLAN = {"sac_pixel": 5, "sac_pixel_resact": 5, "rad": 3, "rad_resact": 3}
+
+
+def _steps(n: int) -> str:
+    """``50K``, ``100K``, ``0``."""
+    return f"{n // 1000}K" if n and n % 1000 == 0 else str(n)
 
 
 def _finished_at(run: Run) -> str:
@@ -36,9 +39,9 @@ def _cpu(run: Run) -> str:
     return ", then ".join(next((n for n in ("EPYC", "Xeon") if n in name), name) for name in names)
 
 
-def status_rows(runs: list[Run]) -> list[str]:
+def status_rows(runs: list[Run], plan: dict[str, int]) -> list[str]:
     """One markdown row per finished run, in the plan's agent order, then by seed."""
-    order = {agent: i for i, agent in enumerate(PLAN)}
+    order = {agent: i for i, agent in enumerate(plan)}
     rows = []
     for run in sorted(runs, key=lambda r: (order.get(r.agent, len(order)), r.seed)):
         budget = run.config.get("args", {}).get("total_timesteps")
@@ -54,48 +57,56 @@ def status_rows(runs: list[Run]) -> list[str]:
     return rows
 
 
-def left_line(runs: list[Run]) -> str:
+def left_line(runs: list[Run], plan: dict[str, int]) -> str:
     done = {(r.agent, r.seed) for r in runs if r.finished}
     left = [
         f"`{agent}` seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
-        for agent, n in PLAN.items()
+        for agent, n in plan.items()
         if (seeds := [s for s in range(1, n + 1) if (agent, s) not in done])
     ]
-    total = sum(PLAN.values())
+    total = sum(plan.values())
     head = f"Finished: {len(done)} of the plan's {total} runs."
     return f"{head} Left: {'; '.join(left)}." if left else f"{head} Nothing is left."
 
 
-def status_block(runs: list[Run]) -> str:
+def status_block(runs: list[Run], protocol: dict) -> str:
+    budget, every, plan = protocol["budget"], protocol["settings"]["eval_every"], protocol["plan"]
     header = [
-        "| agent | seed | return at 50K | evaluations at 0, 5K, ..., 50K | finished (UTC) | wall time | CPU | commit |",
+        f"| agent | seed | return at {_steps(budget)} | evaluations at 0, {_steps(every)}, ..., {_steps(budget)} "
+        "| finished (UTC) | wall time | CPU | commit |",
         "|---|---:|---:|---|---|---:|---|---|",
     ]
-    return "\n".join([BEGIN, *header, *status_rows(runs), "", left_line(runs), END])
+    return "\n".join([BEGIN, *header, *status_rows(runs, plan), "", left_line(runs, plan), END])
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folder", type=Path, help="the campaign folder (its protocol.json and README.md)")
     parser.add_argument("--check", action="store_true", help="exit 1 if the README's table is not up to date")
     args = parser.parse_args(argv)
-    runs, problems = load_runs([HERE])
-    runs = [r for r in runs if r.task == TASK]
+    protocol = json.loads((args.folder / "protocol.json").read_text())
+    readme = args.folder / "README.md"
+    runs, problems = load_runs([args.folder])
+    runs = [r for r in runs if r.task in protocol.get("tasks", [r.task])]
     for problem in problems:
         print(f"status.py: {problem.path}: {problem.message}", file=sys.stderr)
-    text = README.read_text()
+    text = readme.read_text()
     if text.count(BEGIN) != 1 or text.count(END) != 1:
-        print(f"status.py: {README} needs one {BEGIN} and one {END} line around the Status table", file=sys.stderr)
+        print(f"status.py: {readme} needs one {BEGIN} and one {END} line around the Status table", file=sys.stderr)
         return 2
     head, rest = text.split(BEGIN)
     _, tail = rest.split(END)
-    new = head + status_block(runs) + tail
+    new = head + status_block(runs, protocol) + tail
     if args.check:
         if new != text:
-            print(f"status.py: {README}'s Status table is out of date; run {Path(__file__).name}", file=sys.stderr)
+            print(
+                f"status.py: {readme}'s Status table is out of date; run {Path(__file__).name} {args.folder}",
+                file=sys.stderr,
+            )
             return 1
         return 0
-    README.write_text(new)
-    print(f"status.py: {left_line(runs)}")
+    readme.write_text(new)
+    print(f"status.py: {left_line(runs, protocol['plan'])}")
     return 0
 
 

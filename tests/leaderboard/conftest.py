@@ -59,10 +59,12 @@ def write_run(
         "agent": agent,
         "task": task,
         "seed": seed,
-        "args": {"seed": seed},
+        # a finished run reached its budget: the last evaluation is at it (integrity checks that)
+        "args": {"seed": seed, **({"total_timesteps": evals[-1][0]} if finished and evals and evals[-1][0] else {})},
         "task_spec": task_spec if task_spec is not None else recorded_spec(task),
     }
     (run_dir / "config.json").write_text(json.dumps(config))
+    repeat = config["task_spec"].get("action_repeat") or 4
     if provenance is not None:
         (run_dir / "provenance.json").write_text(json.dumps(provenance))
     lines = []
@@ -74,12 +76,12 @@ def write_run(
                 {
                     "schema": 1,
                     "env_steps": env_steps,
-                    "agent_steps": env_steps // 4,
+                    "agent_steps": env_steps // repeat,
                     "wall_time_s": env_steps / 1000,
                     "episodes": 10,
                     "return_mean": ret,
                     "return_std": 1.0,
-                    "returns": [ret] * 10,
+                    "returns": [ret - 1.0, ret + 1.0] * 5,  # mean ret, population std 1
                     "mad_mean": 0.1,
                     "metrics": metrics,
                     "time": "2025-01-01T00:00:00Z",

@@ -38,6 +38,9 @@ def test_a_config_that_disagrees_with_its_directory_is_left_out(write, tmp_path)
 
 def test_a_summary_that_disagrees_with_the_last_evaluation_is_reported(write, tmp_path):
     run = write(tmp_path / "runs", "rad", "dmc/finger_spin", 1, [(0, 1.0), (50_000, 500.0)])
+    config = json.loads((run / "config.json").read_text())
+    config["args"]["total_timesteps"] = 100_000  # it reached its budget, but its last records are gone
+    (run / "config.json").write_text(json.dumps(config))
     (run / "summary.json").write_text(
         json.dumps({"schema": 1, "finished": True, "env_steps": 100_000, "wall_time_s": 1.0})
     )

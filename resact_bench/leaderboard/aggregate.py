@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 import resact_bench as rb
+from resact_bench.leaderboard.escape import md_text
 from resact_bench.leaderboard.runs import EvalRecord, Run
 
 __all__ = [
@@ -283,7 +284,7 @@ def provenance_line(runs: list[Run], cells: Iterable[Cell] = ()) -> str:
         return "no runs"
     counts = sorted({c.n for c in cells}) or sorted(set(Counter((r.agent, r.task) for r in runs).values()))
     per_cell = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}–{counts[-1]}"
-    hardware = _counted(Counter(run.hardware for run in runs))
+    hardware = _counted(Counter(md_text(run.hardware) for run in runs))  # free text from provenance.json
     precision = _counted(Counter(run.precision for run in runs))
     commits = _counted(Counter(run.commit for run in runs))
     return (

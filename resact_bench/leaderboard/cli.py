@@ -15,6 +15,7 @@ input problem was found), 2 for a usage error.
 from __future__ import annotations
 
 import argparse
+import re
 import shlex
 import sys
 from pathlib import Path
@@ -76,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _err(message: str) -> None:
+    """One line on stderr; control characters (a file name or value from the input) shown escaped, never sent to
+    the terminal."""
+    message = re.sub(r"[\x00-\x1f\x7f-\x9f]", lambda m: m.group().encode("unicode_escape").decode(), message)
     print(f"resact-bench leaderboard: {message}", file=sys.stderr)
 
 

@@ -229,7 +229,10 @@ class Context:
         return (self.paper.task_label(task) if self.paper else None) or task
 
     def figure(self, name: str) -> Path:
+        """The path of figure ``name`` in the figures folder; ``ValueError`` for a name that would lead out of it."""
         assert self.options.figures_dir is not None
+        if Path(name).name != name or name in ("", ".", ".."):
+            raise ValueError(f"figure name {name!r} is not a file name: figures are written only into their folder")
         return self.options.figures_dir / name
 
     def link(self, path: Path) -> str:

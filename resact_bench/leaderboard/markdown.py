@@ -32,6 +32,7 @@ from pathlib import Path
 
 import resact_bench as rb
 from resact_bench.leaderboard.aggregate import format_budget, format_steps, seeds_text
+from resact_bench.leaderboard.escape import md_code, md_prose, md_text
 from resact_bench.leaderboard.layout import (
     BEFORE,
     GROUP_TITLES,
@@ -121,18 +122,18 @@ def _protocol_section(ctx: Context, protocol: Protocol) -> list[str]:
     tasks = sorted({r.task for r in runs})
     agents = [a for a in pair_columns({r.agent for r in runs}) if any(r.agent == a for r in runs)]
     out = [
-        f"## Stated protocol `{protocol.name}`: {protocol.title}",
+        f"## Stated protocol `{protocol.name}`: {md_text(protocol.title)}",
         "",
-        protocol.description,
+        md_prose(protocol.description),
         "",
         "**Not the paper's protocol.** Every number in this section was measured under these reductions, the "
         "same for both sides of each pair (only RAL/ODL differ; checked from each run's `config.json`):",
         "",
     ]
-    out += [f"- {r}" for r in protocol.reductions] + [""]
+    out += [f"- {md_prose(r)}" for r in protocol.reductions] + [""]
     if protocol.path is not None:
         out += [
-            f"Declared in `{ctx.link(protocol.path)}`; budget {format_budget(protocol.budget)} "
+            f"Declared in {md_code(ctx.link(protocol.path))}; budget {format_budget(protocol.budget)} "
             f"({protocol.budget:,} environment steps).",
             "",
         ]
@@ -165,7 +166,7 @@ def _analysis_runs(figure: Path) -> str:
     except (OSError, ValueError, AttributeError):
         return ""
     policies = [
-        f"{r['label']} (checkpoint at {r['checkpoint_env_steps']:,} env steps)"
+        f"{md_text(r['label'])} (checkpoint at {r['checkpoint_env_steps']:,} env steps)"
         for r in runs
         if isinstance(r, dict) and "label" in r and isinstance(r.get("checkpoint_env_steps"), int)
     ]
@@ -175,7 +176,7 @@ def _analysis_runs(figure: Path) -> str:
     for point in json.loads(numbers.read_text()).get("points", []) if numbers.is_file() else []:
         if isinstance(point, dict) and isinstance(point.get("env_steps"), list) and point["env_steps"]:
             seeds = point.get("seeds", [])
-            label = f"{point.get('agent')} seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
+            label = f"{md_text(point.get('agent'))} seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
             reach[label] = max(reach.get(label, 0), *point["env_steps"])
     records = [f"{label} (evaluations up to {steps:,} env steps)" for label, steps in sorted(reach.items())]
     return f" Records: {', '.join(records)}." if records else ""
@@ -198,7 +199,7 @@ def _analyses_section(ctx: Context) -> list[str]:
     ]
     for figure in figures:
         caption = ANALYSIS_CAPTIONS.get(figure.stem, "")
-        out += [f"![{figure.stem}]({ctx.link(figure)})", ""]
+        out += [f"![{md_text(figure.stem)}]({ctx.link(figure)})", ""]
         if caption or _analysis_runs(figure):
             out += [(caption + _analysis_runs(figure)).strip(), ""]
     return out
@@ -225,7 +226,7 @@ def _runs_section(ctx: Context) -> list[str]:
                 ", ".join(str(e) for e in episodes) or "?",
                 ", ".join(format_steps(r.max_env_steps) for r in runs),
                 f"{finished}/{len(runs)}",
-                "; ".join(sorted({r.hardware for r in runs})),
+                "; ".join(sorted({md_text(r.hardware) for r in runs})),
                 ", ".join(sorted({r.precision for r in runs})),
                 ", ".join(sorted({r.commit for r in runs})),
             ]
@@ -310,9 +311,9 @@ def render(
             "These inputs were skipped, in part or whole; everything else was aggregated.",
             "",
         ]
-        out += [f"- `{p}`" for p in problems] + [""]
+        out += [f"- {md_code(str(p))}" for p in problems] + [""]
     if not runs:
-        inputs = ", ".join(f"`{p}`" for p in options.inputs) or "the inputs"
+        inputs = ", ".join(md_code(str(p)) for p in options.inputs) or "the inputs"
         out += [
             f"**No runs found** under {inputs}: the tables below show the paper's numbers and {MISSING} for ours.",
             "",

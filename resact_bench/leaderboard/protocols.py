@@ -21,12 +21,21 @@ does not match its protocol is reported as an input problem and left out; so is 
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from resact_bench.leaderboard.runs import PROTOCOL_FILE, Problem, Run, protocol_file
+from resact_bench.leaderboard.runs import (
+    PROTOCOL_FILE,
+    SLUG,
+    InputError,
+    Problem,
+    Run,
+    parse_json,
+    protocol_file,
+    read_input,
+    show,
+)
 from resact_bench.records import COMMAND_FLAGS, RESUME_MAY_CHANGE
 
 __all__ = ["PROTOCOL_FILE", "Protocol", "read_protocol", "assign_protocols", "LOGISTICS"]
@@ -55,12 +64,14 @@ class Protocol:
         return {**self.settings, "total_timesteps": self.budget, **self.agent_settings.get(agent, {})}
 
 
-def read_protocol(path: str | Path) -> Protocol:
-    """One ``protocol.json``; ``ValueError`` naming the file and the field when it is not a valid declaration."""
+def read_protocol(path: str | Path, root: str | Path | None = None) -> Protocol:
+    """One ``protocol.json``, a regular file inside ``root`` (the input folder; default: the file's own folder);
+    ``ValueError`` naming the file and the field when it is not a valid declaration. Its ``name`` goes into figure
+    names and the document, so it must be a slug (``runs.SLUG``); the texts are printed escaped."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as err:
+        data = parse_json(read_input(path, root if root is not None else path.parent))
+    except (OSError, InputError) as err:
         raise ValueError(f"{path}: not readable as JSON ({err})") from None
     need = {"name": str, "title": str, "budget": int, "description": str, "reductions": list}
     bad = [k for k, t in need.items() if not isinstance(data.get(k), t) or isinstance(data.get(k), bool)]
@@ -69,6 +80,13 @@ def read_protocol(path: str | Path) -> Protocol:
             f"{path}: a protocol needs {', '.join(f'{k} ({t.__name__})' for k, t in need.items())}; "
             f"missing or mistyped: {', '.join(bad) if isinstance(data, dict) else 'all'}"
         )
+    if not SLUG.fullmatch(data["name"]):
+        raise ValueError(
+            f"{path}: name {show(data['name'])} is not a slug (letters, digits, '_', '.', '-', at most 100, not "
+            "starting with '.' or '-'): it names the protocol's figures, e.g. 'cpu-mini'"
+        )
+    if not all(isinstance(r, str) for r in data["reductions"]):
+        raise ValueError(f"{path}: reductions must be a list of str (each says how the protocol departs)")
     if data["budget"] <= 0 or not data["reductions"]:
         raise ValueError(
             f"{path}: budget must be > 0 and reductions must say how the protocol departs from the "
@@ -112,13 +130,13 @@ def assign_protocols(runs: list[Run], problems: list[Problem]) -> tuple[list[Run
     by_file: dict[Path, Protocol | None] = {}
     kept: list[Run] = []
     for run in runs:
-        file = protocol_file(run.path)
+        file = protocol_file(run.path, run.root)
         if file is None:
             kept.append(run)
             continue
         if file not in by_file:
             try:
-                by_file[file] = read_protocol(file)
+                by_file[file] = read_protocol(file, run.root)
             except ValueError as err:
                 problems.append(Problem(file, None, f"{err} (its runs are left out)"))
                 by_file[file] = None

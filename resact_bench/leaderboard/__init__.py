@@ -18,6 +18,7 @@ Modules, in the order data flows through them:
   helpers, notes.
 - ``tables``: the Table 1, Table 2/3 and Table 4 layouts.
 - ``sections``: the rliable aggregates and learning-curve sections.
+- ``escape``: strings from records into markdown, inert (``md_text``, ``md_prose``, ``md_code``).
 - ``markdown``: ``render``, the whole document from those pieces (header, protocol and group sections, runs).
 - ``cli``: ``main(argv)`` of ``resact-bench leaderboard``.
 """

@@ -35,7 +35,7 @@ import re
 import numpy as np
 
 from resact_bench.leaderboard.aggregate import registry_groups, run_facts, task_facts
-from resact_bench.leaderboard.runs import Problem, Run, protocol_file
+from resact_bench.leaderboard.runs import MAX_STEPS, Problem, Run, protocol_file, show
 from resact_bench.records import RESUME_MAY_CHANGE
 
 __all__ = ["check_runs"]
@@ -67,6 +67,8 @@ def _record_problem(record, budget: int | None, where: str, repeat: int | None) 
     steps, agent_steps = record.env_steps, record.agent_steps
     if steps < 0 or agent_steps < 0:
         return f"negative steps (env_steps {steps}, agent_steps {agent_steps})"
+    if steps > MAX_STEPS:
+        return f"env_steps {show(steps)} beyond any run's (at most 10**12)"
     if budget is not None and steps > budget:
         return f"env_steps {steps:,} beyond the run's budget of {budget:,} environment steps ({where} in config.json)"
     if agent_steps > steps:
@@ -165,7 +167,8 @@ def _mixed_precisions(runs: list[Run], problems: list[Problem]) -> None:
                 f"{precision} (seed{'s' if len(rs) > 1 else ''} {', '.join(str(r.seed) for r in rs)})"
                 for precision, rs in sorted(by_precision.items())
             )
-            minority = min(by_precision.values(), key=len)[0]
+            most = max(by_precision.values(), key=len)  # the first precision met, on a tie
+            minority = next(r for r in cell if all(r is not m for m in most))
             problems.append(
                 Problem(
                     minority.path / "provenance.json",

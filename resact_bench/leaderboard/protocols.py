@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from resact_bench.leaderboard.runs import (
+    MAX_STEPS,
     PROTOCOL_FILE,
     SLUG,
     InputError,
@@ -87,9 +88,9 @@ def read_protocol(path: str | Path, root: str | Path | None = None) -> Protocol:
         )
     if not all(isinstance(r, str) for r in data["reductions"]):
         raise ValueError(f"{path}: reductions must be a list of str (each says how the protocol departs)")
-    if data["budget"] <= 0 or not data["reductions"]:
+    if not 0 < data["budget"] <= MAX_STEPS or not data["reductions"]:
         raise ValueError(
-            f"{path}: budget must be > 0 and reductions must say how the protocol departs from the "
+            f"{path}: budget must be > 0 (and at most 10**12) and reductions must say how the protocol departs from the "
             "paper's (a protocol without reductions is the paper's: leave protocol.json out)"
         )
     settings, agent_settings = data.get("settings", {}), data.get("agent_settings", {})
@@ -138,7 +139,7 @@ def assign_protocols(runs: list[Run], problems: list[Problem]) -> tuple[list[Run
             try:
                 by_file[file] = read_protocol(file, run.root)
             except ValueError as err:
-                problems.append(Problem(file, None, f"{err} (its runs are left out)"))
+                problems.append(Problem(file, None, f"{str(err).removeprefix(f'{file}: ')} (its runs are left out)"))
                 by_file[file] = None
             proto = by_file[file]
             if proto is not None and proto.name in protocols and protocols[proto.name].path != file:

@@ -52,6 +52,7 @@ __all__ = [
     "SLUG",
     "TASK",
     "MAX_SEED",
+    "MAX_STEPS",
 ]
 
 SCHEMA = 1
@@ -77,6 +78,8 @@ TASK = re.compile(rf"{SLUG.pattern}(/{SLUG.pattern}){{0,3}}")
 """A registry task name: slugs joined by ``/`` (``dmc/finger_spin``)."""
 MAX_SEED = 2**32
 """Seeds are in [0, 2**32), the range numpy's seeding takes."""
+MAX_STEPS = 10**12
+"""No budget or step count of a record is larger (a run of 10**12 environment steps would take centuries)."""
 
 
 class InputError(ValueError):
@@ -122,7 +125,7 @@ def read_input(path: str | Path, root: str | Path, limit: int | None = None) -> 
     if not stat.S_ISREG(info.st_mode):
         raise InputError(f"{_kind(info.st_mode)}, not a regular file: not read")
     if info.st_size > limit:
-        raise InputError(f"{info.st_size:,} bytes, more than the {limit:,} a {path.name} may hold: not read")
+        raise InputError(f"{info.st_size:,} bytes, more than the {limit:,} allowed for {path.name}: not read")
     try:
         fd = os.open(real, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0))
     except OSError as err:
@@ -139,7 +142,7 @@ def read_input(path: str | Path, root: str | Path, limit: int | None = None) -> 
     finally:
         os.close(fd)
     if size > limit:
-        raise InputError(f"more than the {limit:,} bytes a {path.name} may hold: not read")
+        raise InputError(f"more than the {limit:,} bytes allowed for {path.name}: not read")
     return b"".join(chunks)
 
 
@@ -414,7 +417,9 @@ def _read_json(path: Path, problems: list[Problem], required: bool, root: Path |
         return None
     if data.get("schema") != SCHEMA:
         problems.append(
-            Problem(path, None, f"schema {show(data.get('schema'))}, this reader knows schema {SCHEMA}; read as schema 1")
+            Problem(
+                path, None, f"schema {show(data.get('schema'))}, this reader knows schema {SCHEMA}; read as schema 1"
+            )
         )
     return data
 
@@ -512,7 +517,11 @@ def _spec_problem(spec: Any) -> str | None:
     checks = (
         ("name", lambda v: isinstance(v, str) and TASK.fullmatch(v), "a task name"),
         ("group", lambda v: v is None or (isinstance(v, str) and SLUG.fullmatch(v)), "null or a slug"),
-        ("budgets", lambda v: isinstance(v, list) and all(_is_int(b) and b > 0 for b in v), "a list of ints > 0"),
+        (
+            "budgets",
+            lambda v: isinstance(v, list) and all(_is_int(b) and 0 < b <= MAX_STEPS for b in v),
+            "a list of ints in [1, 10**12]",
+        ),
         ("max_score", lambda v: v is None or (_is_number(v) and v > 0), "null or a number > 0"),
         ("paper_tables", lambda v: isinstance(v, list) and all(isinstance(t, str) for t in v), "a list of str"),
         ("action_repeat", lambda v: _is_int(v) and 0 < v <= 1000, "an int in [1, 1000]"),
@@ -550,13 +559,16 @@ def _config_problem(config: dict[str, Any]) -> str | None:
     if not isinstance(args, dict):
         return f"args must be an object of the agent's flags, got {type(args).__name__}"
     budget = args.get("total_timesteps")
-    if budget is not None and not (_is_int(budget) and budget > 0):
-        return f"args.total_timesteps must be null or an int > 0, got {show(budget)}"
+    if budget is not None and not (_is_int(budget) and 0 < budget <= MAX_STEPS):
+        return f"args.total_timesteps must be null or an int in [1, 10**12], got {show(budget)}"
     return _spec_problem(config.get("task_spec"))
 
 
 _PROVENANCE_TYPES = {
-    "git_commit": ("null or a hex commit", lambda v: v is None or (isinstance(v, str) and re.fullmatch(r"[0-9a-f]{4,64}", v))),
+    "git_commit": (
+        "null or a hex commit",
+        lambda v: v is None or (isinstance(v, str) and re.fullmatch(r"[0-9a-f]{4,64}", v)),
+    ),
     "git_dirty": ("null or a bool", lambda v: v is None or isinstance(v, bool)),
     "gpu": ("null or a str", lambda v: v is None or isinstance(v, str)),
     "cpu": ("null or a str", lambda v: v is None or isinstance(v, str)),
@@ -608,7 +620,10 @@ def load_run(run_dir: str | Path, root: str | Path | None = None) -> tuple[Run |
     if provenance is None and not os.path.lexists(run_dir / "provenance.json"):
         problems.append(Problem(run_dir / "provenance.json", None, "missing: hardware and commit of this run unknown"))
     summary = _read_json(run_dir / "summary.json", problems, required=False, root=root)
-    for name, data, check in (("provenance.json", provenance, _provenance_problem), ("summary.json", summary, _summary_problem)):
+    for name, data, check in (
+        ("provenance.json", provenance, _provenance_problem),
+        ("summary.json", summary, _summary_problem),
+    ):
         if data is not None and (wrong := check(data)) is not None:
             problems.append(Problem(run_dir / name, None, f"{wrong} (run ignored)"))
             return None, problems

@@ -7,9 +7,10 @@ The repository's leaderboard is regenerated with
 (also ``python -m resact_bench leaderboard ...`` or ``python -m resact_bench.leaderboard ...``). It writes the
 markdown, its PNG figures into ``figures/`` beside it, and ``evals.csv`` (every evaluation record as one long
 table) beside it. Problems with the input (a malformed line of an evals.jsonl, a folder that is not a run
-directory) go to stderr and into the document; the rest is still aggregated. Exit status: 0 when the document was
-written, 1 when an input path does not exist or the paper tables cannot be read (or, with ``--strict``, when any
-input problem was found), 2 for a usage error.
+directory, a record that cannot be, a file that is not a regular file inside the input folder) go to stderr and into
+the document; the rest is still aggregated (the input is read as untrusted: docs/run_records.md, "Trust"). Exit
+status: 0 when the document was written, 1 when an input path does not exist or the paper tables cannot be read (or,
+with ``--strict``, when any input problem was found), 2 for a usage error.
 """
 
 from __future__ import annotations

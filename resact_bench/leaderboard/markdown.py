@@ -26,8 +26,7 @@ budget all of them reached, and its header says so; a missing cell is ``—`` an
 
 from __future__ import annotations
 
-import json
-
+import os
 from pathlib import Path
 
 import resact_bench as rb
@@ -49,7 +48,7 @@ from resact_bench.leaderboard.layout import (
 )
 from resact_bench.leaderboard.paper import PaperTables
 from resact_bench.leaderboard.protocols import Protocol
-from resact_bench.leaderboard.runs import Problem, Run
+from resact_bench.leaderboard.runs import InputError, Problem, Run, parse_json, read_input
 from resact_bench.leaderboard.sections import aggregate_section, curves_section
 from resact_bench.leaderboard.tables import driving_table, driving_tasks, pair_tables, peer_tables
 
@@ -162,9 +161,13 @@ def _analysis_runs(figure: Path) -> str:
     """Which policies the figure's numbers (``<name>.json`` beside it) came from: each run's checkpoint step."""
     numbers = figure.with_suffix(".json")
     try:
-        runs = json.loads(numbers.read_text()).get("runs", []) if numbers.is_file() else []
-    except (OSError, ValueError, AttributeError):
+        data = parse_json(read_input(numbers, numbers.parent, 64 << 20)) if os.path.lexists(numbers) else {}
+    except (OSError, InputError):
         return ""
+    if not isinstance(data, dict):
+        return ""
+    runs = data.get("runs", [])
+    runs = runs if isinstance(runs, list) else []
     policies = [
         f"{md_text(r['label'])} (checkpoint at {r['checkpoint_env_steps']:,} env steps)"
         for r in runs
@@ -173,11 +176,13 @@ def _analysis_runs(figure: Path) -> str:
     if policies:
         return f" Policies: {', '.join(policies)}."
     reach: dict[str, int] = {}  # mad's points: each agent's evaluation records, to the furthest env step plotted
-    for point in json.loads(numbers.read_text()).get("points", []) if numbers.is_file() else []:
-        if isinstance(point, dict) and isinstance(point.get("env_steps"), list) and point["env_steps"]:
-            seeds = point.get("seeds", [])
-            label = f"{md_text(point.get('agent'))} seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
-            reach[label] = max(reach.get(label, 0), *point["env_steps"])
+    for point in data.get("points", []) if isinstance(data.get("points"), list) else []:
+        point = point if isinstance(point, dict) else {}
+        steps, seeds = point.get("env_steps"), point.get("seeds", [])
+        if isinstance(steps, list) and steps and all(type(x) is int for x in steps) and isinstance(seeds, list):
+            seeds_shown = md_text(", ".join(map(str, seeds)))
+            label = f"{md_text(point.get('agent'))} seed{'s' if len(seeds) > 1 else ''} {seeds_shown}"
+            reach[label] = max(reach.get(label, 0), *steps)
     records = [f"{label} (evaluations up to {steps:,} env steps)" for label, steps in sorted(reach.items())]
     return f" Records: {', '.join(records)}." if records else ""
 

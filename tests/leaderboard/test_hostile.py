@@ -390,3 +390,24 @@ def test_each_hostile_run_alone_is_named_and_the_good_runs_tabulated(tmp_path, n
     md = out.read_text()
     assert "Generated from 2 runs (1 agent, 1 task)" in md and "500 ± 100" in md
     assert any(says in line and str(path) in line for line in md.splitlines() if line.startswith("- ")), name
+
+
+def test_a_hostile_analysis_json_beside_its_figure_neither_crashes_nor_injects(tmp_path):
+    from resact_bench.leaderboard.cli import main
+
+    results = tmp_path / "results"
+    good(results, "rad", 1, 400.0)
+    analyses = tmp_path / "board" / "figures" / "analyses"
+    analyses.mkdir(parents=True)
+    for name, numbers in (
+        ("mad", "[" * 200_000 + "]" * 200_000),
+        ("residuals", json.dumps({"runs": [{"label": "<img src=x> | y", "checkpoint_env_steps": 1600}]})),
+        ("tsne", json.dumps({"points": [{"agent": "a", "env_steps": ["x"], "seeds": 3}, 7]})),
+    ):
+        (analyses / f"{name}.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+        (analyses / f"{name}.json").write_text(numbers)
+    out = tmp_path / "board" / "README.md"
+    assert main([str(results), "--out", str(out), "--reps", "50", "--no-csv"]) == 0
+    md = out.read_text()
+    assert "Policies: \\<img src=x\\> \\| y (checkpoint at 1,600 env steps)." in md
+    assert "![mad](figures/analyses/mad.png)" in md and "![tsne](figures/analyses/tsne.png)" in md

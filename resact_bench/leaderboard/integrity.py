@@ -35,7 +35,7 @@ import re
 import numpy as np
 
 from resact_bench.leaderboard.aggregate import registry_groups, run_facts, task_facts
-from resact_bench.leaderboard.runs import MAX_STEPS, Problem, Run, protocol_file, show
+from resact_bench.leaderboard.runs import MAX_STEPS, EvalRecord, Problem, Run, protocol_file, show
 from resact_bench.records import RESUME_MAY_CHANGE
 
 __all__ = ["check_runs"]
@@ -62,9 +62,11 @@ def _close(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6)
 
 
-def _record_problem(record, budget: int | None, where: str, repeat: int | None) -> str | None:
-    """What makes one evaluation record impossible, or None."""
-    steps, agent_steps = record.env_steps, record.agent_steps
+def _record_problem(record: EvalRecord, budget: int | None, where: str, repeat: int | None) -> str | None:
+    """What makes one evaluation record impossible, or None. (A record read from ``evals.jsonl`` has every field; one
+    built in code may leave ``agent_steps``, ``episodes``, ``returns`` unset: those checks are then skipped.)"""
+    steps = record.env_steps
+    agent_steps = record.agent_steps if record.agent_steps is not None else 0
     if steps < 0 or agent_steps < 0:
         return f"negative steps (env_steps {steps}, agent_steps {agent_steps})"
     if steps > MAX_STEPS:
@@ -73,22 +75,24 @@ def _record_problem(record, budget: int | None, where: str, repeat: int | None) 
         return f"env_steps {steps:,} beyond the run's budget of {budget:,} environment steps ({where} in config.json)"
     if agent_steps > steps:
         return f"agent_steps {agent_steps:,} above env_steps {steps:,}: each agent step takes at least one env step"
-    if repeat is not None and steps > agent_steps * repeat:
+    if record.agent_steps is not None and repeat is not None and steps > agent_steps * repeat:
         return (
             f"env_steps {steps:,} with agent_steps {agent_steps:,}: at action repeat {repeat} (task_spec) at most "
             f"{agent_steps * repeat:,}"
         )
     values = [record.return_mean, record.return_std, record.wall_time_s, *record.returns]
-    if not all(math.isfinite(v) for v in values):
+    if not all(math.isfinite(v) for v in values if v is not None):
         return "a value that is not finite among return_mean, return_std, wall_time_s and returns"
-    if record.wall_time_s < 0:
+    if record.wall_time_s is not None and record.wall_time_s < 0:
         return f"wall_time_s {record.wall_time_s} is negative"
+    if record.episodes is None:
+        return None
     if record.episodes < 1 or record.episodes != len(record.returns):
         return f"episodes {record.episodes} with {len(record.returns)} returns"
     mean, std = float(np.mean(record.returns)), float(np.std(record.returns))
     if not _close(mean, record.return_mean):
         return f"return_mean {record.return_mean!r} is not the mean of its returns ({mean!r})"
-    if not _close(std, record.return_std):
+    if record.return_std is not None and not _close(std, record.return_std):
         return f"return_std {record.return_std!r} is not the population std of its returns ({std!r})"
     return None
 

@@ -70,7 +70,8 @@ MAX_BYTES = {
 """The most bytes each file may hold: far above what a run writes (a config.json is a few KB, an evals.jsonl about
 1 KB per evaluation), far below what would exhaust memory; a larger file is refused unread."""
 MAX_JSON_DEPTH = 32
-"""The deepest nesting of objects and lists a record may have (a run writes at most 4)."""
+"""The deepest nesting of objects and lists a file may have (the repository's records reach 5, a resumed run's
+provenance.json; an analysis' numbers 7, attention maps)."""
 SLUG = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
 """An identifier from a record that names a path or reaches the document (an agent, a group, a protocol): letters,
 digits, ``_``, ``.``, ``-``, not starting with ``.`` or ``-``."""

@@ -53,6 +53,7 @@ __all__ = [
     "TASK",
     "MAX_SEED",
     "MAX_STEPS",
+    "show",
 ]
 
 SCHEMA = 1

@@ -26,12 +26,12 @@ budget all of them reached, and its header says so; a missing cell is ``—`` an
 
 from __future__ import annotations
 
-import json
-
+import os
 from pathlib import Path
 
 import resact_bench as rb
 from resact_bench.leaderboard.aggregate import format_budget, format_steps, seeds_text
+from resact_bench.leaderboard.escape import md_code, md_prose, md_text
 from resact_bench.leaderboard.layout import (
     BEFORE,
     GROUP_TITLES,
@@ -48,7 +48,7 @@ from resact_bench.leaderboard.layout import (
 )
 from resact_bench.leaderboard.paper import PaperTables
 from resact_bench.leaderboard.protocols import Protocol
-from resact_bench.leaderboard.runs import Problem, Run
+from resact_bench.leaderboard.runs import InputError, Problem, Run, parse_json, read_input
 from resact_bench.leaderboard.sections import aggregate_section, curves_section
 from resact_bench.leaderboard.tables import driving_table, driving_tasks, pair_tables, peer_tables
 
@@ -121,18 +121,18 @@ def _protocol_section(ctx: Context, protocol: Protocol) -> list[str]:
     tasks = sorted({r.task for r in runs})
     agents = [a for a in pair_columns({r.agent for r in runs}) if any(r.agent == a for r in runs)]
     out = [
-        f"## Stated protocol `{protocol.name}`: {protocol.title}",
+        f"## Stated protocol `{protocol.name}`: {md_text(protocol.title)}",
         "",
-        protocol.description,
+        md_prose(protocol.description),
         "",
         "**Not the paper's protocol.** Every number in this section was measured under these reductions, the "
         "same for both sides of each pair (only RAL/ODL differ; checked from each run's `config.json`):",
         "",
     ]
-    out += [f"- {r}" for r in protocol.reductions] + [""]
+    out += [f"- {md_prose(r)}" for r in protocol.reductions] + [""]
     if protocol.path is not None:
         out += [
-            f"Declared in `{ctx.link(protocol.path)}`; budget {format_budget(protocol.budget)} "
+            f"Declared in {md_code(ctx.link(protocol.path))}; budget {format_budget(protocol.budget)} "
             f"({protocol.budget:,} environment steps).",
             "",
         ]
@@ -161,22 +161,28 @@ def _analysis_runs(figure: Path) -> str:
     """Which policies the figure's numbers (``<name>.json`` beside it) came from: each run's checkpoint step."""
     numbers = figure.with_suffix(".json")
     try:
-        runs = json.loads(numbers.read_text()).get("runs", []) if numbers.is_file() else []
-    except (OSError, ValueError, AttributeError):
+        data = parse_json(read_input(numbers, numbers.parent, 64 << 20)) if os.path.lexists(numbers) else {}
+    except (OSError, InputError):
         return ""
+    if not isinstance(data, dict):
+        return ""
+    runs = data.get("runs", [])
+    runs = runs if isinstance(runs, list) else []
     policies = [
-        f"{r['label']} (checkpoint at {r['checkpoint_env_steps']:,} env steps)"
+        f"{md_text(r['label'])} (checkpoint at {r['checkpoint_env_steps']:,} env steps)"
         for r in runs
         if isinstance(r, dict) and "label" in r and isinstance(r.get("checkpoint_env_steps"), int)
     ]
     if policies:
         return f" Policies: {', '.join(policies)}."
     reach: dict[str, int] = {}  # mad's points: each agent's evaluation records, to the furthest env step plotted
-    for point in json.loads(numbers.read_text()).get("points", []) if numbers.is_file() else []:
-        if isinstance(point, dict) and isinstance(point.get("env_steps"), list) and point["env_steps"]:
-            seeds = point.get("seeds", [])
-            label = f"{point.get('agent')} seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
-            reach[label] = max(reach.get(label, 0), *point["env_steps"])
+    for point in data.get("points", []) if isinstance(data.get("points"), list) else []:
+        point = point if isinstance(point, dict) else {}
+        steps, seeds = point.get("env_steps"), point.get("seeds", [])
+        if isinstance(steps, list) and steps and all(type(x) is int for x in steps) and isinstance(seeds, list):
+            seeds_shown = md_text(", ".join(map(str, seeds)))
+            label = f"{md_text(point.get('agent'))} seed{'s' if len(seeds) > 1 else ''} {seeds_shown}"
+            reach[label] = max(reach.get(label, 0), *steps)
     records = [f"{label} (evaluations up to {steps:,} env steps)" for label, steps in sorted(reach.items())]
     return f" Records: {', '.join(records)}." if records else ""
 
@@ -198,7 +204,7 @@ def _analyses_section(ctx: Context) -> list[str]:
     ]
     for figure in figures:
         caption = ANALYSIS_CAPTIONS.get(figure.stem, "")
-        out += [f"![{figure.stem}]({ctx.link(figure)})", ""]
+        out += [f"![{md_text(figure.stem)}]({ctx.link(figure)})", ""]
         if caption or _analysis_runs(figure):
             out += [(caption + _analysis_runs(figure)).strip(), ""]
     return out
@@ -225,7 +231,7 @@ def _runs_section(ctx: Context) -> list[str]:
                 ", ".join(str(e) for e in episodes) or "?",
                 ", ".join(format_steps(r.max_env_steps) for r in runs),
                 f"{finished}/{len(runs)}",
-                "; ".join(sorted({r.hardware for r in runs})),
+                "; ".join(sorted({md_text(r.hardware) for r in runs})),
                 ", ".join(sorted({r.precision for r in runs})),
                 ", ".join(sorted({r.commit for r in runs})),
             ]
@@ -310,9 +316,9 @@ def render(
             "These inputs were skipped, in part or whole; everything else was aggregated.",
             "",
         ]
-        out += [f"- `{p}`" for p in problems] + [""]
+        out += [f"- {md_code(str(p))}" for p in problems] + [""]
     if not runs:
-        inputs = ", ".join(f"`{p}`" for p in options.inputs) or "the inputs"
+        inputs = ", ".join(md_code(str(p)) for p in options.inputs) or "the inputs"
         out += [
             f"**No runs found** under {inputs}: the tables below show the paper's numbers and {MISSING} for ours.",
             "",

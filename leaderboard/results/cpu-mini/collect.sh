@@ -7,15 +7,4 @@
 set -euo pipefail
 runs=${1:-$HOME/resact-runs/cpu-mini}
 here=$(cd "$(dirname "$0")" && pwd)
-copied=0
-while IFS= read -r summary; do
-  grep -q '"finished": *true' "$summary" || continue
-  run_dir=$(dirname "$summary")
-  dest="$here/${run_dir#"$runs"/}"
-  mkdir -p "$dest"
-  cp "$run_dir"/{config.json,provenance.json,evals.jsonl,summary.json} "$dest/"
-  copied=$((copied + 1))
-done < <(find "$runs" -name summary.json | sort)
-echo "copied the records of $copied finished runs from $runs into $here"
-python "$here/../status.py" "$here"
-cd "$here/../../.." && resact-bench leaderboard leaderboard/results --out leaderboard/README.md
+exec bash "$here/../collect_campaign.sh" "$runs" "$here"

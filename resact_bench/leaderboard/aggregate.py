@@ -7,15 +7,20 @@
   ``budget``, the largest budget that *all* its runs reached, so no score carries a budget it was not measured at.
 - ``score_at(run, budget)``: the evaluation record at ``budget`` or, when evaluation steps do not fall on it, the
   last record before it (never one after it).
-- ``Cell`` / ``make_cell(runs, budget, value)``: one table cell: mean and std over seeds of ``value(record)``.
+- ``Cell`` / ``make_cell(runs, budget, value, last)``: one table cell: mean and std over seeds of ``value(record)``
+  (or, with ``last`` > 1, of each run's mean over its last ``last`` evaluations at or before the budget).
+- ``FIGURES`` / ``figure_last(name)``: the figures a stated protocol may pre-register (``final``, ``mean_last_K``).
+- ``run_budget(run)``: the environment steps a run was declared to train for (``--total-timesteps``).
 - ``format_budget(env_steps)``: ``100000`` -> ``"100K"``.
 - ``provenance_line(runs)``: seeds, hardware, precision (fp32/bf16) and commit of a set of runs, for a table header.
 
-The std over seeds is the population std (numpy's default, ``ddof=0``).
+The std over seeds is the sample std (``ddof=1``, ``STD_TEXT``): with 3-5 seeds the population std (``ddof=0``)
+understates the spread.
 """
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
@@ -40,7 +45,55 @@ __all__ = [
     "provenance_line",
     "seeds_text",
     "registry_groups",
+    "run_budget",
+    "FIGURES",
+    "figure_last",
+    "figure_text",
+    "STD_TEXT",
 ]
+
+STD_TEXT = "sample std over seeds, ddof=1"
+"""How the leaderboard's ``±`` is computed, in the words its tables say it."""
+
+FIGURES = {
+    "final": "the score at the budget (the paper's tables)",
+    "mean_last_K": "each run's mean over its last K evaluations at or before the budget (K >= 2, e.g. mean_last_3)",
+}
+"""The figures a stated protocol's ``protocol.json`` may name as ``primary`` / ``secondary`` (``figure_last``)."""
+
+
+def figure_last(name: str) -> int | None:
+    """How many of each run's last evaluations figure ``name`` averages (``final``: 1); None: not a figure.
+
+    >>> figure_last("final"), figure_last("mean_last_3"), figure_last("mean_last_1"), figure_last("median")
+    (1, 3, None, None)
+    """
+    if name == "final":
+        return 1
+    match = re.fullmatch(r"mean_last_([0-9]+)", name)
+    return int(match.group(1)) if match and int(match.group(1)) >= 2 else None
+
+
+def figure_text(name: str, budget: int | None) -> str:
+    """``the score at 50K`` / ``the mean of each run's last 3 evaluations up to 50K``, for headings."""
+    last = figure_last(name)
+    at = format_budget(budget)
+    return f"the score at {at}" if last == 1 else f"the mean of each run's last {last} evaluations up to {at}"
+
+
+def run_budget(run: Run) -> int | None:
+    """The environment steps ``run`` was declared to train for: its recorded ``total_timesteps``, or, recorded as
+    None (the default), the largest budget of its task (what ``resact_bench.run`` trains for then); None where its
+    ``config.json`` records no ``total_timesteps`` (older records, hand-made ones): such a run counts for every budget.
+    """
+    args = run.config.get("args")
+    if not isinstance(args, dict) or "total_timesteps" not in args:
+        return None
+    total = args["total_timesteps"]
+    if isinstance(total, int) and not isinstance(total, bool):
+        return total
+    budgets = run_facts(run).budgets
+    return max(budgets) if budgets else None
 
 
 @dataclass(frozen=True)
@@ -216,20 +269,29 @@ class Cell:
 
     @property
     def std(self) -> float:
-        return float(np.std(self.values))  # ddof=0
+        """Sample std over the seeds (ddof=1; 0.0 for one seed, which the tables print without ``±``)."""
+        return float(np.std(self.values, ddof=1)) if len(self.values) > 1 else 0.0
 
 
 def make_cell(
-    runs: Iterable[Run], budget: int, value: Callable[[EvalRecord], float | None] = lambda r: r.return_mean
+    runs: Iterable[Run],
+    budget: int,
+    value: Callable[[EvalRecord], float | None] = lambda r: r.return_mean,
+    last: int = 1,
 ) -> Cell | None:
-    """Mean and std over the runs (seeds) of ``value`` of each run's record at ``budget``; None without values."""
+    """Mean and std over the runs (seeds) of ``value`` of each run's record at ``budget``; None without values.
+
+    With ``last`` > 1, each run's value is the mean over its last ``last`` records at or before ``budget`` (a run
+    with fewer is missing); ``steps`` still names the last of them."""
     values, seeds, steps, missing = [], [], [], []
     for run in sorted(runs, key=lambda r: r.seed):
         record = score_at(run, budget)
-        v = value(record) if record is not None else None
-        if v is None:
+        window = [e for e in run.evals if e.env_steps <= budget][-last:] if last > 1 else [record]
+        v = [value(e) for e in window] if record is not None and len(window) == last else None
+        if v is None or any(x is None for x in v):
             missing.append(run)
             continue
+        v = float(np.mean(v)) if last > 1 else v[0]
         values.append(float(v))
         seeds.append(run.seed)
         steps.append(record.env_steps)

@@ -2,8 +2,10 @@
 
 The repository's leaderboard is regenerated with
 
-    resact-bench leaderboard leaderboard/results --out leaderboard/README.md
+    resact-bench leaderboard leaderboard/results --out leaderboard/README.md --full-layout
 
+(``--full-layout``: every table of the paper's layouts, empty ones too; without it, only what holds runs, as for a
+folder of one's own runs: ``resact-bench leaderboard runs/quickstart --out runs/quickstart/leaderboard.md``).
 (also ``python -m resact_bench leaderboard ...`` or ``python -m resact_bench.leaderboard ...``). It writes the
 markdown, its PNG figures into ``figures/`` beside it, and ``evals.csv`` (every evaluation record as one long
 table) beside it. Problems with the input (a malformed line of an evals.jsonl, a folder that is not a run
@@ -30,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="resact-bench leaderboard",
         description="Aggregate run directories into markdown tables in the ResAct paper's layouts, beside the paper's "
         "own numbers, with rliable statistics and PNG figures.",
-        epilog="Example: resact-bench leaderboard leaderboard/results --out leaderboard/README.md",
+        epilog="Example: resact-bench leaderboard leaderboard/results --out leaderboard/README.md --full-layout",
     )
     parser.add_argument(
         "run_dirs",
@@ -70,6 +72,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="folder of the paper tables (scores.csv, averages.csv, driving.csv; default: "
         "leaderboard/paper of the source tree)",
+    )
+    parser.add_argument(
+        "--full-layout",
+        action="store_true",
+        help="every group, table, task and budget of the paper's layouts, those without runs too (the committed "
+        "leaderboard; default: only the sections, tables and rows that hold runs)",
     )
     parser.add_argument("--strict", action="store_true", help="exit 1 if any input problem was found")
     return parser
@@ -130,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         csv_path=csv_path,
         command="resact-bench leaderboard " + " ".join(shlex.quote(a) for a in argv),
         inputs=tuple(args.run_dirs),
+        full_layout=args.full_layout,
     )
     text = render(runs, problems, paper, out, options, protocols)
     out.write_text(text, encoding="utf-8")

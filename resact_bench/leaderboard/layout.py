@@ -9,7 +9,10 @@
 - ``facts_lines``: where a task's group, budgets and max score are the registry's (runs without a recorded
   ``task_spec``), or recorded ones the registry has since changed.
 - ``md_table``, ``fmt_cell``, ``fmt_value``, ``budget_heading``, ``budget_groups`` / ``group_heading`` (budgets our
-  runs show at the same step share a table), ``table_cells``, ``note_cells``, ``average_text``.
+  runs show at the same step share a table), ``budget_tables`` (each run in the tables of the budget it was declared
+  for), ``table_cells``, ``note_cells``, ``average_text``.
+- ``run_settings(run)``: the protocol a run ran under, in words: its stated protocol's name, ``paper`` (the agent's
+  defaults), or ``custom: 64 px, batch 64, ...`` naming the flags that differ.
 - Constants: ``PAPER_GROUPS``, ``DRIVING_METRICS``, ``MISSING`` (``—``), ``BEFORE`` (``†``). The agents and their
   order are the roster's (``resact_bench.agent_files.BASELINES``).
 """
@@ -20,6 +23,7 @@ import copy
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +37,7 @@ from resact_bench.leaderboard.aggregate import (
     format_steps,
     make_cell,
     resolve_budget,
+    run_budget,
     seeds_text,
     task_facts,
 )
@@ -51,7 +56,13 @@ __all__ = [
     "fmt_value",
     "budget_heading",
     "budget_groups",
+    "budget_tables",
+    "declared_for",
+    "BudgetTable",
     "group_heading",
+    "run_settings",
+    "settings_lines",
+    "below_line",
     "facts_lines",
     "bucket",
     "table_cells",
@@ -70,8 +81,8 @@ __all__ = [
     "BEFORE",
 ]
 
-DEFAULT_COMMAND = "resact-bench leaderboard leaderboard/results --out leaderboard/README.md"
-"""The command that regenerates the repository's ``leaderboard/README.md``."""
+DEFAULT_COMMAND = "resact-bench leaderboard leaderboard/results --out leaderboard/README.md --full-layout"
+"""The command that regenerates the repository's ``leaderboard/README.md`` (every paper table, empty ones too)."""
 
 LABELS = {"sac_pixel": "pixel SAC", "deepmdp": "DeepMDP", "rad": "RAD", "deeprad": "DeepRAD"}
 
@@ -114,6 +125,10 @@ class Options:
     """The command printed in the header as the way to regenerate the document."""
     inputs: tuple[str, ...] = ()
     """The paths the runs were looked for under, as given (named when none is found)."""
+    full_layout: bool = True
+    """Every group, table and budget of the paper's layout, those without our runs too (the committed leaderboard;
+    ``render``'s default); False (the command's default, without ``--full-layout``): only the sections, tables and
+    rows that hold runs, so a folder of one's own runs gives a page that fits on a screen."""
 
 
 def agent_label(agent: str) -> str:
@@ -221,6 +236,12 @@ class Context:
         sub.by_cell, sub.group = _by_cell(sub.runs), group
         return sub
 
+    def with_runs(self, runs: list[Run]) -> Context:
+        """This context holding ``runs`` only (one table's, e.g. the runs declared for its budget)."""
+        sub = copy.copy(self)
+        sub.runs, sub.by_cell = runs, _by_cell(runs)
+        return sub
+
     def runs_of(self, agents: Iterable[str], tasks: Iterable[str]) -> list[Run]:
         agents, tasks = set(agents), set(tasks)
         return [r for r in self.runs if r.agent in agents and r.task in tasks]
@@ -253,7 +274,7 @@ def fmt_cell(cell: Cell | None, n_max: int, budget: int | None) -> str:
     """``mean ± std`` as integers (the paper's precision), ``(n=k)`` if fewer seeds than the table's most, ``†``."""
     if cell is None:
         return MISSING
-    text = f"{cell.mean:.0f}" if cell.n == 1 else f"{cell.mean:.0f} ± {cell.std:.0f}"
+    text = f"{cell.mean:.0f}" if cell.n == 1 else f"{cell.mean:.0f} ± {cell.std:.0f}"  # STD_TEXT
     if cell.n < n_max:
         text += f" (n={cell.n})"
     if budget is not None and any(step != budget for step in cell.steps):
@@ -346,6 +367,133 @@ def budget_groups(runs: list[Run], budgets: list[int | None]) -> list[list[Budge
     return groups
 
 
+@dataclass
+class BudgetTable:
+    """One table of a layout: its budgets (adjacent ones our runs show at one step merged) and the runs in it."""
+
+    choices: list[BudgetChoice]
+    runs: list[Run]
+    declared: bool
+    """Whether the budget is one of the layout's (paper rows beside it); False: a budget only our runs declared."""
+
+
+def declared_for(run: Run, budget: int | None) -> bool:
+    """Whether ``run`` belongs in a table at ``budget``: declared to train at least that far (or not saying)."""
+    declared = run_budget(run)
+    return budget is None or declared is None or declared >= budget
+
+
+def budget_tables(runs: list[Run], budgets: list[int | None]) -> list[BudgetTable]:
+    """The tables of a layout at ``budgets``, each holding the runs declared for at least its budget (a run declared
+    for 4K environment steps is in no 100K table, whatever it reached), adjacent budgets that show the same runs at
+    the same step merged (``budget_groups``); then a table per budget below the layout's smallest that runs were
+    declared for, holding those runs alone (no paper row beside them)."""
+    tables: list[BudgetTable] = []
+    for budget in budgets:
+        here = [r for r in runs if declared_for(r, budget)]
+        choice = resolve_budget(here, budget)
+        last = tables[-1] if tables else None
+        if last and here and last.runs == here and last.choices[0].used == choice.used:
+            last.choices.append(choice)
+        else:
+            tables.append(BudgetTable([choice], here, True))
+    placed = {id(r) for t in tables for r in t.runs}
+    below = sorted({b for r in runs if id(r) not in placed and (b := run_budget(r)) is not None})
+    for budget in below:
+        here = [r for r in runs if id(r) not in placed and run_budget(r) == budget]
+        tables.append(BudgetTable([resolve_budget(here, budget)], here, False))
+    return tables
+
+
+def below_line(table: BudgetTable, budgets: list[int | None]) -> str:
+    """Why a table of a budget only our runs declared has no paper row."""
+    layout = ", ".join(format_budget(b) for b in budgets if b is not None)
+    return (
+        f"**Not a budget of this layout:** these runs were declared for {format_budget(table.choices[0].requested)} "
+        f"environment steps (`--total-timesteps`), below its budgets ({layout}), so they are shown at their own "
+        "budget, with no paper row beside them."
+    )
+
+
+# The flags of a run that say how it runs or which run it is, not the protocol it follows.
+# bf16: the precision has a column of its own in the Runs table and a note where a cell mixes precisions.
+_NOT_PROTOCOL = frozenset({"exp_name", "env", "seed", "preset", "bf16"})
+_SETTING_WORDS = {
+    "total_timesteps": lambda v: f"{format_budget(v)} steps",
+    "image_size": lambda v: f"{v} px",
+    "batch_size": lambda v: f"batch {v}",
+    "learning_starts": lambda v: f"warm-up {v:,}",
+    "buffer_size": lambda v: f"buffer {v:,}",
+    "eval_every": lambda v: f"eval every {v:,}",
+    "eval_episodes": lambda v: f"{v} eval episode{'s' if v != 1 else ''}",
+}
+
+
+@cache
+def _agent_defaults(agent: str, preset: str, task: str) -> dict | None:
+    """The ``Args`` defaults of ``agents/<agent>.py`` under ``preset`` for ``task``; None where it cannot be read."""
+    import dataclasses
+
+    from resact_bench.agent_files import load_agent
+    from resact_bench.errors import ResactBenchError
+    from resact_bench.presets import preset_args
+
+    try:
+        return dataclasses.asdict(preset_args(load_agent(agent).Args, preset, task))
+    except (OSError, ImportError, AttributeError, TypeError, ValueError, ResactBenchError):
+        # no such agent file (or one that does not import), an unknown preset or task: the run is not compared
+        return None
+
+
+def run_settings(run: Run) -> str:
+    """The protocol ``run`` ran under, in words: its stated protocol, ``paper`` where every recorded flag that is not
+    logistics (``records.RESUME_MAY_CHANGE``, the command's flags, which run it is) has the agent's default (under
+    the run's preset, for its task) and its budget is one of its task's, else ``custom: 64 px, batch 64, ...``."""
+    from resact_bench.records import COMMAND_FLAGS, RESUME_MAY_CHANGE
+
+    if run.protocol:
+        return run.protocol
+    args = run.config.get("args")
+    compared = {k: v for k, v in (args or {}).items() if k not in _NOT_PROTOCOL | RESUME_MAY_CHANGE | COMMAND_FLAGS}
+    if not compared:
+        return "paper"
+    defaults = _agent_defaults(run.agent, str(args.get("preset", "ours")), run.task)
+    if defaults is None:
+        return (
+            f"not compared (no defaults of `{run.agent}` under preset {args.get('preset', 'ours')!r} to compare with)"
+        )
+    differ = []
+    for key, value in compared.items():
+        if key not in defaults:
+            continue  # a flag the agent no longer has: nothing to compare with
+        if key == "total_timesteps":
+            budget = run_budget(run)
+            if budget is not None and budget not in task_facts(run.task, [run]).budgets:
+                differ.append(key)
+        elif value != defaults[key]:
+            differ.append(key)
+    if args.get("preset", "ours") != "ours":
+        differ.insert(0, "preset")
+    if not differ:
+        return "paper"
+    order = list(_SETTING_WORDS)
+    differ.sort(key=lambda k: (order.index(k) if k in order else len(order), k))
+    words = [
+        f"preset {args['preset']}"
+        if k == "preset"
+        else _setting_word(k, run_budget(run) if k == "total_timesteps" else args[k])
+        for k in differ
+    ]
+    return "custom: " + ", ".join(words)
+
+
+def _setting_word(key: str, value) -> str:
+    try:
+        return _SETTING_WORDS[key](value) if key in _SETTING_WORDS else f"{key} {value}"
+    except (TypeError, ValueError):
+        return f"{key} {value}"
+
+
 def group_heading(group: list[BudgetChoice]) -> tuple[str, str, list[str]]:
     """``budget_heading`` of a budget group: for several budgets, one heading naming them all."""
     if len(group) == 1:
@@ -366,15 +514,28 @@ def group_heading(group: list[BudgetChoice]) -> tuple[str, str, list[str]]:
 
 
 def table_cells(
-    ctx: Context, agents: list[str], tasks: list[str], budget: int | None, value=lambda r: r.return_mean
+    ctx: Context, agents: list[str], tasks: list[str], budget: int | None, value=lambda r: r.return_mean, last: int = 1
 ) -> dict[tuple[str, str], Cell | None]:
-    """One cell per (agent, task) at ``budget``: None where the agent has no run on the task."""
+    """One cell per (agent, task) at ``budget`` (``make_cell``'s ``last``): None where the agent has no run there."""
     out = {}
     for agent in agents:
         for task in tasks:
             runs = ctx.by_cell.get((agent, task), [])
-            out[agent, task] = make_cell(runs, budget, value) if runs and budget is not None else None
+            out[agent, task] = make_cell(runs, budget, value, last) if runs and budget is not None else None
     return out
+
+
+def settings_lines(runs: Iterable[Run]) -> list[str]:
+    """A note per (agent, task, settings) of runs made at other settings than the paper's (``run_settings``)."""
+    by: dict[tuple[str, str, str], list[int]] = {}
+    for run in runs:
+        if run.protocol is None and (settings := run_settings(run)) != "paper":
+            by.setdefault((run.agent, run.task, settings), []).append(run.seed)
+    return [
+        f"ours, {agent} on {task} (seed{'s' if len(seeds) > 1 else ''} {seeds_text(seeds)}): not the paper's "
+        f"settings: {settings} (the Protocol column of the Runs table)."
+        for (agent, task, settings), seeds in sorted(by.items())
+    ]
 
 
 def note_cells(

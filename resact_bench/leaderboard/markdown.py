@@ -27,11 +27,17 @@ budget all of them reached, and its header says so; a missing cell is ``—`` an
 from __future__ import annotations
 
 import json
-
 from pathlib import Path
 
 import resact_bench as rb
-from resact_bench.leaderboard.aggregate import format_budget, format_steps, seeds_text
+from resact_bench.leaderboard.aggregate import (
+    STD_TEXT,
+    figure_last,
+    figure_text,
+    format_budget,
+    format_steps,
+    seeds_text,
+)
 from resact_bench.leaderboard.layout import (
     BEFORE,
     GROUP_TITLES,
@@ -45,11 +51,12 @@ from resact_bench.leaderboard.layout import (
     count,
     md_table,
     pair_columns,
+    run_settings,
 )
 from resact_bench.leaderboard.paper import PaperTables
 from resact_bench.leaderboard.protocols import Protocol
 from resact_bench.leaderboard.runs import Problem, Run
-from resact_bench.leaderboard.sections import aggregate_section, curves_section
+from resact_bench.leaderboard.sections import aggregate_section, curves_section, figures_line
 from resact_bench.leaderboard.tables import driving_table, driving_tasks, pair_tables, peer_tables
 
 __all__ = ["Options", "render"]
@@ -136,10 +143,16 @@ def _protocol_section(ctx: Context, protocol: Protocol) -> list[str]:
             f"({protocol.budget:,} environment steps).",
             "",
         ]
-    body = pair_tables(sub, protocol.name, tasks, [protocol.budget])
-    out += [line.replace("(Table 1 layout)", f"(Table 1 layout, protocol `{protocol.name}`)") for line in body]
-    out += _paper_reference(ctx, agents, tasks)
-    out += aggregate_section(sub, protocol.name, tasks, [protocol.budget])
+    if protocol.figures_declared:
+        out += [figures_line(protocol), ""]
+    for i, figure in enumerate(protocol.figures):
+        what = f"; {('primary', 'secondary')[i]} figure: {figure_text(figure, protocol.budget)}"
+        what = what if protocol.figures_declared else ""
+        title = f"### Each baseline beside its +ResAct (Table 1 layout, protocol `{protocol.name}`{what})"
+        out += pair_tables(sub, protocol.name, tasks, [protocol.budget], figure_last(figure), title)
+        out += _paper_reference(ctx, agents, tasks) if i == 0 else []
+        title = f"### Aggregates over tasks (rliable{what})"
+        out += aggregate_section(sub, protocol.name, tasks, [protocol.budget], figure_last(figure), i == 0, title)
     out += curves_section(sub, protocol.name, tasks, tag=protocol.name)
     return out
 
@@ -211,7 +224,7 @@ def _runs_section(ctx: Context) -> list[str]:
     rows = []
     cells: dict[tuple[str, str, str], list[Run]] = {}
     for run in ctx.runs:
-        cells.setdefault((run.protocol or "", run.agent, run.task), []).append(run)
+        cells.setdefault((run_settings(run), run.agent, run.task), []).append(run)
     for (protocol, agent, task), runs in sorted(cells.items()):
         finished = sum(r.finished for r in runs)
         episodes = sorted({e.episodes for r in runs for e in r.evals if e.episodes is not None})
@@ -219,7 +232,7 @@ def _runs_section(ctx: Context) -> list[str]:
             [
                 f"`{agent}`",
                 f"`{task}`",
-                protocol or "paper",
+                protocol,
                 seeds_text(r.seed for r in runs),
                 f"{sum(len(r.evals) for r in runs)}",
                 ", ".join(str(e) for e in episodes) or "?",
@@ -294,7 +307,7 @@ def render(
         "never a later one.",
         "- A table whose runs have not all reached its budget is shown at the largest budget all of them reached, and "
         "its header says so.",
-        "- Cells are mean ± std over seeds (population std, ddof=0; `(n=k)` where a cell has fewer seeds than the "
+        f"- Cells are mean ± std ({STD_TEXT}; `(n=k)` where a cell has fewer seeds than the "
         f"table's others). {MISSING} is a missing cell; what is missing is listed under each table.",
         "- Rows or columns marked **paper** are transcribed from the ResAct paper (Liu, Peng and Tian, *Visual "
         "Reinforcement Learning with Residual Action*; `leaderboard/paper/`, see its README); those marked **ours** "
@@ -314,25 +327,30 @@ def render(
     if not runs:
         inputs = ", ".join(f"`{p}`" for p in options.inputs) or "the inputs"
         out += [
-            f"**No runs found** under {inputs}: the tables below show the paper's numbers and {MISSING} for ours.",
+            f"**No runs found** under {inputs}: the tables below show the paper's numbers and {MISSING} for ours."
+            if options.full_layout
+            else f"**No runs found** under {inputs}: nothing to show (`--full-layout` shows the paper's tables).",
             "",
         ]
     for name in sorted({r.protocol for r in runs if r.protocol}):
         out += _protocol_section(everything, protocols[name])
     for group, group_tasks, budgets in _groups(ctx):
+        section = ctx.in_group(group)
+        if not section.runs and not options.full_layout:
+            continue  # a group without runs of ours: its paper tables are in the paper
         if group in GROUP_TITLES:
             out += [f"## {GROUP_TITLES[group]} (group `{group}`)", ""]
         else:
             out += ["## Tasks without a group" if group == "ungrouped" else f"## Group `{group}`", ""]
-        section = ctx.in_group(group)
         out += pair_tables(section, group, group_tasks, budgets)
         if paper is not None:
             for table in PEER_TABLES.get(group, ()):
                 out += peer_tables(section, table)
         out += aggregate_section(section, group, group_tasks, budgets)
         out += curves_section(section, group, group_tasks)
-    out += driving_table(ctx)
     driving = driving_tasks(ctx)
+    if options.full_layout or any(r.task in driving for r in ctx.runs):
+        out += driving_table(ctx)
     if any(r.task in driving for r in runs):
         out += curves_section(ctx, "driving", driving)
     out += _analyses_section(everything)

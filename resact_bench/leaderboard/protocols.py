@@ -6,13 +6,19 @@ above a run directory wins)::
     {"schema": 1, "name": "cpu-mini", "title": "CPU mini protocol", "budget": 50000,
      "description": "...", "reductions": ["50K environment steps (paper: 100K and 500K)", ...],
      "settings": {"image_size": 64, "batch_size": 64, "bf16": "off", ...},
-     "agent_settings": {"rad": {"crop_size": 59}, ...}}
+     "agent_settings": {"rad": {"crop_size": 59}, ...},
+     "figures": {"primary": "final", "secondary": "mean_last_3"}}
 
 ``settings`` (for every agent) and ``agent_settings`` (per agent) are ``Args`` fields each run's ``config.json`` must
 hold with exactly these values; ``reductions`` say, in words, how the protocol departs from the paper's; the
 leaderboard prints them in the section's header, so no number of a stated protocol is shown without them. A run that
 does not match its protocol is reported as an input problem and left out; so is a pair (a baseline and its
 ``_resact`` twin on the same task and seed) whose settings differ in anything but RAL/ODL and run logistics.
+
+``figures`` (optional) pre-registers what the section reports: a ``primary`` figure and, optionally, a ``secondary``
+one (``aggregate.FIGURES``: ``final``, the score at the budget as the paper's tables; ``mean_last_K``, each run's
+mean over its last K evaluations up to the budget, which does not hinge on a single evaluation). Without it the
+section shows ``final`` alone, as before.
 
 - ``Protocol`` / ``read_protocol(path)``: one ``protocol.json``.
 - ``assign_protocols(runs, problems)``: each run's protocol (``Run.protocol``), the protocols found, and the runs
@@ -26,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from resact_bench.leaderboard.aggregate import FIGURES, figure_last
 from resact_bench.leaderboard.runs import PROTOCOL_FILE, Problem, Run, protocol_file
 from resact_bench.records import COMMAND_FLAGS, RESUME_MAY_CHANGE
 
@@ -49,6 +56,10 @@ class Protocol:
     settings: dict[str, Any] = field(default_factory=dict)
     agent_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
     path: Path | None = None
+    figures: tuple[str, ...] = ("final",)
+    """The pre-registered figures, primary first (``aggregate.FIGURES``); ``("final",)`` where none is declared."""
+    figures_declared: bool = False
+    """Whether ``protocol.json`` names its figures (the section then says they were pre-registered)."""
 
     def expected(self, agent: str) -> dict[str, Any]:
         """The ``Args`` values a run of ``agent`` must have under this protocol."""
@@ -83,6 +94,7 @@ def read_protocol(path: str | Path) -> Protocol:
         raise ValueError(
             f"{path}: settings must be an object of Args fields, agent_settings an object of such objects per agent"
         )
+    figures = _read_figures(path, data.get("figures"))
     return Protocol(
         data["name"],
         data["title"],
@@ -92,7 +104,28 @@ def read_protocol(path: str | Path) -> Protocol:
         settings,
         agent_settings,
         path,
+        figures or ("final",),
+        figures is not None,
     )
+
+
+def _read_figures(path: Path, figures: Any) -> tuple[str, ...] | None:
+    """``figures`` of a protocol.json as (primary, secondary?); None when it is absent; ``ValueError`` when invalid."""
+    if figures is None:
+        return None
+    known = "; ".join(f"{k}: {v}" for k, v in FIGURES.items())
+    if not isinstance(figures, dict) or "primary" not in figures or set(figures) - {"primary", "secondary"}:
+        raise ValueError(
+            f"{path}: figures must be an object with a primary figure and optionally a secondary one, e.g. "
+            f'{{"primary": "final", "secondary": "mean_last_3"}}; got {json.dumps(figures)}'
+        )
+    for role in ("primary", "secondary"):
+        name = figures.get(role, "final")
+        if not isinstance(name, str) or figure_last(name) is None:
+            raise ValueError(f"{path}: figures.{role}: unknown figure {json.dumps(name)}; the figures are {known}")
+    if figures.get("secondary") == figures["primary"]:
+        raise ValueError(f"{path}: figures: the secondary figure must differ from the primary ({figures['primary']})")
+    return tuple(figures[r] for r in ("primary", "secondary") if r in figures)
 
 
 def _pair_differences(a: Run, b: Run) -> list[str]:

@@ -13,21 +13,30 @@ from __future__ import annotations
 import numpy as np
 
 from resact_bench.leaderboard import stats
-from resact_bench.leaderboard.aggregate import format_budget, make_cell, provenance_line
+from resact_bench.leaderboard.aggregate import STD_TEXT, figure_text, format_budget, make_cell, provenance_line
 from resact_bench.leaderboard.layout import (
     GROUP_TITLES,
     MISSING,
     PAIR_TABLE,
     Context,
     agent_label,
-    budget_groups,
+    below_line,
+    budget_tables,
     group_heading,
     md_table,
     pair_columns,
 )
 from resact_bench.leaderboard.runs import Run
 
-__all__ = ["aggregate_section", "curves_section", "POI_REPS", "PROFILE_REPS", "CURVE_REPS"]
+__all__ = [
+    "aggregate_section",
+    "curves_section",
+    "figures_line",
+    "ORDERING_RUNS",
+    "POI_REPS",
+    "PROFILE_REPS",
+    "CURVE_REPS",
+]
 
 # Bootstrap replications, at most (``--reps`` below these is used as given). rliable's bootstrap calls the metric once
 # per replication in Python: probability of improvement runs scipy's Mann-Whitney U per task each time (about 1 s per
@@ -35,9 +44,23 @@ __all__ = ["aggregate_section", "curves_section", "POI_REPS", "PROFILE_REPS", "C
 MIN_FIGURE_RUNS = 3
 """Runs per task every agent needs before the rliable figures are drawn (fewer give zero-width intervals and
 step-shaped profiles that say less than the table)."""
+ORDERING_RUNS = 4
+"""Runs per task at or below which the leaderboard says an interval only restates the ordering of the seeds: the
+95% bootstrap interval of the IQM of n <= 4 runs on one task is exactly [min, max] of them (a resample of all-lowest
+or all-but-one-lowest runs is more likely than 2.5%), from 5 runs on it is not."""
 POI_REPS = 2000
 PROFILE_REPS = 2000
 CURVE_REPS = 1000
+
+
+def figures_line(protocol) -> str:
+    """What a stated protocol pre-registered (``figures`` in its protocol.json), for its section's header."""
+    roles = ("primary", "secondary")
+    named = "; ".join(f"{role}: {figure_text(f, protocol.budget)} (`{f}`)" for role, f in zip(roles, protocol.figures))
+    return (
+        f"**Pre-registered figures** (`figures` in protocol.json, fixed before the runs): {named}. Each has its "
+        f"table and rliable aggregates below; ± is the {STD_TEXT}."
+    )
 
 
 def _ci(e: stats.Estimate, single: bool, why: str = "1 run per task") -> str:
@@ -45,14 +68,24 @@ def _ci(e: stats.Estimate, single: bool, why: str = "1 run per task") -> str:
     return f"{e.point:.3f}" + (f" (no CI: {why})" if single else f" [{e.low:.3f}, {e.high:.3f}]")
 
 
-def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[int | None]) -> list[str]:
-    """rliable aggregates of one group at each budget (same budget fallback as the tables); empty without runs."""
+def aggregate_section(
+    ctx: Context,
+    group: str,
+    tasks: list[str],
+    budgets: list[int | None],
+    last: int = 1,
+    figures: bool = True,
+    heading: str = "### Aggregates over tasks (rliable)",
+) -> list[str]:
+    """rliable aggregates of one group at each budget (the tables' budgets and runs, ``budget_tables``); empty
+    without runs. ``last`` > 1: each run's score is its mean over its last ``last`` evaluations (``make_cell``);
+    ``figures``: draw the interval and profile figures (where ``options.figures_dir`` is set)."""
     group_runs = [r for r in ctx.runs if r.task in tasks]
     if not group_runs:
         return []
     options = ctx.options
     out = [
-        "### Aggregates over tasks (rliable)",
+        heading,
         "",
         f"Scores normalised by each task's max score (DMC: 1000); point estimates by `rliable.metrics`; 95% "
         f"stratified-bootstrap confidence intervals by `rliable.library` ({options.reps:,} replications, "
@@ -63,21 +96,26 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
     ]
     agents = [a for a in pair_columns({r.agent for r in group_runs}) if any(r.agent == a for r in group_runs)]
     no_max = [t for t in tasks if ctx.facts[t].max_score is None and any(r.task == t for r in group_runs)]
-    for group_budgets in budget_groups(group_runs, budgets):
+    for layout_table in budget_tables(group_runs, budgets):
+        if not layout_table.runs:
+            continue
+        group_budgets, here = layout_table.choices, ctx.with_runs(layout_table.runs)
         choice, budget = group_budgets[0], group_budgets[0].requested
-        heading, used, explain = group_heading(group_budgets)
-        out += [f"#### {heading}", ""] + ([*explain, ""] if explain else [])
-        out += [f"Ours: {provenance_line(group_runs)}.", ""]
+        heading_text, used, explain = group_heading(group_budgets)
+        out += [f"#### {heading_text}", ""] + ([*explain, ""] if explain else [])
+        if not layout_table.declared and any(b is not None for b in budgets):
+            out += [below_line(layout_table, budgets), ""]
+        out += [f"Ours: {provenance_line(layout_table.runs)}.", ""]
         matrices: dict[str, tuple[np.ndarray, list[str]]] = {}
         notes = []
         for agent in agents:
             cols, names = [], []
             for task in tasks:
-                runs = ctx.by_cell.get((agent, task))
+                runs = here.by_cell.get((agent, task))
                 facts = ctx.facts[task]
                 if not runs or facts.max_score is None:
                     continue
-                cell = make_cell(runs, choice.used)
+                cell = make_cell(runs, choice.used, last=last)
                 if cell is not None:
                     cols.append([v / facts.max_score for v in cell.values])
                     names.append(task)
@@ -105,15 +143,21 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
             rows.append(row + [_ci(est[m], matrix.shape[0] == 1) for m in stats.METRICS])
             if matrix.shape[0] == 1:
                 single.append(f"`{agent}`")
-            elif matrix.shape[0] < 3:
-                few.append(f"`{agent}` ({matrix.shape[0]} runs)")
+            elif matrix.shape[0] <= ORDERING_RUNS:
+                iqm = est["IQM"]
+                exact = bool(np.isclose(iqm.low, matrix.min()) and np.isclose(iqm.high, matrix.max()))
+                few.append(f"`{agent}` ({matrix.shape[0]} runs{', interval = [min, max]' if exact else ''})")
             if matrix.shape[1] < 3:
                 narrow.append(f"`{agent}` ({matrix.shape[1]} task{'s' if matrix.shape[1] > 1 else ''})")
         if single:
             notes.append(f"One run per task for {', '.join(single)}: nothing to resample, so no interval is given.")
         if few:
             notes.append(
-                f"Few runs per task for {', '.join(few)}: intervals from so few runs understate the uncertainty."
+                f"**The intervals only restate the ordering of the seeds** for {', '.join(few)}: at "
+                f"{ORDERING_RUNS} or fewer runs per task the bootstrap resamples so few runs that the IQM's 95% "
+                "interval is (on one task, exactly) the [min, max] of the runs' scores, so intervals that do not "
+                "overlap say that every run of one agent scored above every run of the other, and no more; they "
+                "understate the uncertainty."
             )
         if narrow:
             notes.append(
@@ -130,7 +174,7 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
             )
         out += [""] + [f"- {n}" for n in notes] + ([""] if notes else [])
         # Probability of improvement of each +ResAct over its baseline, on the tasks both ran.
-        poi_rows = []
+        poi_rows, few_sides = [], []
         for base in [a for a in agents if not a.endswith("_resact")]:
             twin = f"{base}_resact"
             if base not in matrices or twin not in matrices:
@@ -150,12 +194,21 @@ def aggregate_section(ctx: Context, group: str, tasks: list[str], budgets: list[
             poi_rows.append(
                 [f"{agent_label(twin)} > {agent_label(base)}", f"{len(common)}", f"{runs[0]} vs {runs[1]}", cell]
             )
+            if not single and min(runs) <= ORDERING_RUNS:
+                few_sides.append(f"{agent_label(twin)} > {agent_label(base)}: {runs[0]} vs {runs[1]}")
         if poi_rows:
             out += md_table(["Probability of improvement", "Tasks", "Runs per task", "P(X > Y)"], poi_rows, right=1)
             out += [""]
+            if few_sides:
+                out += [
+                    f"- **P(X > Y) at {ORDERING_RUNS} or fewer runs a side restates the ordering of the seeds** "
+                    f"({', '.join(few_sides)}): it counts which runs beat which, and its interval resamples those few "
+                    "runs; complete separation gives 1.000 [1.000, 1.000], which is not certainty.",
+                    "",
+                ]
         else:
             out += ["Probability of improvement: no agent has both itself and its +ResAct twin in this group.", ""]
-        if options.figures_dir is not None:
+        if options.figures_dir is not None and figures:
             # an agent with too few runs is left out of the figures, not the others with it
             shown = {a: v for a, v in matrices.items() if v[0].shape[0] >= MIN_FIGURE_RUNS}
             if shown:

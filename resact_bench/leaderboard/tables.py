@@ -21,8 +21,10 @@ from resact_bench.leaderboard.layout import (
     Notes,
     agent_label,
     average_text,
-    budget_groups,
+    below_line,
     budget_heading,
+    budget_tables,
+    declared_for,
     facts_lines,
     fmt_cell,
     fmt_value,
@@ -30,20 +32,29 @@ from resact_bench.leaderboard.layout import (
     md_table,
     note_cells,
     pair_columns,
+    runs_text,
+    settings_lines,
     table_cells,
 )
 
 __all__ = ["pair_tables", "peer_tables", "driving_table", "driving_tasks"]
 
 
-def pair_tables(ctx: Context, group: str, tasks: list[str], budgets: list[int | None]) -> list[str]:
-    """Table 1 layout for one group: a table per budget, rows ``ours`` and (for paper groups) ``paper`` per task."""
+def pair_tables(
+    ctx: Context, group: str, tasks: list[str], budgets: list[int | None], last: int = 1, heading: str = ""
+) -> list[str]:
+    """Table 1 layout for one group: a table per budget, rows ``ours`` and (for paper groups) ``paper`` per task.
+
+    Each run sits in the tables of the budget it was declared for (``budget_tables``). Without
+    ``options.full_layout`` only the tables, tasks and pairs that hold runs are shown. ``last`` > 1: each run's
+    score is its mean over its last ``last`` evaluations up to the budget (``make_cell``)."""
     table = PAIR_TABLE.get(group)
     paper = ctx.paper if table else None
+    full = ctx.options.full_layout
     agents_run = {r.agent for r in ctx.runs if r.task in tasks}
-    always = BASELINES if group == "common6" else ("deeprad",) if group == "hard5" else ()
+    always = (BASELINES if group == "common6" else ("deeprad",) if group == "hard5" else ()) if full else ()
     agents = pair_columns(agents_run | set(always))
-    out = ["### Each baseline beside its +ResAct (Table 1 layout)", ""]
+    out = [heading or "### Each baseline beside its +ResAct (Table 1 layout)", ""]
     if table:
         out += [
             f"Paper rows: the paper's {table.replace('table', 'Table ')}, 5 seeds, as printed."
@@ -51,23 +62,29 @@ def pair_tables(ctx: Context, group: str, tasks: list[str], budgets: list[int | 
             "",
         ]
     out += [line for note in facts_lines(ctx, tasks) for line in (note, "")]
-    runs = ctx.runs_of(agents, tasks)
-    for group_budgets in budget_groups(runs, budgets):
+    for layout_table in budget_tables(ctx.runs_of(agents, tasks), budgets):
+        if not layout_table.runs and not full:
+            continue
+        runs, group_budgets = layout_table.runs, layout_table.choices
+        here = ctx.with_runs(runs)
+        shown = tasks if full else [t for t in tasks if any(r.task == t for r in runs)]
         choice = group_budgets[0]
-        heading, used, explain = group_heading(group_budgets)
-        cells = table_cells(ctx, agents, tasks, choice.used)
+        heading_text, used, explain = group_heading(group_budgets)
+        cells = table_cells(here, agents, shown, choice.used, last=last)
         n_max = max((c.n for c in cells.values() if c), default=0)
-        out += [f"#### {heading}", ""]
+        out += [f"#### {heading_text}", ""]
         out += [*explain, ""] if explain else []
+        if not layout_table.declared and any(b is not None for b in budgets):
+            out += [below_line(layout_table, budgets), ""]
         out += [f"Ours: {provenance_line(runs, [c for c in cells.values() if c])}.", ""]
         header = ["Task", "Source"] + [
             f"{'+ResAct' if a.endswith('_resact') else agent_label(a)}<br>`{a}`" for a in agents
         ]
         rows, notes = [], Notes()
-        note_cells(notes, cells, ctx, choice.used, agent_label)
+        note_cells(notes, cells, here, choice.used, agent_label)
         paper_missing = set()
-        paper_budgets = [c.requested for c in group_budgets] if paper is not None else []
-        for task in tasks:
+        paper_budgets = [c.requested for c in group_budgets] if paper is not None and layout_table.declared else []
+        for task in shown:
             rows.append(
                 [ctx.label(task), f"ours ({used})"] + [fmt_cell(cells[a, task], n_max, choice.used) for a in agents]
             )
@@ -80,25 +97,35 @@ def pair_tables(ctx: Context, group: str, tasks: list[str], budgets: list[int | 
                     if score is None:
                         paper_missing.add(a)
                 rows.append(row)
-        rows.append(["**Average**", f"ours ({used})"] + [average_text([cells[a, t] for t in tasks]) for a in agents])
-        for budget in paper_budgets:
-            row = ["", f"paper ({format_budget(budget)})"]
-            for a in agents:
-                method = paper.method_of_agent(table, a)
-                avg = paper.average(table, method, budget) if method else None
-                row.append(avg.average_text if avg else MISSING)
-            rows.append(row)
+        if shown == tasks:  # an average over some of the group's tasks is not the paper's Average
+            rows.append(
+                ["**Average**", f"ours ({used})"] + [average_text([cells[a, t] for t in tasks]) for a in agents]
+            )
+            for budget in paper_budgets:
+                row = ["", f"paper ({format_budget(budget)})"]
+                for a in agents:
+                    method = paper.method_of_agent(table, a)
+                    avg = paper.average(table, method, budget) if method else None
+                    row.append(avg.average_text if avg else MISSING)
+                rows.append(row)
         out += md_table(header, rows, right=2)
-        if any(c is None for c in cells.values()):
+        if shown == tasks and any(c is None for c in cells.values()):
             notes.other.insert(
                 0, f"ours, Average: {MISSING} where a column lacks a task (an average needs all {len(tasks)})."
+            )
+        elif shown != tasks:
+            notes.other.insert(
+                0,
+                f"Only the tasks with runs here are shown ({len(shown)} of the group's {len(tasks)}), so no Average "
+                "row (the paper's averages all of them; `--full-layout` shows every task).",
             )
         if paper_missing:
             names = ", ".join(f"{agent_label(a)} (`{a}`)" for a in agents if a in paper_missing)
             notes.other.append(
                 f"paper {MISSING}: not reported in the paper's {table.replace('table', 'Table ')}: {names}."
             )
-        out += notes.lines(len(tasks)) + [""]
+        notes.other += settings_lines(runs)
+        out += notes.lines(len(shown)) + [""]
     return out
 
 
@@ -125,9 +152,22 @@ def peer_tables(ctx: Context, table: str) -> list[str]:
         + ".",
         "",
     ]
-    runs = ctx.runs_of(ours, tasks)
+    all_runs = ctx.runs_of(ours, tasks)
+    if not ctx.options.full_layout and not any(declared_for(r, b) for r in all_runs for b in paper.budgets(table)):
+        return []  # no run of ours for this layout's budgets: the paper's table alone is in the paper
     shown: dict[int | None, str] = {}  # our step -> the budget whose table first showed our columns at it
+    below = [r for r in all_runs if not any(declared_for(r, b) for b in paper.budgets(table))]
+    if below:
+        out += [
+            f"Not in this layout: {runs_text(below)}, declared for fewer environment steps than its budgets "
+            "(see the Table 1 layout above).",
+            "",
+        ]
     for budget in paper.budgets(table):
+        runs = [r for r in all_runs if declared_for(r, budget)]
+        if not runs and not ctx.options.full_layout:
+            continue
+        here = ctx.with_runs(runs)
         choice = resolve_budget(runs, budget)
         heading, used, explain = budget_heading(choice)
         if runs and choice.used in shown:  # our columns would repeat the table above: show the paper's alone
@@ -139,7 +179,7 @@ def peer_tables(ctx: Context, table: str) -> list[str]:
         else:
             ours_here = ours
             shown[choice.used] = format_budget(budget)
-        cells = table_cells(ctx, ours_here, tasks, choice.used)
+        cells = table_cells(here, ours_here, tasks, choice.used)
         n_max = max((c.n for c in cells.values() if c), default=0)
         out += [f"#### {heading}", ""]
         out += [*explain, ""] if explain else []
@@ -169,11 +209,12 @@ def peer_tables(ctx: Context, table: str) -> list[str]:
         rows.append(avg_row)
         out += md_table(header, rows)
         notes = Notes()
-        note_cells(notes, cells, ctx, choice.used, lambda a: label[a])
+        note_cells(notes, cells, here, choice.used, lambda a: label[a])
         if any(c is None for c in cells.values()):
             notes.other.insert(
                 0, f"ours, Average: {MISSING} where a column lacks a task (an average needs all {len(tasks)})."
             )
+        notes.other += settings_lines(runs) if ours_here else []
         out += notes.lines(len(tasks)) + [""]
     return out
 

@@ -44,13 +44,15 @@ def test_budget_fallback_is_the_largest_step_all_runs_reached(tmp_path, write):
     assert resolve_budget(runs, None).used == 60_000
 
 
-def test_cell_is_mean_and_population_std_over_seeds(tmp_path, write):
+def test_cell_is_mean_and_sample_std_over_seeds(tmp_path, write):
+    """± is the sample std (ddof 1): at 3 seeds the population std (ddof 0) would understate the spread."""
     runs = _runs(
         tmp_path, write, [("rad", s, [(0, 0.0), (100_000, v)]) for s, v in [(1, 100.0), (2, 200.0), (3, 600.0)]]
     )
     cell = make_cell(runs, 100_000)
     assert cell.values == (100.0, 200.0, 600.0) and cell.seeds == (1, 2, 3) and cell.steps == (100_000,) * 3
-    assert cell.mean == pytest.approx(300.0) and cell.std == pytest.approx(np.std([100, 200, 600]))
+    assert cell.mean == pytest.approx(300.0) and cell.std == pytest.approx(np.std([100, 200, 600], ddof=1))
+    assert cell.std == pytest.approx(264.575, abs=1e-3) and make_cell(runs[:1], 100_000).std == 0.0
     assert make_cell(runs, 50_000).values == (0.0, 0.0, 0.0)
 
 

@@ -34,13 +34,13 @@ def test_cli_writes_markdown_figures_and_csv(tmp_path, write, capsys):
     out = tmp_path / "board" / "README.md"
     (tmp_path / "board" / "figures").mkdir(parents=True)
     (tmp_path / "board" / "figures" / "curves_dmc__gone.png").write_bytes(b"stale")
-    assert main([str(results), "--out", str(out), "--reps", "100"]) == 0
+    assert main([str(results), "--out", str(out), "--reps", "100", "--full-layout"]) == 0
     captured = capsys.readouterr()
     assert f"{evals}:4: " in captured.err and f"{results / 'stray'}: not a run directory" in captured.err
     md = out.read_text()
     assert f"    resact-bench leaderboard {results} --out {out} --reps 100" in md
     assert f"`{evals}:4: " in md
-    assert "| Finger, Spin | ours (100K) | — | — | — | — | — | — | 400 ± 82 | 900 ± 0 |" in md
+    assert "| Finger, Spin | ours (100K) | — | — | — | — | — | — | 400 ± 100 | 900 ± 0 |" in md
     links = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
     # common6: 100K and 500K share one table (the runs stop at 100K), so one pair of rliable figures; hard5 has one
     # run per task: no figures, a sentence instead

@@ -53,12 +53,12 @@ def known(tmp_path, write):
 def test_table1_layout_numbers_equal_hand_computed(known):
     md = _render([known])
     table = _section(md, "#### 100K and 500K environment steps: ours shown at 100K (not all runs reached 500K)")
-    # deeprad cartpole: mean(100, 300) = 200, population std 100; deeprad_resact: mean(100, 150) = 125, std 25
-    assert "| Cartpole, Swingup | ours (100K) | — | — | — | — | — | — | 200 ± 100 | 125 ± 25 |" in table
+    # deeprad cartpole: mean(100, 300) = 200, sample std (ddof 1) 141; deeprad_resact: mean(100, 150) = 125, std 35
+    assert "| Cartpole, Swingup | ours (100K) | — | — | — | — | — | — | 200 ± 141 | 125 ± 35 |" in table
     assert (
         "|  | paper (100K) | 237 ± 49 | 446 ± 39 | 389 ± 44 | 482 ± 46 | 694 ± 28 | 785 ± 72 | 703 ± 36 | 819 ± 44 |"
     ) in table
-    assert "| Ball in cup, Catch | ours (100K) | — | — | — | — | — | — | — | 625 ± 25 |" in table
+    assert "| Ball in cup, Catch | ours (100K) | — | — | — | — | — | — | — | 625 ± 35 |" in table
     # Average of deeprad_resact: mean of 125, 225, ..., 625 = 375.0; deeprad lacks five tasks: no average
     assert "| **Average** | ours (100K) | — | — | — | — | — | — | — | 375.0 |" in table
     assert "|  | paper (100K) | 167.3 | 380.3 | 460.5 | 563.6 | 663.6 | 767.8 | 695.1 | 822.1 |" in table
@@ -79,7 +79,7 @@ def test_table2_layout_puts_our_resact_beside_the_peers(known):
     ) in table
     assert (
         "| Walker, Walk | 403 ± 24 | 747 ± 65 | 460 ± 173 | 643 ± 114 | 595 ± 104 | 601 ± 103 | 574 ± 94 | "
-        "772 ± 65 | 425 ± 25 |" in table
+        "772 ± 65 | 425 ± 35 |" in table
     )
     assert "| **Average** | 559.7 | 739.0 | 729.8 | 772.8 | 711.1 | 730.7 | 695.0 | 822.1 | 375.0 |" in table
 
@@ -94,7 +94,7 @@ def test_budget_fallback_labels_what_was_measured(known):
     )  # the Table 1 layout and the aggregates
     assert "#### 500K environment steps: ours shown" not in common6
     table = _section(md, "#### 100K and 500K environment steps: ours shown at 100K (not all runs reached 500K)")
-    assert "| Cartpole, Swingup | ours (100K) | — | — | — | — | — | — | 200 ± 100 | 125 ± 25 |" in table
+    assert "| Cartpole, Swingup | ours (100K) | — | — | — | — | — | — | 200 ± 141 | 125 ± 35 |" in table
     assert "|  | paper (100K) | 237 ± 49 |" in table and "|  | paper (500K) | 330 ± 73 |" in table
     assert table.count("| Cartpole, Swingup | ours (100K)") == 1
     assert "**Budget fallback:** not every run has reached 500K environment steps, so our rows show 100K" in table
@@ -116,7 +116,7 @@ def test_fallback_to_the_earliest_stopping_run(tmp_path, write):
     md = _render([tmp_path])
     table = _section(md, "#### 100K and 500K environment steps: ours shown at 60K (not all runs reached 100K or 500K)")
     assert "the earliest to stop: rad_resact on dmc/finger_spin (seed 1)" in table
-    assert "| Finger, Spin | ours (60K) | — | — | — | — | 15 ± 5 | 40 (n=1) | — | — |" in table
+    assert "| Finger, Spin | ours (60K) | — | — | — | — | 15 ± 7 | 40 (n=1) | — | — |" in table
 
 
 def test_records_before_the_budget_are_marked(tmp_path, write):
@@ -141,7 +141,10 @@ def test_aggregates_equal_hand_computed(known):
     # P(resact > deeprad) on cartpole: (0.1, 0.15) vs (0.1, 0.3) = 1.5 / 4
     assert re.search(r"\| DeepRAD \+ResAct > DeepRAD \| 1 \| 2 vs 2 \| 0\.375 \[[\d.]+, [\d.]+\] \|", section)
     assert "Agents cover different tasks" in section
-    assert "Few runs per task for `deeprad` (2 runs), `deeprad_resact` (2 runs)" in section
+    assert (
+        "**The intervals only restate the ordering of the seeds** for `deeprad` (2 runs, interval = [min, max]), "
+        "`deeprad_resact` (2 runs)" in section
+    )
     assert "Few tasks for `deeprad` (1 task)" in section
 
 
@@ -177,7 +180,7 @@ def test_malformed_line_is_reported_and_the_rest_aggregates(known):
         f.write('{"schema": 1, "env_steps": 150000, "return_mean": 12')  # cut short by a crash
     md = _render([known])
     assert f"- `{evals}:4: " in md and "## Input problems (1)" in md
-    assert "| Cartpole, Swingup | ours (100K) | — | — | — | — | — | — | 200 ± 100 | 125 ± 25 |" in md
+    assert "| Cartpole, Swingup | ours (100K) | — | — | — | — | — | — | 200 ± 141 | 125 ± 35 |" in md
 
 
 def test_driving_metrics_table4_layout(tmp_path, write):
@@ -208,10 +211,10 @@ def test_driving_metrics_table4_layout(tmp_path, write):
         "| ResAct | paper (CARLA, 100k) | 283 ± 25.3 | 299 ± 24.6 | 2744 ± 122.6 | 7.07% ± 0.010% | "
         "0.30% ± 0.029% | — |"
     ) in section
-    # steer 0.1, 0.3 -> 20% ± 10%; brake 0.05 -> 5% ± 0%; crashed 0, 1 -> a rate of 0.5 ± 0.5
+    # steer 0.1, 0.3 -> 20% ± 14.1% (sample std); brake 0.05 -> 5% ± 0%; crashed 0, 1 -> a rate of 0.5 ± 0.707
     assert (
-        "| DeepRAD +ResAct (`deeprad_resact`) | ours (`highway/carla_highway`, 100K) | 20 ± 10 | 150 ± 50 | "
-        "0 ± 0 | 20% ± 10% | 5% ± 0% | 0.5 ± 0.5 |"
+        "| DeepRAD +ResAct (`deeprad_resact`) | ours (`highway/carla_highway`, 100K) | 20 ± 14.1 | 150 ± 70.7 | "
+        "0 ± 0 | 20% ± 14.1% | 5% ± 0% | 0.5 ± 0.707 |"
     ) in section
     assert "- `highway/carla_highway` at 100K: 2 runs, seeds 1, 2 (2 per cell)" in section
     assert "`crashed`: not in the paper's Table 4" in section

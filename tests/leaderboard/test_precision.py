@@ -40,7 +40,7 @@ def test_bf16_runs_are_labelled_and_a_mixed_cell_is_noted(write, tmp_path):
     config["args"]["bf16"] = "auto"
     (older / "config.json").write_text(json.dumps(config))
     out = tmp_path / "board" / "README.md"
-    assert main([str(tmp_path / "runs"), "--out", str(out), "--reps", "100", "--no-figures"]) == 0
+    assert main([str(tmp_path / "runs"), "--out", str(out), "--reps", "100", "--no-figures", "--full-layout"]) == 0
     text = out.read_text()
     assert "precision: bf16 (2 runs); fp32 (1 run)" in text
     assert (

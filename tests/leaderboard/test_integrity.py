@@ -16,7 +16,8 @@ from .conftest import dmc_spec
 def build(tmp_path, strict=True):
     out = tmp_path / "board" / "README.md"
     code = main(
-        [str(tmp_path / "runs"), "--out", str(out), "--reps", "50", "--no-figures", "--full-layout"] + (["--strict"] if strict else [])
+        [str(tmp_path / "runs"), "--out", str(out), "--reps", "50", "--no-figures", "--full-layout"]
+        + (["--strict"] if strict else [])
     )
     return code, out.read_text()
 
@@ -137,7 +138,9 @@ def test_runs_of_one_task_that_record_different_specs_are_reported(write, tmp_pa
         "'dmc/finger_spin', but most of its runs record group 'common6', budgets 100K, 500K, max score 1000: "
         "this run is shown with them (a task is bucketed one way)"
     ) in md
-    assert "| Finger, Spin | ours (100K) | — | — | — | — | 533 ± 58 |" in md  # all three seeds, in one bucket (sample std)
+    assert (
+        "| Finger, Spin | ours (100K) | — | — | — | — | 533 ± 58 |" in md
+    )  # all three seeds, in one bucket (sample std)
 
 
 def test_a_run_resumed_elsewhere_or_with_other_flags_says_so(write, tmp_path):

@@ -56,7 +56,9 @@ def mini_runs(write, root: Path, seeds=(1, 2, 3), **over) -> None:
 
 def build(tmp_path: Path, *inputs: Path, strict: bool = False) -> tuple[int, str]:
     out = tmp_path / "board" / "README.md"
-    code = main([*map(str, inputs), "--out", str(out), "--reps", "200", "--full-layout"] + (["--strict"] if strict else []))
+    code = main(
+        [*map(str, inputs), "--out", str(out), "--reps", "200", "--full-layout"] + (["--strict"] if strict else [])
+    )
     return code, out.read_text()
 
 

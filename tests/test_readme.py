@@ -78,10 +78,12 @@ def test_cpu_mini_pair_figures_are_pairs_py_output():
     assert done.returncode == 0, done.stderr
     readme = (folder / "README.md").read_text()
     for printed, quoted in [
-        ("rad_resact: 3 runs; at 50,000: 252.3 ± 15.2", "+ResAct 252.3 ± 15.2"),
-        ("rad: 3 runs; at 50,000: 211.5 ± 13.7", "RAD 211.5 ± 13.7"),
+        ("rad_resact: 3 runs; at 50,000: 252.3 ± 18.7", "+ResAct 252.3 ± 18.7"),
+        ("rad: 3 runs; at 50,000: 211.5 ± 16.8", "RAD 211.5 ± 16.8"),
         ("Mann-Whitney U = 9, p = 0.05 one-sided, 0.10 two-sided", "(U = 9) gives p = 0.05 one-sided, 0.10 two-sided"),
         ("Welch t = 2.82 (4.0 df), p = 0.049 two-sided", "p = 0.049 two-sided (t = 2.82, 4.0 df"),
+        ("sac_pixel: 5 runs; at 50,000: 192.8 ± 12.5", "pixel SAC 192.8 ± 12.5"),
+        ("sac_pixel_resact: 5 runs; at 50,000: 183.4 ± 38.6", "+ResAct 183.4 ± 38.6"),
         ("evaluations at 15,000-50,000: 190.0", "RAD 173.0, +ResAct 190.0"),
         ("evaluations at 15,000-50,000: 167.4", "pixel SAC\n  158.7, +ResAct 167.4"),
     ]:

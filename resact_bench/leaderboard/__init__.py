@@ -2,7 +2,7 @@
 
 Regenerate the repository's leaderboard with
 
-    resact-bench leaderboard leaderboard/results --out leaderboard/README.md
+    resact-bench leaderboard leaderboard/results --out leaderboard/README.md --full-layout
 
 Modules, in the order data flows through them:
 

@@ -63,6 +63,7 @@ __all__ = [
     "run_settings",
     "settings_lines",
     "below_line",
+    "table_heading",
     "facts_lines",
     "bucket",
     "table_cells",
@@ -403,6 +404,16 @@ def budget_tables(runs: list[Run], budgets: list[int | None]) -> list[BudgetTabl
         here = [r for r in runs if id(r) not in placed and run_budget(r) == budget]
         tables.append(BudgetTable([resolve_budget(here, budget)], here, False))
     return tables
+
+
+def table_heading(table: BudgetTable) -> tuple[str, str, list[str]]:
+    """``group_heading`` of a layout table; for a budget only our runs declared, without the paper's numbers (it
+    has none)."""
+    heading, used, explain = group_heading(table.choices)
+    if not table.declared:
+        requested = format_budget(table.choices[0].requested)
+        explain = [line.replace(f" Paper numbers stay at {requested}.", "") for line in explain]
+    return heading, used, explain
 
 
 def below_line(table: BudgetTable, budgets: list[int | None]) -> str:

@@ -22,9 +22,9 @@ from resact_bench.leaderboard.layout import (
     agent_label,
     below_line,
     budget_tables,
-    group_heading,
     md_table,
     pair_columns,
+    table_heading,
 )
 from resact_bench.leaderboard.runs import Run
 
@@ -101,7 +101,7 @@ def aggregate_section(
             continue
         group_budgets, here = layout_table.choices, ctx.with_runs(layout_table.runs)
         choice, budget = group_budgets[0], group_budgets[0].requested
-        heading_text, used, explain = group_heading(group_budgets)
+        heading_text, used, explain = table_heading(layout_table)
         out += [f"#### {heading_text}", ""] + ([*explain, ""] if explain else [])
         if not layout_table.declared and any(b is not None for b in budgets):
             out += [below_line(layout_table, budgets), ""]

@@ -28,13 +28,13 @@ from resact_bench.leaderboard.layout import (
     facts_lines,
     fmt_cell,
     fmt_value,
-    group_heading,
     md_table,
     note_cells,
     pair_columns,
     runs_text,
     settings_lines,
     table_cells,
+    table_heading,
 )
 
 __all__ = ["pair_tables", "peer_tables", "driving_table", "driving_tasks"]
@@ -69,7 +69,7 @@ def pair_tables(
         here = ctx.with_runs(runs)
         shown = tasks if full else [t for t in tasks if any(r.task == t for r in runs)]
         choice = group_budgets[0]
-        heading_text, used, explain = group_heading(group_budgets)
+        heading_text, used, explain = table_heading(layout_table)
         cells = table_cells(here, agents, shown, choice.used, last=last)
         n_max = max((c.n for c in cells.values() if c), default=0)
         out += [f"#### {heading_text}", ""]

@@ -18,4 +18,4 @@ while IFS= read -r summary; do
 done < <(find "$runs" -name summary.json | sort)
 echo "copied the records of $copied finished runs from $runs into $here"
 python "$here/status.py"
-cd "$here/../../.." && resact-bench leaderboard leaderboard/results --out leaderboard/README.md
+cd "$here/../../.." && resact-bench leaderboard leaderboard/results --out leaderboard/README.md --full-layout

@@ -1,6 +1,6 @@
 """Print each cpu-mini pair's figures quoted in this folder's README that the leaderboard does not compute.
 
-Per agent, each over seeds and then run by run (seed order): the return at the budget (mean ± population std, as the
+Per agent, each over seeds and then run by run (seed order): the return at the budget (mean ± sample std, ddof 1, as the
 leaderboard's tables) and the mean of each run's evaluations at 15K-50K environment steps (after learning starts); per
 pair, the exact Mann-Whitney test
 and Welch's t-test of +ResAct against its baseline on the returns at the budget (``scipy.stats``). The leaderboard's
@@ -43,7 +43,7 @@ def main() -> None:
                 finals, curves = (", ".join(f"{v:.1f}" for v in d[agent]) for d in (final, curve))
                 print(
                     f"{agent}: {len(final[agent])} runs; at {BUDGET:,}: {statistics.mean(final[agent]):.1f} ± "
-                    f"{statistics.pstdev(final[agent]):.1f} ({finals}); evaluations at {CURVE_FROM:,}-{BUDGET:,}: "
+                    f"{statistics.stdev(final[agent]):.1f} ({finals}); evaluations at {CURVE_FROM:,}-{BUDGET:,}: "
                     f"{statistics.mean(curve[agent]):.1f} ({curves})"
                 )
         if twin not in final:

@@ -145,6 +145,65 @@ def test_mad_normalised_per_task_at_the_last_step_reached(tiny_runs, tmp_path):
     assert sorted(p["y"] for p in points) == pytest.approx([0.0, 1.0])
 
 
+def record_run(root: Path, agent: str, task: str, seed: int, evals: list[tuple[int, float, float]]) -> Path:
+    """A run directory of evaluation records only: (env_steps, return_mean, mad_mean) each."""
+    run_dir = root / agent / task.replace("/", "__") / f"seed{seed}"
+    run_dir.mkdir(parents=True)
+    config = {"schema": 1, "agent": agent, "task": task, "seed": seed, "args": {"seed": seed}}
+    (run_dir / "config.json").write_text(json.dumps(config))
+    provenance = {"schema": 1, "git_commit": "0123456789abcdef", "git_dirty": False, "device": "cpu", "cpu": "Test CPU"}
+    (run_dir / "provenance.json").write_text(json.dumps(provenance))
+    lines = [
+        {
+            "schema": 1,
+            "env_steps": s,
+            "agent_steps": s // 8,
+            "wall_time_s": 1.0,
+            "episodes": 10,
+            "return_mean": r,
+            "return_std": 0.0,
+            "returns": [r] * 10,
+            "mad_mean": m,
+            "metrics": {},
+            "time": "2026-01-01T00:00:00Z",
+        }
+        for s, r, m in evals
+    ]
+    (run_dir / "evals.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    return run_dir
+
+
+def test_mad_with_one_agent_per_task_plots_the_records_values_and_says_why(tmp_path):
+    """One's own run (one agent on its task): min-max per task would put the point at (0, 0) and say nothing; the
+    records' values are plotted instead, and problems says so (it said nothing before)."""
+    record_run(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1, [(0, 20.0, 0.9), (4000, 220.0, 0.4)])
+    report = mad([tmp_path / "runs"], tmp_path / "out")
+    assert report["normalise_asked"] == "task" and report["normalise"] == "none"
+    (point,) = report["points"]
+    assert (point["x"], point["y"]) == (0.4, 220.0) != (0.0, 0.0)
+    assert len(report["problems"]) == 1 and report["problems"][0].startswith(
+        "--normalise task needs two or more agents on a task, and every task here has one: "
+        "dmc/cartpole_swingup (sac_pixel); min-max per task would put every point of a budget at (0, 0)"
+    )
+    assert json.loads((tmp_path / "out" / "mad.json").read_text()) == report
+
+
+def test_mad_names_the_tasks_with_one_agent_and_keeps_normalising_the_others(tmp_path):
+    root = tmp_path / "runs"
+    for agent, (ret, m) in (("rad", (300.0, 0.5)), ("rad_resact", (500.0, 0.2))):
+        record_run(root, agent, "dmc/cartpole_swingup", 1, [(0, 20.0, 0.9), (4000, ret, m)])
+    record_run(root, "rad", "dmc/finger_spin", 1, [(0, 2.0, 0.9), (4000, 100.0, 0.5)])
+    report = mad([root], tmp_path / "out")
+    assert report["normalise"] == "task"
+    assert report["problems"] == [
+        "one agent only on dmc/finger_spin (rad): min-max per task there compares that agent's budgets, not agents "
+        "(a single point sits at (0, 0))"
+    ]
+    cartpole = sorted((p["x"], p["y"]) for p in report["points"] if p["task"] == "dmc/cartpole_swingup")
+    assert cartpole == [(0.0, 1.0), (1.0, 0.0)]
+    assert mad([root], tmp_path / "plain", normalise="none")["problems"] == []  # asked for the values: no warning
+
+
 def test_residuals_are_the_rollouts_action_differences(tiny_runs, tmp_path):
     """With the evaluation seed, the rollout is the run's last evaluation again: the same returns and MAD."""
     report = residuals([tiny_runs[a] for a in AGENTS], tmp_path, episodes=EVAL_EPISODES, seed=EVAL_SEED, progress=False)

@@ -7,7 +7,10 @@ the std over seeds as error bars; an agent's points at several budgets are joine
 
 Normalisation (``normalise``): ``"task"`` (default, the paper's) rescales each task's MAD and return to [0, 1] by the
 smallest and largest point of that task, so that tasks share one plot and the best
-and worst agents of each task sit at the corners; ``"none"`` plots the records' values.
+and worst agents of each task sit at the corners; ``"none"`` plots the records' values. Min-max per task needs two
+agents on a task to say anything: with one agent on every task (a folder of one's own runs) it would put every point
+of a single budget at (0, 0), so the records' values are plotted instead and ``problems`` says so; where only some
+tasks have one agent, ``problems`` names them (their points compare budgets of one agent, not agents).
 
 Budgets (``budgets``): ``"task"`` (default) the task's budgets as its runs recorded them (the registry's for runs
 that record none; ``leaderboard.aggregate.task_facts``), ``"all"`` every evaluation step all seeds share, or a list
@@ -16,8 +19,8 @@ before it (as the leaderboard's cells); budgets a seed has not reached are left 
 point is at the last step all seeds reached.
 
 - ``mad(paths, out, budgets="task", normalise="task")``: writes ``mad.png`` and ``mad.json`` (every point: agent,
-  task, budget, seeds, each seed's record step, MAD and return, their means and stds, the plotted x and y);
-  returns what the JSON holds.
+  task, budget, seeds, each seed's record step, MAD and return, their means and stds, the plotted x and y; the
+  normalisation asked for and the one plotted; problems); returns what the JSON holds.
 """
 
 from __future__ import annotations
@@ -117,6 +120,25 @@ def mad(
     points = _points(runs, budgets)
     if not points:
         raise AnalysisError("no evaluation record with a MAD (every episode had one action?) in the runs given")
+    asked, warnings = normalise, []
+    alone = {t: sorted({p["agent"] for p in points if p["task"] == t}) for t in sorted({p["task"] for p in points})}
+    alone = {t: a[0] for t, a in alone.items() if len(a) == 1}
+    if normalise == "task" and alone:
+        named = ", ".join(f"{t} ({a})" for t, a in alone.items())
+        if len(alone) == len({p["task"] for p in points}):
+            normalise = "none"
+            warnings.append(
+                f"--normalise task needs two or more agents on a task, and every task here has one: {named}; min-max "
+                "per task would put every point of a budget at (0, 0), so the records' MAD and return are plotted "
+                "instead (--normalise none)"
+            )
+        else:
+            warnings.append(
+                f"one agent only on {named}: min-max per task there compares that agent's budgets, not agents "
+                "(a single point sits at (0, 0))"
+            )
+    for warning in warnings:
+        print(f"resact-bench analyze mad: {warning}", file=sys.stderr)
     _normalise(points, normalise)
 
     agents = sorted({p["agent"] for p in points})
@@ -167,9 +189,10 @@ def mad(
     save_figure(fig, out / "mad.png")
     report = {
         "normalise": normalise,
+        "normalise_asked": asked,
         "budgets": budgets if isinstance(budgets, str) else list(budgets),
         "points": points,
-        "problems": [str(p) for p in problems],
+        "problems": [str(p) for p in problems] + warnings,
     }
     write_json(out / "mad.json", report)
     return report

@@ -386,22 +386,27 @@ def declared_for(run: Run, budget: int | None) -> bool:
 
 def budget_tables(runs: list[Run], budgets: list[int | None]) -> list[BudgetTable]:
     """The tables of a layout at ``budgets``, each holding the runs declared for at least its budget (a run declared
-    for 4K environment steps is in no 100K table, whatever it reached), adjacent budgets that show the same runs at
-    the same step merged (``budget_groups``); then a table per budget below the layout's smallest that runs were
-    declared for, holding those runs alone (no paper row beside them)."""
+    for 4K environment steps is in no 100K table, whatever it reached; a 200K run is read at 100K, as the paper reads
+    its 500K runs there), adjacent budgets that show the same runs at the same step merged (``budget_groups``); then a
+    table per budget runs were declared for that is not one of the layout's, holding those runs alone (no paper row
+    beside them), so every run is also shown at its own budget."""
     tables: list[BudgetTable] = []
     for budget in budgets:
         here = [r for r in runs if declared_for(r, budget)]
         choice = resolve_budget(here, budget)
         last = tables[-1] if tables else None
-        if last and here and last.runs == here and last.choices[0].used == choice.used:
+        if (
+            last
+            and here
+            and [id(r) for r in last.runs] == [id(r) for r in here]
+            and last.choices[0].used == choice.used
+        ):
             last.choices.append(choice)
         else:
             tables.append(BudgetTable([choice], here, True))
-    placed = {id(r) for t in tables for r in t.runs}
-    below = sorted({b for r in runs if id(r) not in placed and (b := run_budget(r)) is not None})
-    for budget in below:
-        here = [r for r in runs if id(r) not in placed and run_budget(r) == budget]
+    own = sorted({b for r in runs if (b := run_budget(r)) is not None and b not in budgets and None not in budgets})
+    for budget in own:
+        here = [r for r in runs if run_budget(r) == budget]
         tables.append(BudgetTable([resolve_budget(here, budget)], here, False))
     return tables
 
@@ -419,10 +424,18 @@ def table_heading(table: BudgetTable) -> tuple[str, str, list[str]]:
 def below_line(table: BudgetTable, budgets: list[int | None]) -> str:
     """Why a table of a budget only our runs declared has no paper row."""
     layout = ", ".join(format_budget(b) for b in budgets if b is not None)
+    budget = table.choices[0].requested
+    smaller = [b for b in budgets if b is not None and b < budget]
+    where = (
+        f"; they are also read at {', '.join(format_budget(b) for b in smaller)} in the table"
+        f"{'s' if len(smaller) > 1 else ''} above"
+        if smaller
+        else ""
+    )
     return (
-        f"**Not a budget of this layout:** these runs were declared for {format_budget(table.choices[0].requested)} "
-        f"environment steps (`--total-timesteps`), below its budgets ({layout}), so they are shown at their own "
-        "budget, with no paper row beside them."
+        f"**Not a budget of this layout:** these runs were declared for {format_budget(budget)} environment steps "
+        f"(`--total-timesteps`), not one of its budgets ({layout}), so they are shown at their own budget, with no "
+        f"paper row beside them{where}."
     )
 
 
@@ -441,8 +454,9 @@ _SETTING_WORDS = {
 
 
 @cache
-def _agent_defaults(agent: str, preset: str, task: str) -> dict | None:
-    """The ``Args`` defaults of ``agents/<agent>.py`` under ``preset`` for ``task``; None where it cannot be read."""
+def _agent_defaults(agent: str, preset: str | None, task: str) -> tuple[dict, str] | None:
+    """The ``Args`` defaults of ``agents/<agent>.py`` under ``preset`` (None: its default one) for ``task``, and the
+    name of its default preset; None where they cannot be read."""
     import dataclasses
 
     from resact_bench.agent_files import load_agent
@@ -450,7 +464,9 @@ def _agent_defaults(agent: str, preset: str, task: str) -> dict | None:
     from resact_bench.presets import preset_args
 
     try:
-        return dataclasses.asdict(preset_args(load_agent(agent).Args, preset, task))
+        args_type = load_agent(agent).Args
+        default = args_type().preset
+        return dataclasses.asdict(preset_args(args_type, default if preset is None else preset, task)), default
     except (OSError, ImportError, AttributeError, TypeError, ValueError, ResactBenchError):
         # no such agent file (or one that does not import), an unknown preset or task: the run is not compared
         return None
@@ -458,8 +474,10 @@ def _agent_defaults(agent: str, preset: str, task: str) -> dict | None:
 
 def run_settings(run: Run) -> str:
     """The protocol ``run`` ran under, in words: its stated protocol, ``paper`` where every recorded flag that is not
-    logistics (``records.RESUME_MAY_CHANGE``, the command's flags, which run it is) has the agent's default (under
-    the run's preset, for its task) and its budget is one of its task's, else ``custom: 64 px, batch 64, ...``."""
+    logistics (``records.RESUME_MAY_CHANGE``, the command's flags, which run it is, the precision: its own column)
+    has the agent's default under the run's preset for its task, the preset is the agent's default one and the
+    budget is one of the task's; else ``custom: 64 px, batch 64, ...`` (``preset X`` first where the preset is not
+    the default). The defaults are those of the agent files of the code that renders the leaderboard."""
     from resact_bench.records import COMMAND_FLAGS, RESUME_MAY_CHANGE
 
     if run.protocol:
@@ -468,11 +486,11 @@ def run_settings(run: Run) -> str:
     compared = {k: v for k, v in (args or {}).items() if k not in _NOT_PROTOCOL | RESUME_MAY_CHANGE | COMMAND_FLAGS}
     if not compared:
         return "paper"
-    defaults = _agent_defaults(run.agent, str(args.get("preset", "ours")), run.task)
-    if defaults is None:
-        return (
-            f"not compared (no defaults of `{run.agent}` under preset {args.get('preset', 'ours')!r} to compare with)"
-        )
+    preset = args.get("preset")
+    found = _agent_defaults(run.agent, preset if isinstance(preset, str) else None, run.task)
+    if found is None:
+        return f"not compared (no defaults of agent {run.agent} under preset {preset} to compare with)"
+    defaults, default_preset = found
     differ = []
     for key, value in compared.items():
         if key not in defaults:
@@ -483,7 +501,7 @@ def run_settings(run: Run) -> str:
                 differ.append(key)
         elif value != defaults[key]:
             differ.append(key)
-    if args.get("preset", "ours") != "ours":
+    if isinstance(preset, str) and preset != default_preset:
         differ.insert(0, "preset")
     if not differ:
         return "paper"
@@ -550,10 +568,11 @@ def settings_lines(runs: Iterable[Run]) -> list[str]:
 
 
 def note_cells(
-    notes: Notes, cells: dict[tuple[str, str], Cell | None], ctx: Context, budget: int | None, label
+    notes: Notes, cells: dict[tuple[str, str], Cell | None], ctx: Context, budget: int | None, label, last: int = 1
 ) -> None:
     """Footnotes for the cells of one table: missing ones, ones scored before the budget, seeds left out, precisions
-    mixed in one cell."""
+    mixed in one cell (``last``: the cells are means over each run's last ``last`` evaluations, ``make_cell``)."""
+    lacking = "no evaluation" if last == 1 else f"fewer than {last} evaluations"
     for (agent, task), cell in cells.items():
         precisions = sorted({r.precision for r in ctx.by_cell.get((agent, task), [])})
         if len(precisions) > 1:
@@ -565,7 +584,7 @@ def note_cells(
             had = ctx.by_cell.get((agent, task))
             notes.miss(
                 f"ours {label(agent)} (`{agent}`)",
-                "no evaluation at or before the budget" if had else "no runs",
+                f"{lacking} at or before the budget" if had else "no runs",
                 task.split("/", 1)[-1],
             )
         else:
@@ -573,8 +592,8 @@ def note_cells(
                 notes.before.append(line)
             if cell.missing:
                 notes.other.append(
-                    f"{agent} on {task}: seeds {seeds_text(r.seed for r in cell.missing)} have no "
-                    f"evaluation at or before {format_budget(budget)} (not counted)."
+                    f"{agent} on {task}: seeds {seeds_text(r.seed for r in cell.missing)} have {lacking} at or "
+                    f"before {format_budget(budget)} (not counted)."
                 )
 
 

@@ -307,6 +307,10 @@ def render(
         "never a later one.",
         "- A table whose runs have not all reached its budget is shown at the largest budget all of them reached, and "
         "its header says so.",
+        "- A run is shown in the tables of the budgets it was declared for (`--total-timesteps`, or the task's "
+        "largest budget): a run declared for fewer steps than a table's budget is not in it; a budget that is not "
+        "the paper's gets a table of its own, with no paper row. The Runs table's Protocol says what each run ran "
+        "under: a stated protocol, `paper` (the agent's defaults) or `custom: ...` (the flags that differ).",
         f"- Cells are mean ± std ({STD_TEXT}; `(n=k)` where a cell has fewer seeds than the "
         f"table's others). {MISSING} is a missing cell; what is missing is listed under each table.",
         "- Rows or columns marked **paper** are transcribed from the ResAct paper (Liu, Peng and Tian, *Visual "

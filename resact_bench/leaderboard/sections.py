@@ -329,7 +329,8 @@ def curves_section(ctx: Context, group: str, tasks: list[str], tag: str = "") ->
     if beyond:
         out += [
             f"The paper's points at {' and '.join(format_budget(b) for b in sorted(beyond))} lie beyond the steps "
-            "our runs reached and are not drawn (see the tables).",
+            "our runs reached and are not drawn ("
+            + ("see the tables)." if ctx.options.full_layout else "the paper's tables: `--full-layout`)."),
             "",
         ]
     return out

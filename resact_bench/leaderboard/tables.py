@@ -81,7 +81,7 @@ def pair_tables(
             f"{'+ResAct' if a.endswith('_resact') else agent_label(a)}<br>`{a}`" for a in agents
         ]
         rows, notes = [], Notes()
-        note_cells(notes, cells, here, choice.used, agent_label)
+        note_cells(notes, cells, here, choice.used, agent_label, last)
         paper_missing = set()
         paper_budgets = [c.requested for c in group_budgets] if paper is not None and layout_table.declared else []
         for task in shown:

@@ -172,3 +172,13 @@ def test_the_ordering_note_is_absent_at_five_runs(tmp_path, write):
     _pair(write, tmp_path / "runs", 5)
     md = build(tmp_path, tmp_path / "runs")
     assert "restate the ordering" not in md and "restates the ordering" not in md
+
+
+def test_runs_with_fewer_evaluations_than_a_mean_last_figure_needs_are_named(tmp_path, write):
+    root = tmp_path / "results"
+    declare(root, figures={"primary": "final", "secondary": "mean_last_6"})
+    mini_runs(write, root)  # 5 evaluations each
+    md = build(tmp_path, root)
+    secondary = md.split("secondary figure: the mean of each run's last 6 evaluations up to 2K)", 1)[1]
+    assert "| Cartpole, Swingup | ours (2K) | — | — |" in secondary
+    assert "fewer than 6 evaluations at or before the budget (cartpole_swingup)" in secondary

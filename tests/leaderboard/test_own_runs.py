@@ -68,7 +68,7 @@ def test_a_one_run_leaderboard_shows_only_what_holds_the_run(tmp_path, write):
     # the run sits in the row of its own budget, 4K, with no paper row beside it
     assert "#### 4K environment steps" in md
     assert "| Cartpole, Swingup | ours (4K) | 220 | — |" in md
-    assert "declared for 4K environment steps (`--total-timesteps`), below its budgets (100K, 500K)" in md
+    assert "declared for 4K environment steps (`--total-timesteps`), not one of its budgets (100K, 500K)" in md
     assert len(md.splitlines()) < 100  # 245 lines before
 
 
@@ -105,11 +105,14 @@ def test_the_full_layout_keeps_the_paper_tables_but_not_the_run_in_their_rows(tm
 
 
 def test_runs_declared_for_a_larger_budget_fill_the_smaller_tables(tmp_path, write):
-    """A 200K run is read at 100K (as the paper reads its 500K runs there) and stays out of the 500K table."""
+    """A 200K run is read at 100K (as the paper reads its 500K runs there), stays out of the 500K table, and is shown
+    at its own 200K as well."""
     own_run(write, tmp_path / "runs", agent="rad", steps=200_000, total_timesteps=200_000)
     md = build(tmp_path)
     assert "#### 100K environment steps" in md and "500K environment steps" not in md
     assert "| Cartpole, Swingup | ours (100K) | 5020 | — |" in md
+    assert "#### 200K environment steps" in md and "| Cartpole, Swingup | ours (200K) | 10020 | — |" in md
+    assert "they are also read at 100K in the table above." in md
     assert "| | paper (100K) |" in md.replace("|  |", "| |")
     assert "custom: 200K steps" in md
 
@@ -124,3 +127,21 @@ def test_a_short_run_of_a_peer_table_agent_is_named_beside_that_table(tmp_path, 
     )
     assert "| Cartpole, Swingup | 582 ± 146 |" in table2 and "ResAct<br>ours (100K)" in table2
     assert "Table 2 layout" not in build(tmp_path)  # without --full-layout: no table without the run
+
+
+def test_a_named_preset_other_than_the_default_is_named(tmp_path, write):
+    from resact_bench.presets import resolve
+
+    values = {k: v for k, v in resolve("official-readme", TASK).items() if k in full_args("rad")}
+    own_run(write, tmp_path / "runs", agent="rad", total_timesteps=100_000, preset="official-readme", **values)
+    md = build(tmp_path)
+    assert f"| `rad` | `{TASK}` | custom: preset official-readme | 1 |" in md  # its values are the preset's own
+
+
+def test_a_run_of_an_agent_without_an_agent_file_is_not_compared(tmp_path, write):
+    run = own_run(write, tmp_path / "runs", agent="rad", total_timesteps=100_000)
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "agent": "my_agent"}))
+    (tmp_path / "runs" / "rad").rename(tmp_path / "runs" / "my_agent")
+    md = build(tmp_path)
+    assert "| `my_agent` | `dmc/cartpole_swingup` | not compared (no defaults of agent my_agent under preset ours" in md

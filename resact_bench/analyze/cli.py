@@ -102,7 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--normalise",
         choices=("task", "none"),
         default="task",
-        help="task: min-max per task, the paper's (default); none: the records' values",
+        help="task: min-max per task, the paper's (default; with one agent on every task, the records' values, and "
+        "mad.json's problems says so); none: the records' values",
     )
     command("residuals", "distributions of actions a_t and residuals a_t - a_{t-1} (paper Fig. 1b)", 5)
     attention = command("attention", "spatial attention maps of the encoder's last conv layer (paper Fig. 5)", None)

@@ -19,6 +19,9 @@ and a run shown in its group's section only, ``layout.Context.in_group``):
 - Stated protocols (``protocols``): runs below a ``protocol.json`` get a section of their own, first, whose header
   lists the protocol's reductions; they never enter the paper's layouts.
 
+With ``options.full_layout`` (``--full-layout``, the committed leaderboard) every group and table of these layouts is
+shown; without it (the command's default) only those that hold runs, so a folder of one's own runs fits on a screen.
+
 Rules, stated again in the document's header: a score at a budget is the evaluation record at that budget, or the
 last one before it (cells marked ``†``); a table whose runs have not all reached its budget is shown at the largest
 budget all of them reached, and its header says so; a missing cell is ``—`` and listed under the table.
@@ -27,6 +30,7 @@ budget all of them reached, and its header says so; a missing cell is ``—`` an
 from __future__ import annotations
 
 import json
+
 from pathlib import Path
 
 import resact_bench as rb

@@ -506,7 +506,7 @@ def run_settings(run: Run) -> str:
     if not differ:
         return "paper"
     order = list(_SETTING_WORDS)
-    differ.sort(key=lambda k: (order.index(k) if k in order else len(order), k))
+    differ.sort(key=lambda k: (-1 if k == "preset" else order.index(k) if k in order else len(order), k))
     words = [
         f"preset {args['preset']}"
         if k == "preset"

@@ -136,6 +136,17 @@ def test_a_named_preset_other_than_the_default_is_named(tmp_path, write):
     own_run(write, tmp_path / "runs", agent="rad", total_timesteps=100_000, preset="official-readme", **values)
     md = build(tmp_path)
     assert f"| `rad` | `{TASK}` | custom: preset official-readme | 1 |" in md  # its values are the preset's own
+    own_run(
+        write,
+        tmp_path / "runs",
+        agent="rad_resact",
+        total_timesteps=100_000,
+        preset="official-readme",
+        **values,
+        image_size=64,
+    )
+    md = build(tmp_path)
+    assert f"| `rad_resact` | `{TASK}` | custom: preset official-readme, 64 px | 1 |" in md  # the preset first
 
 
 def test_a_run_of_an_agent_without_an_agent_file_is_not_compared(tmp_path, write):

@@ -8,6 +8,8 @@
 - ``synthetic_replay(image_size)``: a ``ReplayBuffer`` of random frames: the same sampling and stacking work as a real
   run's (convolutions do not read content).
 - ``seconds_per_update(module, args, device)``: the mean wall time of the agent's update, measured.
+- ``declared_defaults(name)``: a roster agent's ``Args`` defaults read from its source, without importing it (no torch,
+  and no file a record names is ever run).
 
 The agent files stay single-file scripts (CleanRL style); what the library needs of one is its ``Args`` dataclass and
 the module-level ``make_learner(args, input_shape, action_dim, device)`` and ``update(batch, step, args, **learner)``.
@@ -15,6 +17,7 @@ the module-level ``make_learner(args, input_shape, action_dim, device)`` and ``u
 
 from __future__ import annotations
 
+import ast
 import importlib.util
 import time
 from pathlib import Path
@@ -32,6 +35,7 @@ __all__ = [
     "make_agent_learner",
     "synthetic_replay",
     "seconds_per_update",
+    "declared_defaults",
 ]
 
 AGENTS_DIR = Path(__file__).resolve().parent.parent / "agents"
@@ -138,3 +142,31 @@ def seconds_per_update(module: Any, agent_args: Any, device: str = "cpu", update
     for step in range(2, 2 + updates):
         one(step)
     return (time.perf_counter() - start) / updates
+
+
+def _literal_fields(path: Path, class_name: str) -> dict[str, Any]:
+    """The fields of ``class_name`` in ``path`` whose defaults are literals (``1e-3``, ``"off"``, ``None``)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    cls = next((n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == class_name), None)
+    fields: dict[str, Any] = {}
+    for node in cls.body if cls else []:
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and node.value is not None:
+            try:
+                fields[node.target.id] = ast.literal_eval(node.value)
+            except ValueError:
+                fields[node.target.id] = _EXPRESSION  # (the file's own name): not a setting to compare
+    return fields
+
+
+_EXPRESSION = object()
+
+
+def declared_defaults(name: str) -> dict[str, Any] | None:
+    """``agents/<name>.py``'s ``Args`` defaults (with ``RunArgs``'s, which it extends) as its source declares them, for
+    the roster's agents only; None for any other name. Read, never imported: the leaderboard labels a run by its
+    settings without the learning stack, and a name from a record never selects code to run."""
+    if name not in AGENTS:
+        return None
+    run_args = _literal_fields(Path(__file__).resolve().parent / "run.py", "RunArgs")
+    fields = {**run_args, **_literal_fields(AGENTS_DIR / f"{name}.py", "Args")}
+    return {k: v for k, v in fields.items() if v is not _EXPRESSION}

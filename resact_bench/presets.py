@@ -240,9 +240,14 @@ def _action_repeat(env: str) -> int:
     return spec(env).action_repeat
 
 
+FORMER_NAMES: Mapping[str, str] = MappingProxyType({"ours": "cheetah-everywhere"})
+"""Names presets had before, as older records hold them: ``ours`` was the default until 2026-12-21 (cpu-mini's
+``config.json``), the values ``cheetah-everywhere`` sets now."""
+
+
 def _preset(name: str) -> Preset:
     try:
-        return PRESETS[name]
+        return PRESETS[FORMER_NAMES.get(name, name)]
     except KeyError:
         raise UnknownPresetError(
             f"unknown preset {name!r}; the presets are: {', '.join(PRESETS)} (docs/protocol.md)"

@@ -63,6 +63,10 @@ def test_cheetah_everywhere_is_the_old_defaults_and_needs_no_task():
     )
 
 
+def test_a_former_name_in_older_records_resolves_to_its_values():
+    assert resolve("ours", "dmc/finger_spin") == resolve("cheetah-everywhere", "dmc/finger_spin")
+
+
 def test_help_names_each_value_and_its_source():
     text = presets.describe("sources", "dmc/finger_spin", ["actor_lr", "feature_dim", "learning_starts"])
     assert "dmc/finger_spin" in text and "actor_lr = 0.001  (RAD run.sh, CURL run.sh, RAD appendix)" in text

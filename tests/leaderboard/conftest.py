@@ -76,7 +76,7 @@ def write_run(
                 {
                     "schema": 1,
                     "env_steps": env_steps,
-                    "agent_steps": env_steps // repeat,
+                    "agent_steps": -(-env_steps // repeat),  # the agent steps it took to reach env_steps
                     "wall_time_s": env_steps / 1000,
                     "episodes": 10,
                     "return_mean": ret,

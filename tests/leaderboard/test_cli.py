@@ -34,13 +34,13 @@ def test_cli_writes_markdown_figures_and_csv(tmp_path, write, capsys):
     out = tmp_path / "board" / "README.md"
     (tmp_path / "board" / "figures").mkdir(parents=True)
     (tmp_path / "board" / "figures" / "curves_dmc__gone.png").write_bytes(b"stale")
-    assert main([str(results), "--out", str(out), "--reps", "100"]) == 0
+    assert main([str(results), "--out", str(out), "--reps", "100", "--full-layout"]) == 0
     captured = capsys.readouterr()
     assert f"{evals}:4: " in captured.err and f"{results / 'stray'}: not a run directory" in captured.err
     md = out.read_text()
     assert f"    resact-bench leaderboard {results} --out {out} --reps 100" in md
     assert f"`{evals}:4: " in md
-    assert "| Finger, Spin | ours (100K) | — | — | — | — | — | — | 400 ± 82 | 900 ± 0 |" in md
+    assert "| Finger, Spin | ours (100K) | — | — | — | — | — | — | 400 ± 100 | 900 ± 0 |" in md
     links = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md)
     # common6: 100K and 500K share one table (the runs stop at 100K), so one pair of rliable figures; hard5 has one
     # run per task: no figures, a sentence instead
@@ -161,9 +161,10 @@ def test_committed_results_produce_the_leaderboard_and_its_plots(tmp_path):
 def test_a_single_short_run_reads_well(tmp_path, write):
     """One run stopped at 10K: one table per layout (not a copy per budget), curves on our run's scale, no rliable
     figure without a spread to show, and singular nouns where there is one."""
-    write(tmp_path / "results", "rad", "dmc/cartpole_swingup", 1, [(0, 5.0), (5_000, 50.0), (10_000, 120.0)])
+    evals = [(0, 5.0), (5_000, 50.0), (10_000, 120.0)]
+    write(tmp_path / "results", "rad", "dmc/cartpole_swingup", 1, evals, finished=False)  # of the task's budget
     out = tmp_path / "board" / "README.md"
-    assert main([str(tmp_path / "results"), "--out", str(out), "--reps", "50", "--strict"]) == 0
+    assert main([str(tmp_path / "results"), "--out", str(out), "--reps", "50", "--strict", "--full-layout"]) == 0
     md = out.read_text()
     headings = re.findall(r"^#### (.*)$", md, flags=re.M)
     common6 = [h for h in headings if "ours shown at 10K" in h]

@@ -214,7 +214,7 @@ def test_a_hostile_tree_is_read_safely_and_every_problem_named(tmp_path):
     assert seconds < 60, f"took {seconds:.0f} s"
     md = out.read_text()
     assert "Generated from 2 runs (1 agent, 1 task)" in md
-    assert "| Cartpole, Swingup |" in md and "500 ± 100" in md  # the two good runs, tabulated: (400 + 600) / 2
+    assert "| Cartpole, Swingup |" in md and "500 ± 141" in md  # the two good runs, tabulated: (400 + 600) / 2, sample std
     for name, (path, says) in cases.items():
         lines = [line for line in md.splitlines() if line.startswith("- ") and str(path) in line]
         assert any(says in line for line in lines), f"{name}: no problem naming {path} with {says!r}: {lines}"
@@ -244,7 +244,7 @@ def test_mixed_precisions_in_one_cell_are_an_input_problem(tmp_path):
         f"- `{bf16 / 'provenance.json'}: runs of rad on {TASK} trained in different precisions, bf16 (seed 2); "
         "fp32 (seed 1)" in md
     )
-    assert "500 ± 100" in md  # kept, and the cell says so
+    assert "500 ± 141" in md  # kept, and the cell says so
     assert "runs of different precision share this cell" in md
 
 
@@ -388,7 +388,7 @@ def test_each_hostile_run_alone_is_named_and_the_good_runs_tabulated(tmp_path, n
         code = main(args)
     assert code == 1
     md = out.read_text()
-    assert "Generated from 2 runs (1 agent, 1 task)" in md and "500 ± 100" in md
+    assert "Generated from 2 runs (1 agent, 1 task)" in md and "500 ± 141" in md
     assert any(says in line and str(path) in line for line in md.splitlines() if line.startswith("- ")), name
 
 

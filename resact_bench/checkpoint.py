@@ -5,8 +5,13 @@
   and its sha256, to a temporary file, fsync, then rename over ``checkpoint.pt``: a kill at any instant leaves the
   previous checkpoint or the new one, never half of one. The checkpoint it replaces, if intact, stays as
   ``checkpoint.prev.pt``, so one bad write or a damaged disk block never leaves a run with nothing to resume from.
-- ``load_checkpoint(run_dir)``: the last checkpoint, verified (size and checksum), or None; a damaged one raises
-  ``CheckpointError`` saying what is wrong and whether ``checkpoint.prev.pt`` is intact to fall back to.
+- ``load_checkpoint(run_dir)``: the last checkpoint, verified (size and checksum), read with torch's safe loader
+  (``weights_only=True``: tensors and plain data, never code), and checked to belong to ``run_dir`` (the agent, task,
+  seed and learning flags it records against ``config.json``), or None; every problem raises ``CheckpointError``
+  saying what is wrong and what to do (for a damaged one: whether ``checkpoint.prev.pt`` is intact to fall back to).
+- ``run_identity(config)``: what a checkpoint records of its run (agent, task, seed, ``flags_digest`` of the learning
+  flags), from a ``config.json``.
+- ``DiskFullError``: the disk filled up while a checkpoint was written; says which folder and the ``--resume`` step.
 - ``verify_checkpoint(path)``: the header of an intact checkpoint (format, size, sha256, env step), without loading it.
 - ``CheckpointSchedule``: when to take one: at the first episode boundary at or after each multiple of
   ``every_env_steps``. At a boundary the next episode starts from a reset with a seed derived from the run's, so a
@@ -16,8 +21,10 @@
 - ``episode_seed(seed, episode)``: the reset seed of a training episode, from the run's seed and the episode's index.
 - ``Counters``, ``training_state(...)`` / ``restore_training_state(...)``: what an agent's checkpoint holds besides
   its algorithm's own networks: the loop's counters, every RNG, the replay buffer's and the run log's state.
-- ``resume_checkpoint(run_dir)``: for ``--resume``, the checkpoint to continue from, or None to start afresh; it locks
-  the run directory first (``resact_bench.runlock``), so a run that is still alive is never resumed under it.
+- ``resume_checkpoint(run_dir, ...)``: for ``--resume``, the checkpoint to continue from, or None to start afresh; it
+  locks the run directory first (``resact_bench.runlock``), so a run that is still alive is never resumed under it,
+  and checks everything it can (the checkpoint, its run, the evaluations it counts) before anything is written.
+- ``remove_stale_temp_files(run_dir)``: the temporary files a killed write left (``.checkpoint.pt.tmp``, ...).
 
 The replay buffer is not in ``checkpoint.pt``: it lives memory-mapped in the run directory (``ReplayBuffer(...,
 storage_dir=...)``), and the checkpoint holds only its counters (``buffer.state_dict()``), so a checkpoint costs
@@ -26,13 +33,18 @@ kilobytes and milliseconds whatever the buffer's size (``docs/run_records.md``, 
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import json
 import math
 import os
+import pickle
 import random
+import shlex
 import shutil
+import sys
+from collections import OrderedDict
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -41,6 +53,7 @@ import numpy as np
 import torch
 
 from resact_bench.errors import CheckpointError, ResactBenchError
+from resact_bench.records import COMMAND_FLAGS, RESUME_MAY_CHANGE, _task_name
 from resact_bench.runlock import lock_run_dir
 
 __all__ = [
@@ -50,14 +63,18 @@ __all__ = [
     "CheckpointError",
     "CheckpointSchedule",
     "Counters",
+    "DiskFullError",
     "NonFiniteLossError",
     "ResumeError",
     "check_finite",
     "episode_seed",
+    "flags_digest",
     "load_checkpoint",
+    "remove_stale_temp_files",
     "restore_training_state",
     "resume_checkpoint",
     "rng_state",
+    "run_identity",
     "save_checkpoint",
     "set_rng_state",
     "training_state",
@@ -67,13 +84,16 @@ __all__ = [
 CHECKPOINT_NAME = "checkpoint.pt"
 PREVIOUS_CHECKPOINT_NAME = "checkpoint.prev.pt"
 """The checkpoint before the last, kept when ``save_checkpoint`` replaces an intact ``checkpoint.pt``."""
-CHECKPOINT_FORMAT = 2
-"""Format 2: a header line (format, payload bytes, sha256, env step), then the ``torch.save`` payload. Format 1
-(before checksums) was the bare ``torch.save`` zip; it still loads, unverified."""
+CHECKPOINT_FORMAT = 3
+"""Format 3: a header line (format, payload bytes, sha256, env step), then the ``torch.save`` payload, which holds only
+what torch's safe loader reads (tensors, dicts, lists, tuples, str, numbers, None) and the run it belongs to
+(``"run"``: ``run_identity``). Formats 1 (the bare ``torch.save`` zip, before checksums) and 2 (the header, but NumPy
+arrays inside and no run) needed the full unpickler, which runs whatever code a file names: they are refused."""
 
 _MAGIC = b"resact-bench checkpoint "
 _HEADER_BYTES = 256  # the magic, a JSON object padded with spaces, a newline
 _ZIP_MAGIC = b"PK\x03\x04"  # format 1: torch.save's zip archive
+_TEMP_FILES = (f".{CHECKPOINT_NAME}.tmp", f".{PREVIOUS_CHECKPOINT_NAME}.tmp")
 
 
 class NonFiniteLossError(ResactBenchError, FloatingPointError):
@@ -84,9 +104,19 @@ class ResumeError(ResactBenchError, FileExistsError):
     """``--resume`` found a run directory that cannot be continued (results but no checkpoint, or a finished run)."""
 
 
+class DiskFullError(ResactBenchError, OSError):
+    """No space was left on the device while a checkpoint or a record was written; the message names the folder and
+    the env step ``--resume`` continues from."""
+
+
 def rng_state() -> dict[str, Any]:
-    """The state of every global RNG a training run uses."""
-    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    """The state of every global RNG a training run uses, in types the safe loader reads (NumPy's key as a list)."""
+    kind, key, pos, has_gauss, cached = np.random.get_state()
+    state = {
+        "python": random.getstate(),
+        "numpy": (kind, key.tolist(), int(pos), int(has_gauss), float(cached)),
+        "torch": torch.get_rng_state(),
+    }
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -94,23 +124,30 @@ def rng_state() -> dict[str, Any]:
 
 def set_rng_state(state: Mapping[str, Any]) -> None:
     """Restore what ``rng_state()`` returned."""
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    random.setstate(tuple(tuple(v) if isinstance(v, list) else v for v in state["python"]))
+    kind, key, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((kind, np.asarray(key, dtype=np.uint32), int(pos), int(has_gauss), float(cached)))
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
 class _HashingWriter:
-    """The file ``torch.save`` writes to: counts and hashes every byte on its way to ``file``."""
+    """The file ``torch.save`` writes to: counts and hashes every byte on its way to ``file``; keeps the OSError a
+    write raised (torch reports it as its own RuntimeError)."""
 
     def __init__(self, file: Any):
         self.file, self.sha256, self.bytes = file, hashlib.sha256(), 0
+        self.error: OSError | None = None
 
     def write(self, data: bytes) -> int:
         self.sha256.update(data)
         self.bytes += len(data)
-        return self.file.write(data)
+        try:
+            return self.file.write(data)
+        except OSError as err:
+            self.error = err
+            raise
 
     def flush(self) -> None:
         self.file.flush()
@@ -129,43 +166,183 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+def flags_digest(args: Mapping[str, Any]) -> str:
+    """The sha256 of an agent's learning flags (every field but ``RESUME_MAY_CHANGE``'s and ``COMMAND_FLAGS``'), as
+    ``config.json`` holds them: what a resume compares (``records.flag_changes``), in one value."""
+    from resact_bench.runlog import _jsonable  # the form config.json writes
+
+    learning = {k: v for k, v in _jsonable(dict(args)).items() if k not in RESUME_MAY_CHANGE | COMMAND_FLAGS}
+    return hashlib.sha256(json.dumps(learning, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def run_identity(config: Any) -> dict[str, Any] | None:
+    """What a checkpoint records of its run, from the run's ``config.json`` content: agent, task (the registry name),
+    seed and ``flags_digest`` of its args; None if ``config`` is not a run's config."""
+    if not isinstance(config, Mapping) or not isinstance(config.get("args"), Mapping):
+        return None
+    agent, task, seed = config.get("agent"), config.get("task"), config.get("seed")
+    if not (isinstance(agent, str) and isinstance(task, str)) or isinstance(seed, bool) or not isinstance(seed, int):
+        return None
+    return {"agent": agent, "task": _task_name(task), "seed": seed, "flags": flags_digest(config["args"])}
+
+
+def _read_identity(run_dir: Path) -> tuple[dict[str, Any] | None, str | None]:
+    """``run_identity`` of ``run_dir/config.json``, and None; or None and why there is none."""
+    path = run_dir / "config.json"
+    try:
+        identity = run_identity(json.loads(path.read_text()))
+    except FileNotFoundError:
+        return None, f"{run_dir} has no config.json"
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as err:
+        return None, f"{path} cannot be read ({type(err).__name__}: {err})"
+    if identity is None:
+        return None, f"{path} is not a run's config (agent, task, seed and args)"
+    return identity, None
+
+
+_PLAIN = (str, int, float, bool, type(None), torch.Tensor, torch.dtype, torch.device)
+
+
+def _plain(obj: Any, where: str) -> Any:
+    """``obj`` in the types torch's safe loader reads: NumPy arrays become tensors, NumPy scalars numbers; anything
+    else raises a TypeError naming where it is (at the save, not at a resume days later)."""
+    if isinstance(obj, np.ndarray):
+        if obj.dtype == object:
+            raise TypeError(
+                f"checkpoint state {where} is a NumPy array of Python objects, which the safe loader refuses"
+            )
+        return torch.from_numpy(np.array(obj))
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, _PLAIN):
+        return obj
+    if isinstance(obj, dict):
+        items = {key: _plain(value, f"{where}[{key!r}]") for key, value in obj.items()}
+        if all(items[key] is value for key, value in obj.items()):
+            return obj  # unchanged: a module's state_dict keeps its type and _metadata
+        plain = type(obj)(items) if type(obj) in (dict, OrderedDict) else items
+        if hasattr(obj, "_metadata"):
+            plain._metadata = obj._metadata
+        return plain
+    if isinstance(obj, (list, tuple)):
+        items = [_plain(value, f"{where}[{i}]") for i, value in enumerate(obj)]
+        if all(a is b for a, b in zip(items, obj)):
+            return obj
+        return items if isinstance(obj, list) else tuple(items)
+    raise TypeError(
+        f"checkpoint state {where} is a {type(obj).__module__}.{type(obj).__qualname__}, which torch's safe loader "
+        "(weights_only) refuses: keep it as tensors, dicts, lists, tuples, str, numbers or None"
+    )
+
+
+def _numpy(obj: Any) -> Any:
+    """``obj`` with every tensor as a NumPy array again: the replay buffer's state, whose arrays ``_plain`` saved."""
+    if isinstance(obj, torch.Tensor):
+        return obj.numpy()
+    if isinstance(obj, dict):
+        return {key: _numpy(value) for key, value in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_numpy(value) for value in obj)
+    return obj
+
+
+def _is_disk_full(err: BaseException | None) -> bool:
+    """Whether ``err`` is, or was raised while handling, an OSError for a full disk or quota."""
+    seen = 0
+    while err is not None and seen < 10:
+        if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        err, seen = err.__cause__ or err.__context__, seen + 1
+    return False
+
+
+def resume_command() -> str:
+    """The command this process was started with, ``--resume`` added: what continues it."""
+    argv = [a for a in sys.argv if a != "--resume"]
+    return shlex.join([Path(sys.executable).name, *argv, "--resume"])
+
+
+def disk_full_message(run_dir: str | os.PathLike, what: str = "a file") -> str:
+    """``no space left on the device of RUN_DIR ...``: the one line a run ends with when its disk is full."""
+    run_dir = Path(run_dir)
+    path = run_dir / CHECKPOINT_NAME
+    steps = _checkpoint_env_steps(path) if path.is_file() else None
+    if steps is None:
+        then = "the run has no checkpoint yet, so it cannot be continued: free some space and start it again"
+    else:
+        then = f"free some space, then `{resume_command()}` continues from env step {steps} ({path})"
+    return f"no space left on the device of {run_dir} while writing {what}: {then}."
+
+
 def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Path:
     """Write ``state`` to ``run_dir/checkpoint.pt`` atomically, checksummed; return its path.
 
-    The ``checkpoint.pt`` it replaces becomes ``checkpoint.prev.pt`` if it is intact (an older intact one is kept
+    The payload records the run the checkpoint belongs to (``run_identity`` of ``run_dir/config.json``; None without
+    one) unless ``state`` has a ``"run"``, and holds only what torch's safe loader reads (``_plain``). The
+    ``checkpoint.pt`` it replaces becomes ``checkpoint.prev.pt`` if it is intact (an older intact one is kept
     otherwise). That costs the disk of a second checkpoint and one read of the old one.
+
+    Raises:
+        DiskFullError: the disk filled up: no temporary file is left, the last checkpoint is untouched, and the
+            message says which folder and the ``--resume`` command.
+        TypeError: ``state`` holds something the safe loader would refuse (named by its place).
     """
     run_dir = Path(run_dir)
     path, previous = run_dir / CHECKPOINT_NAME, run_dir / PREVIOUS_CHECKPOINT_NAME
-    tmp = path.with_name(f".{CHECKPOINT_NAME}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(_header({}))  # rewritten below, once the payload's size and hash are known
-        writer = _HashingWriter(f)
-        torch.save(dict(state), writer)
-        f.seek(0)
-        f.write(
-            _header(
-                {
-                    "format": CHECKPOINT_FORMAT,
-                    "bytes": writer.bytes,
-                    "sha256": writer.sha256.hexdigest(),
-                    "env_steps": state.get("env_steps"),
-                }
+    tmp, kept = run_dir / _TEMP_FILES[0], run_dir / _TEMP_FILES[1]
+    payload = _plain({"run": _read_identity(run_dir)[0], **state}, "")
+    writer = None
+    try:
+        with open(tmp, "wb") as f:
+            f.write(_header({}))  # rewritten below, once the payload's size and hash are known
+            writer = _HashingWriter(f)
+            torch.save(payload, writer)
+            f.seek(0)
+            f.write(
+                _header(
+                    {
+                        "format": CHECKPOINT_FORMAT,
+                        "bytes": writer.bytes,
+                        "sha256": writer.sha256.hexdigest(),
+                        "env_steps": state.get("env_steps"),
+                    }
+                )
             )
-        )
-        f.flush()
-        os.fsync(f.fileno())
-    if path.is_file() and _problem(path) is None:
-        kept = previous.with_name(f".{PREVIOUS_CHECKPOINT_NAME}.tmp")
+            f.flush()
+            os.fsync(f.fileno())
+        if path.is_file() and _problem(path) is None:
+            kept.unlink(missing_ok=True)
+            try:
+                os.link(path, kept)  # a second name for the old checkpoint: checkpoint.pt never goes missing
+            except OSError:  # a filesystem without hard links
+                shutil.copyfile(path, kept)
+            os.replace(kept, previous)
+        os.replace(tmp, path)
+        _fsync_dir(run_dir)
+    except BaseException as err:
+        tmp.unlink(missing_ok=True)
         kept.unlink(missing_ok=True)
-        try:
-            os.link(path, kept)  # a second name for the old checkpoint: checkpoint.pt never goes missing
-        except OSError:  # a filesystem without hard links
-            shutil.copyfile(path, kept)
-        os.replace(kept, previous)
-    os.replace(tmp, path)
-    _fsync_dir(run_dir)
+        if _is_disk_full(err) or (writer is not None and _is_disk_full(writer.error)):
+            raise DiskFullError(
+                disk_full_message(run_dir, f"the checkpoint at env step {state.get('env_steps')}")
+            ) from None
+        raise
     return path
+
+
+def remove_stale_temp_files(run_dir: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files a write killed midway left in ``run_dir`` (``.checkpoint.pt.tmp``, the records'
+    ``.<name>.tmp``); return them. Only for a directory this process holds the lock of (no write of another is
+    under way)."""
+    run_dir = Path(run_dir)
+    names = [*_TEMP_FILES, ".evals.jsonl.tmp", ".config.json.tmp", ".provenance.json.tmp", ".summary.json.tmp"]
+    removed = []
+    for name in names:
+        path = run_dir / name
+        if path.is_file() and not path.is_symlink():
+            path.unlink()
+            removed.append(path)
+    return removed
 
 
 def _read_header(path: Path, file: Any) -> dict[str, Any] | None:
@@ -179,14 +356,22 @@ def _read_header(path: Path, file: Any) -> dict[str, Any] | None:
         raise _damaged(path, f"it is not a resact-bench checkpoint (it starts with {start[:16]!r})")
     try:
         meta = json.loads(start[len(_MAGIC) :].decode())
-        int(meta["format"]), int(meta["bytes"]), str(meta["sha256"])
-    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError):
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
         raise _damaged(path, "its header is damaged or cut short") from None
+    fields = {"format": int, "bytes": int, "sha256": str}
+    if not isinstance(meta, dict) or any(
+        isinstance(meta.get(k), bool) or not isinstance(meta.get(k), t) for k, t in fields.items()
+    ):
+        raise _damaged(
+            path, f"its header is damaged: it must hold an int format, an int bytes and a str sha256, got {meta!r}"
+        )
     if meta["format"] > CHECKPOINT_FORMAT:
         raise CheckpointError(
             f"{path} is of checkpoint format {meta['format']}, newer than this resact-bench reads "
             f"({CHECKPOINT_FORMAT}): resume it with the version that wrote it"
         )
+    if meta["format"] < 1:
+        raise _damaged(path, f"its header names format {meta['format']}, which never existed")
     return meta
 
 
@@ -196,6 +381,8 @@ def _problem(path: Path) -> str | None:
         verify_checkpoint(path)
     except CheckpointError as err:
         return str(err)
+    except OSError as err:
+        return f"checkpoint {path} cannot be read ({err.strerror or err})"
     return None
 
 
@@ -207,6 +394,8 @@ def verify_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         CheckpointError: the file is empty, cut short, changed since it was written, or not a checkpoint.
     """
     path = Path(path)
+    if path.is_symlink() or (path.exists() and not path.is_file()):
+        raise _damaged(path, "it is not a regular file (a symlink, a FIFO or a device)")
     with open(path, "rb") as f:
         meta = _read_header(path, f)
         if meta is None:
@@ -246,33 +435,95 @@ def _damaged(path: Path, what: str) -> CheckpointError:
     return CheckpointError(f"checkpoint {path} cannot be used: {what}.")
 
 
+def _old_format(path: Path, version: int) -> CheckpointError:
+    what = "has no header (format 1, before checksums)" if version == 1 else f"is of checkpoint format {version}"
+    return CheckpointError(
+        f"checkpoint {path} cannot be used: it {what}, written by a resact-bench before format "
+        f"{CHECKPOINT_FORMAT}; reading it needs Python's full unpickler, which runs whatever code a file names, and it "
+        "records no run to check it against, so it is not loaded. Resume the run with the commit that wrote it "
+        "(provenance.json's git_commit), or move the directory away and start the run again."
+    )
+
+
+def _check_identity(path: Path, run_dir: Path, recorded: Any) -> None:
+    """Raise ``CheckpointError`` unless the checkpoint's ``"run"`` is ``run_dir``'s (its ``config.json``)."""
+    expected, why = _read_identity(run_dir)
+    if expected is None:
+        raise CheckpointError(
+            f"checkpoint {path} cannot be matched to its run: {why}, which names the agent, task, seed and flags the "
+            "checkpoint must be of; put the run's config.json back"
+        )
+    if not isinstance(recorded, Mapping) or set(recorded) != set(expected):
+        raise CheckpointError(
+            f"checkpoint {path} records no run (agent, task, seed, flags) to match {run_dir} against; it was not "
+            "written by resact-bench's training loop for this directory: move it away"
+        )
+    differ = [k for k in ("agent", "task", "seed", "flags") if recorded[k] != expected[k]]
+    if differ:
+
+        def show(identity: Mapping[str, Any]) -> str:
+            return (
+                f"agent {identity['agent']}, task {identity['task']}, seed {identity['seed']}, "
+                f"flags {str(identity['flags'])[:12]}"
+            )
+
+        raise CheckpointError(
+            f"checkpoint {path} is not this run's: it is of {show(recorded)}, but {run_dir}/config.json is of "
+            f"{show(expected)} (differs in {', '.join(differ)}). It was copied from another run: put this run's own "
+            "checkpoint back, or move the directory away and start the run again."
+        )
+
+
 def load_checkpoint(run_dir: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any] | None:
-    """The state saved by ``save_checkpoint``, verified, or None if the run has none yet.
+    """The state saved by ``save_checkpoint``, verified, read safely and checked to be ``run_dir``'s, or None if the
+    run has none yet.
+
+    The payload is read with ``torch.load(..., weights_only=True)``: tensors and plain data only, so a crafted file
+    cannot run code. It must record the run of ``run_dir/config.json`` (agent, task, seed, flags digest); a bare
+    directory without ``config.json`` (a test's) takes only a checkpoint that records no run either.
 
     Raises:
-        CheckpointError: the checkpoint is damaged (empty, cut short, bytes changed, not a checkpoint); the message
-            says what is wrong and whether ``checkpoint.prev.pt`` is intact, and how to fall back to it.
+        CheckpointError: the checkpoint is damaged (empty, cut short, bytes changed, not a checkpoint; the message
+            says whether ``checkpoint.prev.pt`` is intact, and how to fall back to it), of an old format, holds more
+            than tensors and plain data, or is another run's (the message names both).
     """
     run_dir = Path(run_dir)
     path = run_dir / CHECKPOINT_NAME
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         return None
     try:
         meta = verify_checkpoint(path)
-        if meta["format"] == 1:
-            payload: Any = path  # unverifiable: only what torch's reader checks
-        else:
-            with open(path, "rb") as f:
-                f.seek(_HEADER_BYTES)
-                payload = io.BytesIO(f.read())
-        try:
-            # Our own files: optimiser states, RNG tuples and numpy arrays need the full unpickler.
-            return torch.load(payload, map_location=map_location, weights_only=False)
-        except (RuntimeError, EOFError, OSError, ValueError, ImportError, AttributeError) as err:
-            # checksum right (or none to check) but unreadable: a format-1 file cut short, or another torch's pickle
-            raise _damaged(path, f"torch could not read it ({type(err).__name__}: {err})") from None
     except CheckpointError as err:
         raise CheckpointError(f"{err} {_fallback(run_dir)}") from None
+    except OSError as err:
+        raise CheckpointError(f"checkpoint {path} cannot be read: {err.strerror or err}.") from None
+    if meta["format"] < CHECKPOINT_FORMAT:
+        raise _old_format(path, meta["format"])
+    with open(path, "rb") as f:
+        f.seek(_HEADER_BYTES)
+        payload = io.BytesIO(f.read())
+    try:
+        state = torch.load(payload, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        first = str(err).strip().splitlines()[-1][:300] if str(err).strip() else type(err).__name__
+        raise CheckpointError(
+            f"checkpoint {path} cannot be used: it holds more than tensors and plain data, which resact-bench never "
+            f"writes, so it is not loaded (torch's safe loader: {first}). Move it away."
+        ) from None
+    except (RuntimeError, EOFError, OSError, ValueError, ImportError, AttributeError, KeyError) as err:
+        # checksum right but unreadable: another torch's file, or one made to look like ours
+        damaged = _damaged(path, f"torch could not read it ({type(err).__name__}: {err})")
+        raise CheckpointError(f"{damaged} {_fallback(run_dir)}") from None
+    steps = state.get("env_steps") if isinstance(state, dict) else None
+    if isinstance(steps, bool) or not isinstance(steps, int):
+        what = "a dict without an int env_steps" if isinstance(state, dict) else f"a {type(state).__name__}"
+        raise CheckpointError(
+            f"checkpoint {path} cannot be used: its payload is {what}, not a training checkpoint: it was not "
+            "written by resact-bench's training loop. Move it away."
+        )
+    if (run_dir / "config.json").exists() or state.get("run") is not None:
+        _check_identity(path, run_dir, state.get("run"))
+    return state
 
 
 class CheckpointSchedule:
@@ -318,14 +569,12 @@ def check_finite(losses: Mapping[str, Any], env_steps: int, run_dir: str | os.Pa
 
 
 def _checkpoint_env_steps(path: Path) -> Any:
-    """The env step of a checkpoint, from its header (format 1: from its content); "?" if unreadable."""
+    """The env step of a checkpoint, from its header (never from its payload); "?" if unreadable or of format 1."""
     try:
         with open(path, "rb") as f:
             meta = _read_header(path, f)
-        if meta is None:
-            return torch.load(path, map_location="cpu", weights_only=False).get("env_steps", "?")
-        return meta.get("env_steps", "?")
-    except (CheckpointError, RuntimeError, EOFError, OSError):
+        return "?" if meta is None else meta.get("env_steps", "?")
+    except (CheckpointError, OSError):
         return "?"
 
 
@@ -402,35 +651,89 @@ def restore_training_state(
     """
     missing = sorted(set(learner) - set(checkpoint["learner"]))
     if missing:
-        raise KeyError(f"the checkpoint holds no state for {', '.join(missing)}: it is of another agent")
+        raise CheckpointError(f"the checkpoint holds no state for {', '.join(missing)}: it is of another agent")
     for name, obj in learner.items():
-        if hasattr(obj, "load_state_dict"):
-            obj.load_state_dict(checkpoint["learner"][name])
-        else:
-            with torch.no_grad():
-                obj.copy_(checkpoint["learner"][name])
-    replay_buffer.load_state_dict(checkpoint["replay_buffer"])
+        try:
+            if hasattr(obj, "load_state_dict"):
+                obj.load_state_dict(checkpoint["learner"][name])
+            else:
+                with torch.no_grad():
+                    obj.copy_(checkpoint["learner"][name])
+        except (RuntimeError, KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise CheckpointError(
+                f"the checkpoint's {name!r} does not fit this agent's ({first}): it is of another agent or of other "
+                "network sizes"
+            ) from None
+    replay_buffer.load_state_dict(_numpy(checkpoint["replay_buffer"]))  # its arrays were saved as tensors (_plain)
     action_space.np_random.bit_generator.state = checkpoint["action_space_rng"]
     set_rng_state(checkpoint["rng"])
     return Counters(*(int(checkpoint[name]) for name in Counters._fields))
 
 
-def resume_checkpoint(run_dir: str | os.PathLike) -> dict[str, Any] | None:
+def _training_state_problem(state: Mapping[str, Any]) -> str | None:
+    """What a resume would miss in ``state`` (``training_state``'s keys and their types), or None."""
+    kinds = {
+        **{name: int for name in Counters._fields},
+        "learner": Mapping,
+        "rng": Mapping,
+        "action_space_rng": Mapping,
+        "replay_buffer": Mapping,
+        "log": Mapping,
+    }
+    for key, kind in kinds.items():
+        value = state.get(key)
+        if isinstance(value, bool) or not isinstance(value, kind):
+            return (
+                f"its {key!r} is {type(value).__name__ if key in state else 'missing'}, where a {kind.__name__} belongs"
+            )
+    log = state["log"]
+    for key, kind in (("evals", int), ("env_steps", int), ("wall_time_s", (int, float))):
+        if isinstance(log.get(key), bool) or not isinstance(log.get(key), kind):
+            return f"its log's {key!r} is {log.get(key)!r}, where a number belongs"
+    return None
+
+
+def resume_checkpoint(
+    run_dir: str | os.PathLike, *, agent: str | None = None, task: str | None = None, seed: int | None = None
+) -> dict[str, Any] | None:
     """For ``--resume``: the checkpoint of ``run_dir``; None if the directory holds no results yet (start afresh).
+
+    Everything is checked before anything is written (the lock file gets this process' details only once the run
+    goes on, ``RunLogger``): the lock, the checkpoint (intact, safe, ``run_dir``'s own by its ``config.json``, and of
+    ``agent``, ``task``, ``seed`` where given: the run directory's own), and that ``evals.jsonl`` holds the
+    evaluations it counts. A refused resume leaves the directory as it was, byte for byte.
 
     Raises:
         RunDirLockedError: the run is still alive (another process holds the directory's lock): pid, host, start.
         ResumeError: the run finished (nothing to resume), or it has evaluations but no checkpoint (it was killed
             before its first one: its results cannot be continued, and starting afresh would overwrite them).
-        CheckpointError: the checkpoint is damaged; the message says whether the previous one is intact.
+        CheckpointError: the checkpoint is damaged (the message says whether the previous one is intact), unsafe,
+            of an old format, or another run's, or ``evals.jsonl`` lacks evaluations it counts.
     """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         return None  # nothing to resume; RunLogger locks the directory it makes
-    lock_run_dir(run_dir)  # held until the process ends: the run being resumed must not be alive
+    lock = lock_run_dir(run_dir, record=False)  # held until the process ends: the run being resumed must not be alive
+    try:
+        checkpoint = _checked_resume(run_dir, agent, task, seed)
+    except BaseException:
+        lock.release()  # nothing was written: the directory stays as it was
+        raise
+    return checkpoint
+
+
+def _checked_resume(run_dir: Path, agent: str | None, task: str | None, seed: int | None) -> dict[str, Any] | None:
+    from resact_bench.runlog import kept_evals
+
     summary = run_dir / "summary.json"
-    if summary.is_file() and json.loads(summary.read_text()).get("finished"):
-        raise ResumeError(f"{run_dir} holds a finished run: there is nothing to resume")
+    if summary.is_file():
+        try:
+            finished = json.loads(summary.read_text()).get("finished")
+        except (OSError, ValueError, AttributeError, RecursionError):
+            finished = True  # unreadable: treated as results (records.existing_results)
+        if finished:
+            raise ResumeError(f"{run_dir} holds a finished run: there is nothing to resume")
     checkpoint = load_checkpoint(run_dir)
     evals = run_dir / "evals.jsonl"
     if checkpoint is None and evals.is_file() and evals.stat().st_size > 0:
@@ -438,4 +741,32 @@ def resume_checkpoint(run_dir: str | os.PathLike) -> dict[str, Any] | None:
             f"--resume: {run_dir} holds evaluations but no {CHECKPOINT_NAME} (the run stopped before its first "
             "checkpoint, see --checkpoint-every), so it cannot be continued. Move the directory away to run it again."
         )
+    if checkpoint is None:
+        return None
+    path = run_dir / CHECKPOINT_NAME
+    recorded = checkpoint.get("run") or {}
+    given = {"agent": agent, "task": None if task is None else _task_name(task), "seed": seed}
+    differ = [k for k, v in given.items() if v is not None and recorded.get(k) != v]
+    if differ:
+        raise CheckpointError(
+            f"checkpoint {path} is not this run's: it is of "
+            + ", ".join(f"{k} {recorded.get(k)}" for k in given)
+            + ", but --resume was given "
+            + ", ".join(f"{k} {v}" for k, v in given.items())
+            + f" (differs in {', '.join(differ)}), whose run directory is {run_dir}. It was copied from another run: "
+            "put this run's own checkpoint (and config.json) back, or move the directory away and start again."
+        )
+    problem = _training_state_problem(checkpoint)
+    if problem is not None:
+        raise CheckpointError(
+            f"checkpoint {path} cannot be resumed: {problem}; it was not written by resact-bench's training loop. "
+            "Move it away."
+        )
+    try:
+        kept_evals(evals, checkpoint["log"]["evals"])
+    except ValueError as err:
+        raise CheckpointError(
+            f"checkpoint {path} does not go with {evals}: {err}. Put the run's own evals.jsonl back, or move the "
+            "directory away and start again."
+        ) from None
     return checkpoint

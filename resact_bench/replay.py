@@ -3,6 +3,8 @@
 - ``ReplayBuffer``: a ring of single frames plus actions, rewards, termination flags and the step of each slot within
   its episode; ``sample()`` rebuilds ``o_{t-1}``, ``o_t``, ``o_{t+1}`` (stacks of ``k`` frames) and ``a_{t-1}``.
 - ``Batch``: the named tuple of torch tensors that ``sample()`` returns.
+- ``resume_problem(state, ...)``: why a buffer built with these arguments could not ``load_state_dict(state)``, or
+  None; reads only, so a resume can refuse before anything is written.
 
 Why: a transition with three stacked observations at 84x84, ``k = 3`` costs 190 KB when stored whole; one frame costs
 21 KB, and the previous observation ResAct needs comes for free.
@@ -32,7 +34,46 @@ from resact_bench.replay_mapped import MappedStorage
 from resact_bench.replay_storage import InMemoryStorage, fmt_bytes, slot_layout
 from resact_bench.replay_timeline import Timeline
 
-__all__ = ["Batch", "ReplayBuffer"]
+__all__ = ["Batch", "ReplayBuffer", "resume_problem"]
+
+
+def resume_problem(
+    state: Any,
+    *,
+    capacity: int,
+    frame_shape: tuple[int, int, int],
+    frame_stack: int,
+    action_dim: int,
+    storage_dir: str | os.PathLike | None = None,
+) -> str | None:
+    """Why ``ReplayBuffer(capacity, frame_shape, frame_stack, action_dim, storage_dir=storage_dir)`` could not be put
+    back to ``state`` (another geometry, the ring kept elsewhere, its files made anew or missing, its undo log gone),
+    or None. Reads only: building that buffer on a ring that is not the state's would make it anew."""
+    if not isinstance(state, Mapping):
+        return f"the replay buffer's state is a {type(state).__name__}, not a dict"
+    geometry = {"capacity": capacity, "frame_shape": tuple(frame_shape), "frame_stack": frame_stack}
+    geometry["action_dim"] = action_dim
+    try:
+        theirs = {k: tuple(state[k]) if k == "frame_shape" else state[k] for k in geometry}
+    except (KeyError, TypeError):
+        return "the replay buffer's state lacks its geometry (capacity, frame_shape, frame_stack, action_dim)"
+    if theirs != geometry:
+        return f"the replay buffer was {theirs}, this run's is {geometry} (other flags: --buffer-size, --image-size)"
+    if not isinstance(state.get("next_g"), int):
+        return "the replay buffer's state has no int next_g"
+    if storage_dir is None:
+        if "arrays" not in state:
+            return (
+                "its replay ring is on disk (replay/), but this run would keep it in memory (--checkpoint-every 0): "
+                "resume with --checkpoint-every N > 0"
+            )
+        return None
+    if "storage_id" not in state:
+        return (
+            "its replay ring is inside the checkpoint, but this run keeps it on disk: resume with --checkpoint-every 0"
+        )
+    layout = slot_layout(capacity, tuple(frame_shape), action_dim)
+    return MappedStorage.resume_problem(Path(storage_dir), layout, state)
 
 
 class Batch(NamedTuple):

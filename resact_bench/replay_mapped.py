@@ -63,6 +63,36 @@ class MappedStorage(Storage):
         self.undo = UndoLog(directory, self)
         self.where = f", memory-mapped in {directory}"
 
+    @staticmethod
+    def resume_problem(
+        directory: Path, layout: Mapping[str, tuple[tuple[int, ...], Any]], state: Mapping
+    ) -> str | None:
+        """Why the ring in ``directory`` is not the one ``state`` was saved with (``load_state_dict`` would refuse it,
+        after the constructor made missing or damaged files anew), or None. Reads only."""
+        missing = f"the replay ring {directory} is not the one the checkpoint was taken with"
+        id_path = directory / "storage_id"
+        try:
+            storage_id = id_path.read_text().strip()
+        except (OSError, UnicodeDecodeError):
+            return (
+                f"{missing}: it has no readable storage_id (the directory was not copied with the run, or was removed)"
+            )
+        if storage_id != state.get("storage_id"):
+            return f"{missing}: its storage_id differs (its files were made anew or replaced since)"
+        for name, (shape, dtype) in layout.items():
+            path = directory / f"{name}.npy"
+            try:
+                mapped = np.lib.format.open_memmap(path, mode="r")
+            except (ValueError, OSError) as err:
+                return f"{missing}: {path} cannot be read ({type(err).__name__}: {err})"
+            if mapped.shape != shape or mapped.dtype != np.dtype(dtype):
+                return f"{missing}: {path} holds {mapped.dtype} {mapped.shape}, where {np.dtype(dtype)} {shape} belong"
+            del mapped
+        undo = directory / f"undo-{int(state['next_g'])}.bin"
+        if not undo.is_file():
+            return f"{undo} is missing: the replay buffer cannot be put back to this checkpoint"
+        return None
+
     def warn_if_short(self, capacity: int, frame_shape: tuple[int, int, int]) -> None:
         free = shutil.disk_usage(self.directory).free
         if self.nbytes > free:

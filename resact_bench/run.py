@@ -31,6 +31,8 @@ deterministic)`` returning one action for one observation, and ``learn(agent_ste
 from __future__ import annotations
 
 import os
+import sys
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Literal, Mapping, Optional
@@ -43,21 +45,28 @@ import resact_bench as rb
 from resact_bench.allocator import keep_freed_memory
 from resact_bench.budget import fit_to_budget
 from resact_bench.checkpoint import (
+    CheckpointError,
     CheckpointSchedule,
     Counters,
+    DiskFullError,
+    ResumeError,
+    _is_disk_full,
     check_finite,
+    disk_full_message,
     episode_seed,
+    remove_stale_temp_files,
     restore_training_state,
     resume_checkpoint,
     save_checkpoint,
     training_state,
 )
-from resact_bench.errors import ResactBenchError
+from resact_bench.errors import ResactBenchError, RunDirLockedError
 from resact_bench.evaluate import EvalResult, evaluate, make_eval_env
 from resact_bench.fastpath import FastPath, select_fast_path
 from resact_bench.overlap import BackgroundStepper
 from resact_bench.progress import TrainingProgress
-from resact_bench.replay import ReplayBuffer
+from resact_bench.replay import ReplayBuffer, resume_problem
+from resact_bench.runlock import UnsafeLockFileError
 from resact_bench.runlog import RunLogger, run_dir_for
 from resact_bench.threads import configure_threads
 from resact_bench.torch_utils import resolve_device, seed_everything
@@ -150,6 +159,30 @@ def _start_wandb(args: Any) -> None:
     )
 
 
+def _end_a_full_disk_in_one_line(run: TrainingRun) -> None:
+    """A full disk (``DiskFullError``, or an OSError ENOSPC under whatever torch or the records raised) ends the
+    process with one line naming the run directory and the ``--resume`` command, exit 1, no traceback; the envs are
+    closed first (their renderers then leave no error at exit). Other errors keep Python's traceback."""
+    previous, ref = sys.excepthook, weakref.ref(run)
+
+    def hook(kind: type[BaseException], err: BaseException, tb: Any) -> None:
+        run = ref()
+        if run is None or not (isinstance(err, DiskFullError) or _is_disk_full(err)):
+            previous(kind, err, tb)
+            return
+        message = str(err) if isinstance(err, DiskFullError) else disk_full_message(run.run_dir, "its records")
+        prog = os.path.basename(sys.argv[0]) or "agent"
+        end_bar = "\n" if getattr(run, "progress", None) is not None else ""  # the progress bar's line stays whole
+        print(f"{end_bar}{prog}: error: {message}", file=sys.stderr, flush=True)
+        for env in (run.env, run.eval_env):
+            try:
+                env.close()
+            except Exception:  # the run is over either way; the line above says why
+                pass
+
+    sys.excepthook = hook
+
+
 class DeferredLossCheck:
     """The finite-loss check without a host-device sync per update: losses stay on the device and are read together.
 
@@ -195,7 +228,8 @@ class TrainingRun:
         action_dim: The size of the (continuous) action.
         total_env_steps: The budget in environment steps (simulator steps, action repeat included).
         eval_env: The evaluation env: separate, seeded with ``seed + 10_000``.
-        log: The run's ``RunLogger`` (``log.run_dir`` is the run directory).
+        log: The run's ``RunLogger``; with ``--resume``, from ``start()`` on (the records go on only once the
+            checkpoint is restored).
         counters: ``Counters``: environment steps, agent steps, episodes, updates and the next evaluation's step.
     """
 
@@ -233,19 +267,12 @@ class TrainingRun:
         )
         if args.track:
             _start_wandb(args)
-        # --resume continues from the run directory's checkpoint.pt (docs/run_records.md)
-        self._checkpoint = (
-            resume_checkpoint(run_dir_for(args.out_dir, args.exp_name, args.env, args.seed)) if args.resume else None
-        )
-        self.log = RunLogger(
-            args.out_dir,
-            agent=args.exp_name,
-            task=args.env,
-            seed=args.seed,
-            args=args,
-            task_spec=self.task,
-            resume_state=None if self._checkpoint is None else self._checkpoint["log"],
-        )
+        self._run_dir = run_dir_for(args.out_dir, args.exp_name, args.env, args.seed)
+        _end_a_full_disk_in_one_line(self)
+        # --resume continues from the run directory's checkpoint.pt (docs/run_records.md), once every check passed:
+        # till start() restores it, nothing in the directory is written (a refused resume leaves it as it was)
+        self._checkpoint = self._resume_checkpoint() if args.resume else None
+        self.log: RunLogger | None = None if self._checkpoint is not None else self._open_log(None)
         self.counters = Counters(env_steps=0, agent_steps=0, episodes=0, updates=0, next_eval=0)
         self._loss_check = DeferredLossCheck(LOG_EVERY_UPDATES, self.run_dir)
         self._learner: Mapping[str, Any] = {}
@@ -256,7 +283,7 @@ class TrainingRun:
 
     @property
     def run_dir(self) -> Path:
-        return self.log.run_dir
+        return self._run_dir
 
     @property
     def env_steps(self) -> int:
@@ -306,9 +333,16 @@ class TrainingRun:
         self._learner, self._replay_buffer, self._act = learner, replay_buffer, act
         self.env.action_space.seed(self.args.seed)
         if self._checkpoint is not None:
-            self.counters = restore_training_state(
-                self._checkpoint, learner, replay_buffer=replay_buffer, action_space=self.env.action_space
-            )
+            try:
+                self.counters = restore_training_state(
+                    self._checkpoint, learner, replay_buffer=replay_buffer, action_space=self.env.action_space
+                )
+            except CheckpointError as err:
+                self._refuse_resume(err)
+            # every check passed and the replay ring is back: now the records go on (evals.jsonl cut back to the
+            # checkpoint's, provenance.json's resumes), and what a killed write left is cleared
+            remove_stale_temp_files(self.run_dir)
+            self.log = self._open_log(self._checkpoint["log"])
             self._checkpoint = None  # restored: let its tensors go
             resumed = True
         else:
@@ -408,6 +442,49 @@ class TrainingRun:
         self.progress.close()
 
     # ---- inside ------------------------------------------------------------------------------------------------
+
+    def _open_log(self, resume_state: Mapping[str, Any] | None) -> RunLogger:
+        args = self.args
+        return RunLogger(
+            args.out_dir,
+            agent=args.exp_name,
+            task=args.env,
+            seed=args.seed,
+            args=args,
+            task_spec=self.task,
+            resume_state=resume_state,
+        )
+
+    def _resume_checkpoint(self) -> dict[str, Any] | None:
+        """``--resume``: the checkpoint, once the lock, the checkpoint (intact, safe, this run's), the evaluations it
+        counts and the replay ring it was taken with all check out; reads only. A refusal ends the process with one
+        line, exit 2, the run directory as it was."""
+        args = self.args
+        try:
+            checkpoint = resume_checkpoint(self.run_dir, agent=args.exp_name, task=args.env, seed=args.seed)
+            if checkpoint is None:
+                return None
+            problem = resume_problem(
+                checkpoint["replay_buffer"],
+                capacity=args.buffer_size,
+                frame_shape=(3, *self.obs_shape[1:]),
+                frame_stack=self.task.frame_stack,
+                action_dim=self.action_dim,
+                storage_dir=self.run_dir / "replay" if args.checkpoint_every else None,
+            )
+            if problem is not None:
+                raise CheckpointError(f"checkpoint {self.run_dir / 'checkpoint.pt'} cannot be resumed: {problem}")
+        except (CheckpointError, ResumeError, RunDirLockedError, UnsafeLockFileError) as err:
+            self._refuse_resume(err)
+        return checkpoint
+
+    def _refuse_resume(self, err: Exception) -> None:
+        """End a refused ``--resume`` with one line (no traceback), exit 2; nothing of the run directory was written."""
+        self.env.close()
+        self.eval_env.close()
+        prog = os.path.basename(sys.argv[0]) or "agent"
+        print(f"{prog}: error: --resume: {err}", file=sys.stderr, flush=True)
+        raise SystemExit(2)
 
     def _reset(self) -> Any:
         obs, _ = self.env.reset(seed=episode_seed(self.args.seed, self.counters.episodes))  # seed: run's and index

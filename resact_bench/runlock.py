@@ -1,7 +1,9 @@
 """One process per run directory: an OS file lock on ``<run_dir>/run.lock`` for as long as the run lives.
 
-- ``lock_run_dir(run_dir)``: take the lock (or share the one this process already holds); a directory locked by
-  another live process raises ``RunDirLockedError`` naming that process (pid, host, start time, command line).
+- ``lock_run_dir(run_dir, record=True)``: take the lock (or share the one this process already holds); a directory
+  locked by another live process raises ``RunDirLockedError`` naming that process (pid, host, start time, command
+  line). ``record=False`` (a resume checking the directory first) writes nothing until a later ``lock_run_dir``.
+- ``lock_file_problem(run_dir)``: why ``run.lock`` cannot be used (a symlink, a FIFO, a device, a hard link), or None.
 - ``RunDirLock``: the lock held; ``release()`` gives it back (``RunLogger.close`` does), the process' death too.
   The resume path (``checkpoint.resume_checkpoint``) takes it before reading the checkpoint and keeps it until the
   process ends.
@@ -12,7 +14,9 @@
 Why: two processes writing one run directory lose data without an error (a ``--resume`` of a live run rewrites
 ``evals.jsonl`` under it; two fresh starts interleave their records). ``fcntl.flock`` is released by the kernel when
 the holder dies, however it dies (SIGKILL, OOM), so a lock never outlives its run and nothing needs cleaning up.
-The lock file itself stays; its content (who holds it) is only read while it is locked.
+The lock file itself stays; its content (who holds it) is only read while it is locked. It is opened with
+``O_NOFOLLOW`` and must be a regular file of one link, so a run directory from elsewhere cannot turn the lock's
+truncation against another file (a ``run.lock`` symlinked to one): ``UnsafeLockFileError`` says so instead.
 """
 
 from __future__ import annotations
@@ -22,14 +26,23 @@ import fcntl
 import json
 import os
 import socket
+import stat
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from resact_bench.errors import RunDirLockedError
+from resact_bench.errors import ResactBenchError, RunDirLockedError
 
-__all__ = ["LOCK_NAME", "RunDirLock", "describe_holder", "lock_run_dir", "run_dir_holder"]
+__all__ = [
+    "LOCK_NAME",
+    "RunDirLock",
+    "UnsafeLockFileError",
+    "describe_holder",
+    "lock_file_problem",
+    "lock_run_dir",
+    "run_dir_holder",
+]
 
 LOCK_NAME = "run.lock"
 
@@ -37,15 +50,62 @@ _WAIT_S = 1.0  # how long to retry a lock held briefly (a sweep probing it) befo
 _HELD: dict[Path, RunDirLock] = {}  # the locks this process holds, by resolved run directory
 
 
+class UnsafeLockFileError(ResactBenchError, OSError):
+    """``run.lock`` is not a regular file of its own (a symlink, a FIFO, a device, a hard link): never opened."""
+
+
+def _unsafe(path: Path, what: str) -> UnsafeLockFileError:
+    return UnsafeLockFileError(
+        f"{path} is {what}, not the regular file a run's lock is: it is never opened or truncated, so that it cannot "
+        f"overwrite another file. Remove it (rm {path}) if the directory is yours, then run again."
+    )
+
+
+def _open_lock(path: Path, flags: int) -> int:
+    """``path`` opened with ``flags`` without following a symlink or blocking on a FIFO; refused unless it is a
+    regular file with one link."""
+    try:
+        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
+    except OSError as err:
+        if path.is_symlink():
+            raise _unsafe(path, f"a symlink (to {os.readlink(path)})") from None
+        raise
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
+        os.close(fd)
+        kind = (
+            "a hard link to another file"
+            if stat.S_ISREG(info.st_mode)
+            else "not a regular file (a FIFO, device or socket)"
+        )
+        raise _unsafe(path, kind)
+    return fd
+
+
+def lock_file_problem(run_dir: str | os.PathLike) -> str | None:
+    """Why ``run_dir``'s ``run.lock`` cannot be used (``UnsafeLockFileError``'s message), or None."""
+    path = Path(run_dir) / LOCK_NAME
+    if not path.exists() and not path.is_symlink():
+        return None
+    try:
+        os.close(_open_lock(path, os.O_RDONLY))
+    except UnsafeLockFileError as err:
+        return str(err)
+    except OSError:
+        return None  # unreadable for another reason: lock_run_dir says so
+    return None
+
+
 class RunDirLock:
     """An exclusive ``flock`` on ``<run_dir>/run.lock``, held by this process until its death or until each
     ``lock_run_dir`` call that returned it has been matched by a ``release()``."""
 
-    def __init__(self, run_dir: Path, fd: int, holder: dict[str, Any]):
+    def __init__(self, run_dir: Path, fd: int, holder: dict[str, Any], recorded: bool = True):
         self.run_dir = run_dir
         self.holder = holder
         self._fd: int | None = fd
         self._users = 1
+        self._recorded = recorded  # the holder's details are in the file (cleared at release)
 
     @property
     def held(self) -> bool:
@@ -62,9 +122,18 @@ class RunDirLock:
         if _HELD.get(self.run_dir) is self:
             del _HELD[self.run_dir]
         try:
-            os.ftruncate(fd, 0)
+            if self._recorded:
+                os.ftruncate(fd, 0)
         finally:
             os.close(fd)  # closing the last descriptor releases the flock
+
+    def record(self) -> None:
+        """Write the holder's details into the lock file (once), for ``run_dir_holder`` and the messages."""
+        if self._fd is None or self._recorded:
+            return
+        os.ftruncate(self._fd, 0)
+        os.pwrite(self._fd, (json.dumps(self.holder) + "\n").encode(), 0)
+        self._recorded = True
 
     def __repr__(self) -> str:
         return f"RunDirLock({str(self.run_dir)!r}, held={self.held})"
@@ -93,11 +162,16 @@ def describe_holder(holder: dict[str, Any]) -> str:
     return text
 
 
-def lock_run_dir(run_dir: str | os.PathLike) -> RunDirLock:
+def lock_run_dir(run_dir: str | os.PathLike, record: bool = True) -> RunDirLock:
     """Lock ``run_dir`` (created if missing) for this process; return the lock it already holds if it holds one.
+
+    With ``record`` the holder's details (pid, host, start, command line) go into the lock file; without, nothing is
+    written (a file that did not exist is made, empty) until a later ``lock_run_dir(run_dir)``: a resume checks the
+    directory first and leaves it as it was if it refuses.
 
     Raises:
         RunDirLockedError: another live process holds it: its pid, host and start time are in the message.
+        UnsafeLockFileError: ``run.lock`` is a symlink, a FIFO, a device or a hard link: it is not opened.
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -105,8 +179,10 @@ def lock_run_dir(run_dir: str | os.PathLike) -> RunDirLock:
     held = _HELD.get(key)
     if held is not None and held.held and held.holder.get("pid") == os.getpid():
         held._users += 1
+        if record:
+            held.record()
         return held
-    fd = os.open(key / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    fd = _open_lock(key / LOCK_NAME, os.O_RDWR | os.O_CREAT)
     deadline = time.monotonic() + _WAIT_S
     while True:
         try:
@@ -129,9 +205,9 @@ def lock_run_dir(run_dir: str | os.PathLike) -> RunDirLock:
         "started_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "argv": list(sys.argv),
     }
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, (json.dumps(holder) + "\n").encode(), 0)
-    lock = RunDirLock(key, fd, holder)
+    lock = RunDirLock(key, fd, holder, recorded=False)
+    if record:
+        lock.record()
     _HELD[key] = lock
     return lock
 
@@ -147,9 +223,11 @@ def run_dir_holder(run_dir: str | os.PathLike) -> dict[str, Any] | None:
     if held is not None and held.held and held.holder.get("pid") == os.getpid():
         return dict(held.holder)
     try:
-        fd = os.open(key / LOCK_NAME, os.O_RDONLY)
+        fd = _open_lock(key / LOCK_NAME, os.O_RDONLY)
     except FileNotFoundError:
         return None
+    except UnsafeLockFileError:
+        return None  # no run can hold it: lock_run_dir refuses it, saying why
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)

@@ -92,6 +92,35 @@ def _as_dict(name: str, obj: Any) -> dict[str, Any]:
     raise TypeError(f"{name} must be a dataclass instance (or a dict), got {type(obj).__name__}")
 
 
+def kept_evals(path: Path, keep: int) -> tuple[bytes, bytes]:
+    """The first ``keep`` records of the ``evals.jsonl`` at ``path`` (the lines ``read_evals`` accepts, byte for
+    byte), and the file's bytes: what a resume from a checkpoint taken after ``keep`` evaluations keeps. Reads only.
+
+    Raises:
+        ValueError: the file holds fewer than ``keep`` valid whole lines (it is not the one of the checkpoint's run).
+    """
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        data = b""
+    lines = data.split(b"\n")[:-1]  # whole lines only: a last line without its newline was cut short
+    kept: list[bytes] = []
+    for line in lines:
+        if len(kept) == keep:
+            break
+        try:
+            if check_record(json.loads(line.decode("utf-8"))) is None:
+                kept.append(line + b"\n")
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+            pass  # a line read_evals skips too
+    if len(kept) < keep:
+        raise ValueError(
+            f"{path} holds {len(kept)} valid evaluations, but the checkpoint was taken after "
+            f"{keep}: this evals.jsonl is not the one of the checkpoint's run"
+        )
+    return b"".join(kept), data
+
+
 class RunLogger:
     """Writes one run's records; see ``docs/run_records.md`` for the files and their fields.
 
@@ -266,31 +295,13 @@ class RunLogger:
             )
 
     def _cut_evals_back(self, keep: int) -> int:
-        """Keep the first ``keep`` records of ``evals.jsonl`` (the lines ``read_evals`` accepts, byte for byte) and
-        drop every later line, rewriting the file atomically; return ``keep``."""
-        try:
-            data = self._evals_path.read_bytes()
-        except FileNotFoundError:
-            data = b""
-        lines = data.split(b"\n")[:-1]  # whole lines only: a last line without its newline was cut short
-        kept: list[bytes] = []
-        for line in lines:
-            if len(kept) == keep:
-                break
-            try:
-                if check_record(json.loads(line.decode("utf-8"))) is None:
-                    kept.append(line + b"\n")
-            except (UnicodeDecodeError, json.JSONDecodeError):
-                pass  # a line read_evals skips too
-        if len(kept) < keep:
-            raise ValueError(
-                f"{self._evals_path} holds {len(kept)} valid evaluations, but the checkpoint was taken after "
-                f"{keep}: this evals.jsonl is not the one of the checkpoint's run"
-            )
-        if b"".join(kept) != data:
+        """Keep the first ``keep`` records of ``evals.jsonl`` (``kept_evals``) and drop every later line, rewriting
+        the file atomically; return ``keep``."""
+        kept, data = kept_evals(self._evals_path, keep)
+        if kept != data:
             tmp = self._evals_path.with_name(f".{self._evals_path.name}.tmp")
             with open(tmp, "wb") as f:
-                f.write(b"".join(kept))
+                f.write(kept)
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, self._evals_path)

@@ -31,7 +31,7 @@ from resact_bench.errors import UnknownTaskError
 from resact_bench.evaluate import eval_envs_problems
 from resact_bench.records import flag_changes
 from resact_bench.registry import TaskSpec, spec
-from resact_bench.runlock import describe_holder, run_dir_holder
+from resact_bench.runlock import describe_holder, lock_file_problem, run_dir_holder
 from resact_bench.runlog import existing_results, run_dir_for
 from resact_bench.torch_utils import resolve_device
 
@@ -185,6 +185,9 @@ def _run_dir_problems(fields: dict[str, Any]) -> list[str]:
     resume, overwrite = fields.get("resume", False), fields.get("overwrite", False)
     if resume and overwrite:
         return ["--overwrite: not with --resume: --resume continues the run, --overwrite moves it aside to start anew"]
+    unsafe = lock_file_problem(run_dir) if run_dir.is_dir() else None
+    if unsafe is not None:
+        return [f"--seed {fields['seed']}: {unsafe}"]
     holder = run_dir_holder(run_dir) if run_dir.is_dir() else None
     if holder is not None:
         return [

@@ -260,3 +260,103 @@ def test_every_agent_is_rebuilt_from_its_run(agent, tmp_path):
     panels = attention([run_dir], tmp_path, frames=2, progress=False)["runs"][0]["panels"]
     assert sorted(panels) == (["current", "difference", "previous"] if agent.endswith("_resact") else ["current"])
     assert all(p["sum"] == pytest.approx([1.0, 1.0], abs=1e-5) for p in panels.values())
+
+
+# ---- untrusted run directories (issue 26): what a run directory says is data, never code
+
+
+def hostile_copy(run_dir: Path, tmp_path: Path, **config_changes) -> Path:
+    """A copy of ``run_dir`` whose config.json has ``config_changes`` (``args_*``: in its args), its checkpoint saved
+    again to match: a directory made up to look consistent, as anyone can."""
+    from resact_bench.checkpoint import load_checkpoint, save_checkpoint
+
+    copy = tmp_path / "received" / run_dir.name
+    shutil.copytree(run_dir, copy, ignore=shutil.ignore_patterns("replay"))
+    config = json.loads((copy / "config.json").read_text())
+    for key, value in config_changes.items():
+        if key.startswith("args_"):
+            config["args"][key[len("args_") :]] = value
+        else:
+            config[key] = value
+    (copy / "config.json").write_text(json.dumps(config))
+    state = load_checkpoint(run_dir)
+    del state["run"]
+    save_checkpoint(copy, state)
+    return copy
+
+
+def marker_code(marker: Path) -> str:
+    return f"open({str(marker)!r}, 'w').write('code ran')\n"
+
+
+def analyze_error(argv: list[str], capsys) -> str:
+    assert cli_main(argv) == 1
+    message = capsys.readouterr().err.strip()
+    assert "\n" not in message and "Traceback" not in message, message
+    return message
+
+
+def test_an_agent_outside_the_roster_is_never_imported(tiny_runs, tmp_path, capsys):
+    marker = tmp_path / "marker"
+    (tmp_path / "evil.py").write_text(marker_code(marker))
+    run_dir = hostile_copy(tiny_runs["sac_pixel"], tmp_path, agent=str(tmp_path / "evil"))
+    message = analyze_error(["analyze", "residuals", str(run_dir), "--out", str(tmp_path / "out")], capsys)
+    assert (
+        f"{run_dir}: its config.json names agent {str(tmp_path / 'evil')!r}, which is not one of the roster's"
+        in message
+    )
+    assert "pass its file with --agent-file PATH" in message
+    assert not marker.exists()
+
+
+def test_the_script_a_run_was_started_as_is_never_imported(tiny_runs, tmp_path, capsys):
+    marker = tmp_path / "marker"
+    (tmp_path / "mine.py").write_text(marker_code(marker))
+    run_dir = hostile_copy(tiny_runs["sac_pixel"], tmp_path, agent="mine")
+    provenance = json.loads((run_dir / "provenance.json").read_text())
+    provenance["argv"] = [str(tmp_path / "mine.py")]
+    (run_dir / "provenance.json").write_text(json.dumps(provenance))
+    message = analyze_error(["analyze", "tsne", str(run_dir), "--out", str(tmp_path / "out")], capsys)
+    assert "names agent 'mine', which is not one of the roster's" in message
+    assert not marker.exists()
+
+
+def test_a_module_task_id_from_a_record_is_imported_only_when_the_user_names_it(
+    tiny_runs, tmp_path, capsys, monkeypatch
+):
+    marker = tmp_path / "marker"
+    (tmp_path / "evil_tasks.py").write_text(marker_code(marker))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    env = f"evil_tasks:{TASK}"
+    run_dir = hostile_copy(tiny_runs["sac_pixel"], tmp_path, args_env=env)
+    message = analyze_error(["analyze", "attention", str(run_dir), "--out", str(tmp_path / "out")], capsys)
+    assert f"its config.json's env {env!r} names a module to import" in message and f"pass --env {env}" in message
+    assert not marker.exists()
+    with pytest.raises(AnalysisError, match=f"--env dmc/walker_walk: {run_dir} was trained on {env}"):
+        load_policy(run_dir, env="dmc/walker_walk")
+    assert load_policy(run_dir, env=env).env_id == env and marker.exists()  # the user's choice, on the command line
+
+
+def test_a_checkpoint_that_would_run_code_is_never_unpickled_by_an_analysis(tiny_runs, tmp_path, capsys):
+    from tests.test_resume import write_code_checkpoint
+
+    marker = tmp_path / "marker"
+    run_dir = hostile_copy(tiny_runs["sac_pixel"], tmp_path)
+    write_code_checkpoint(run_dir / "checkpoint.pt", marker)
+    message = analyze_error(["analyze", "residuals", str(run_dir), "--out", str(tmp_path / "out")], capsys)
+    assert (
+        f"checkpoint {run_dir / 'checkpoint.pt'} cannot be used: it holds more than tensors and plain data" in message
+    )
+    assert not marker.exists()
+
+
+def test_another_agents_checkpoint_is_a_clear_error(tiny_runs, tmp_path, capsys):
+    run_dir = hostile_copy(tiny_runs["sac_pixel_resact"], tmp_path)
+    shutil.copyfile(tiny_runs["sac_pixel"] / "checkpoint.pt", run_dir / "checkpoint.pt")
+    message = analyze_error(["analyze", "residuals", str(run_dir), "--out", str(tmp_path / "out")], capsys)
+    assert f"is not this run's: it is of agent sac_pixel, task {TASK}, seed {SEED}" in message
+    assert f"but {run_dir}/config.json is of agent sac_pixel_resact" in message
+    agent_file = REPO / "agents" / "sac_pixel_resact.py"  # the user's file, for a run of another agent
+    argv = ["analyze", "tsne", str(tiny_runs["sac_pixel"]), "--agent-file", str(agent_file), "--out", str(tmp_path)]
+    message = analyze_error(argv, capsys)
+    assert f"holds an actor that {agent_file} does not build" in message

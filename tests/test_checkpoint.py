@@ -126,10 +126,24 @@ def test_training_state_round_trip(tmp_path):
     again = (random.random(), np.random.rand(), torch.rand(1), space2.sample(), buffer2.sample(4).action)
     assert again[:2] == after[:2] and torch.equal(again[2], after[2]) and np.array_equal(again[3], after[3])
     assert torch.equal(again[4], after[4])
-    with pytest.raises(KeyError, match=re.escape("the checkpoint holds no state for critic: it is of another agent")):
+    with pytest.raises(
+        CheckpointError, match=re.escape("the checkpoint holds no state for critic: it is of another agent")
+    ):
         restore_training_state(
             checkpoint, {**learner2, "critic": learner2["net"]}, replay_buffer=buffer2, action_space=space2
         )
+
+
+def training_like_state(env_steps):
+    """The keys and types of ``training_state``'s, with nothing in them: what ``resume_checkpoint`` checks."""
+    return {
+        **Counters(env_steps, 0, 0, 0, 0)._asdict(),
+        "learner": {},
+        "rng": {},
+        "action_space_rng": {},
+        "replay_buffer": {},
+        "log": {"evals": 0, "wall_time_s": 0.0, "env_steps": env_steps},
+    }
 
 
 def test_resume_checkpoint_starts_afresh_only_without_results(tmp_path):
@@ -139,7 +153,7 @@ def test_resume_checkpoint_starts_afresh_only_without_results(tmp_path):
     (tmp_path / "evals.jsonl").write_text('{"schema": 1}\n')
     with pytest.raises(ResumeError, match=re.escape(f"--resume: {tmp_path} holds evaluations but no checkpoint.pt")):
         resume_checkpoint(tmp_path)
-    save_checkpoint(tmp_path, {"env_steps": 10})
+    save_checkpoint(tmp_path, training_like_state(10))
     assert resume_checkpoint(tmp_path)["env_steps"] == 10
     (tmp_path / "summary.json").write_text(json.dumps({"finished": True}))
     with pytest.raises(ResumeError, match=re.escape("holds a finished run: there is nothing to resume")):
@@ -203,16 +217,198 @@ def test_without_an_intact_previous_checkpoint_the_error_says_to_start_again(tmp
 def test_checkpoint_header_holds_format_size_checksum_and_step(tmp_path):
     path = save_checkpoint(tmp_path, {"env_steps": 7})
     meta = verify_checkpoint(path)
-    assert meta["format"] == CHECKPOINT_FORMAT == 2 and meta["env_steps"] == 7 and len(meta["sha256"]) == 64
+    assert meta["format"] == CHECKPOINT_FORMAT == 3 and meta["env_steps"] == 7 and len(meta["sha256"]) == 64
     assert path.read_bytes().startswith(b"resact-bench checkpoint {")
     (tmp_path / "other.pt").write_bytes(b"\x80\x04 something else")
     with pytest.raises(CheckpointError, match=re.escape("it is not a resact-bench checkpoint")):
         verify_checkpoint(tmp_path / "other.pt")
 
 
-def test_a_checkpoint_of_format_1_still_loads(tmp_path):
+def test_checkpoints_of_formats_1_and_2_are_refused_unread(tmp_path):
+    """Formats 1 (no header) and 2 (a header, NumPy arrays inside) need the full unpickler: never loaded."""
     torch.save({"env_steps": 5}, tmp_path / "checkpoint.pt")  # what resact-bench wrote before checksums
-    assert load_checkpoint(tmp_path)["env_steps"] == 5
-    _damage(tmp_path / "checkpoint.pt", "truncated")
-    with pytest.raises(CheckpointError, match="torch could not read it"):
+    with pytest.raises(CheckpointError, match=re.escape("it has no header (format 1, before checksums)")) as err:
         load_checkpoint(tmp_path)
+    assert "Resume the run with the commit that wrote it (provenance.json's git_commit)" in str(err.value)
+    path = save_checkpoint(tmp_path, {"env_steps": 6})
+    data = bytearray(path.read_bytes())
+    data[: len(b'resact-bench checkpoint {"format":3')] = b'resact-bench checkpoint {"format":2'
+    path.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=re.escape("it is of checkpoint format 2, written by a resact-bench")):
+        load_checkpoint(tmp_path)
+
+
+# ---- untrusted checkpoints (issue 26): data never runs, a checkpoint belongs to its run, a full disk ends clearly
+
+
+def write_raw_checkpoint(run_dir, payload, fmt=CHECKPOINT_FORMAT):
+    """A checkpoint with a valid header and checksum around any pickle: what someone else can always make."""
+    import hashlib
+    import io
+
+    from resact_bench.checkpoint import _header
+
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    meta = {"format": fmt, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest(), "env_steps": 10}
+    path = run_dir / "checkpoint.pt"
+    path.write_bytes(_header(meta) + data)
+    return path
+
+
+class WritesMarker:
+    """Unpickled by the full unpickler, it runs ``exec``: it writes the marker file."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (exec, (f"open({self.marker!r}, 'w').write('code ran')",))
+
+
+def test_a_checkpoint_that_would_run_code_is_refused_unread(tmp_path):
+    marker = tmp_path / "marker"
+    write_raw_checkpoint(tmp_path, {"env_steps": 10, "log": WritesMarker(marker)})
+    with pytest.raises(CheckpointError, match=re.escape("it holds more than tensors and plain data")):
+        load_checkpoint(tmp_path)
+    with pytest.raises(CheckpointError, match=re.escape("it holds more than tensors and plain data")):
+        resume_checkpoint(tmp_path)
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize(
+    "header, what",
+    [
+        ({"format": "2", "bytes": 1, "sha256": "0" * 64}, "its header is damaged: it must hold an int format"),
+        ({"format": 3, "bytes": "1", "sha256": "0" * 64}, "its header is damaged: it must hold an int format"),
+        ([3], "its header is damaged: it must hold an int format"),
+        ({"format": 0, "bytes": 1, "sha256": "0" * 64}, "its header names format 0, which never existed"),
+    ],
+)
+def test_a_header_of_the_wrong_types_is_a_checkpoint_error(tmp_path, header, what):
+    (tmp_path / "checkpoint.pt").write_bytes(
+        b"resact-bench checkpoint " + json.dumps(header).encode().ljust(231) + b"\n" + b"x"
+    )
+    with pytest.raises(CheckpointError, match=re.escape(what)):
+        load_checkpoint(tmp_path)
+
+
+@pytest.mark.parametrize("payload", [[1, 2], {"learner": {}}, {"env_steps": "10"}])
+def test_a_payload_that_is_not_a_training_checkpoint_is_a_checkpoint_error(tmp_path, payload):
+    write_raw_checkpoint(tmp_path, payload)
+    with pytest.raises(CheckpointError, match=re.escape("not a training checkpoint")):
+        load_checkpoint(tmp_path)
+
+
+def test_resume_refuses_a_checkpoint_without_the_training_state(tmp_path):
+    save_checkpoint(tmp_path, {"env_steps": 10})
+    with pytest.raises(CheckpointError, match=re.escape("cannot be resumed: its 'agent_steps' is missing")):
+        resume_checkpoint(tmp_path)
+
+
+def write_config(run_dir, agent="rad", task="dmc/cartpole_swingup", seed=1, **args):
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config = {"agent": agent, "task": task, "seed": seed, "args": {"seed": seed, "actor_lr": 1e-3, **args}}
+    (run_dir / "config.json").write_text(json.dumps(config))
+
+
+def test_a_checkpoint_records_its_run_and_another_runs_is_refused_naming_both(tmp_path):
+    one, two = tmp_path / "seed1", tmp_path / "seed2"
+    write_config(one, seed=1)
+    write_config(two, seed=2)
+    save_checkpoint(one, training_like_state(10))
+    run = load_checkpoint(one)["run"]
+    assert run == {"agent": "rad", "task": "dmc/cartpole_swingup", "seed": 1, "flags": run["flags"]}
+    assert len(run["flags"]) == 64
+    (two / "checkpoint.pt").write_bytes((one / "checkpoint.pt").read_bytes())  # seed 1's, copied into seed 2's
+    message = (
+        f"checkpoint {two / 'checkpoint.pt'} is not this run's: it is of agent rad, task dmc/cartpole_swingup, seed 1"
+    )
+    with pytest.raises(CheckpointError, match=re.escape(message)) as err:
+        load_checkpoint(two)
+    assert f"but {two}/config.json is of agent rad, task dmc/cartpole_swingup, seed 2" in str(err.value)
+    with pytest.raises(CheckpointError, match=re.escape(message)):
+        resume_checkpoint(two)
+    # another learning flag, the same agent, task and seed: another run too; a flag that may change on resume: the same
+    write_config(two, seed=1, actor_lr=3e-4)
+    with pytest.raises(CheckpointError, match=re.escape("(differs in flags)")):
+        load_checkpoint(two)
+    write_config(two, seed=1, device="cuda", threads=4)
+    assert load_checkpoint(two)["env_steps"] == 10
+    # given agent, task and seed (the run directory's, from the agent's flags) must be the checkpoint's too
+    with pytest.raises(CheckpointError, match=re.escape("but --resume was given agent rad, task dmc/cartpole_swingup")):
+        resume_checkpoint(two, agent="rad", task="dmc/cartpole_swingup", seed=2)
+    # no record of its run where the directory has a config.json: refused; a config.json gone: refused too
+    save_checkpoint(two, {**training_like_state(10), "run": None})
+    with pytest.raises(CheckpointError, match=re.escape("records no run (agent, task, seed, flags) to match")):
+        load_checkpoint(two)
+    save_checkpoint(one, training_like_state(20))
+    (one / "config.json").unlink()
+    with pytest.raises(CheckpointError, match=re.escape(f"cannot be matched to its run: {one} has no config.json")):
+        load_checkpoint(one)
+
+
+def test_a_resume_refuses_a_checkpoint_whose_evaluations_are_missing(tmp_path):
+    state = training_like_state(10)
+    state["log"]["evals"] = 2
+    save_checkpoint(tmp_path, state)
+    (tmp_path / "evals.jsonl").write_text("")
+    with pytest.raises(
+        CheckpointError, match=re.escape("holds 0 valid evaluations, but the checkpoint was taken after 2")
+    ):
+        resume_checkpoint(tmp_path)
+
+
+@pytest.mark.parametrize("how", ["OSError", "torch's RuntimeError"])
+def test_a_full_disk_names_the_folder_and_the_resume_step_and_leaves_no_temporary_file(tmp_path, monkeypatch, how):
+    import errno
+
+    from resact_bench.checkpoint import DiskFullError
+
+    save_checkpoint(tmp_path, {"env_steps": 10, "w": torch.ones(3)})
+    before = (tmp_path / "checkpoint.pt").read_bytes()
+
+    class FullDisk:
+        def write(self, data):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    def full(obj, f):
+        f.write(b"partial")
+        f.file = FullDisk()  # the disk fills up under the next write
+        if how == "OSError":
+            f.write(b"more")
+        try:
+            f.write(b"more")
+        except OSError:
+            pass  # torch's zip writer swallows the OSError of a write, and then fails with its own RuntimeError:
+        raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 64 vs 7")
+
+    monkeypatch.setattr(torch, "save", full)
+    with pytest.raises(DiskFullError) as err:
+        save_checkpoint(tmp_path, {"env_steps": 20})
+    assert str(err.value).startswith(
+        f"no space left on the device of {tmp_path} while writing the checkpoint at env step 20: free some space, "
+        "then `"
+    )
+    assert str(err.value).endswith(f"--resume` continues from env step 10 ({tmp_path / 'checkpoint.pt'}).")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]  # no .checkpoint.pt.tmp left
+    assert (tmp_path / "checkpoint.pt").read_bytes() == before
+
+
+def test_stale_temporary_files_of_a_killed_write_are_removed(tmp_path):
+    from resact_bench.checkpoint import remove_stale_temp_files
+
+    for name in (".checkpoint.pt.tmp", ".checkpoint.prev.pt.tmp", ".evals.jsonl.tmp", "keep.tmp"):
+        (tmp_path / name).write_bytes(b"half")
+    removed = remove_stale_temp_files(tmp_path)
+    assert sorted(p.name for p in removed) == [".checkpoint.prev.pt.tmp", ".checkpoint.pt.tmp", ".evals.jsonl.tmp"]
+    assert [p.name for p in tmp_path.iterdir()] == ["keep.tmp"]
+
+
+def test_a_state_the_safe_loader_would_refuse_fails_at_the_save(tmp_path):
+    with pytest.raises(TypeError, match=re.escape("checkpoint state ['log']['when'] is a datetime.datetime")):
+        import datetime
+
+        save_checkpoint(tmp_path, {"env_steps": 1, "log": {"when": datetime.datetime.now()}})
+    assert not any(tmp_path.iterdir())

@@ -13,7 +13,9 @@ from __future__ import annotations
 import concurrent.futures
 import json
 import math
+import hashlib
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -144,8 +146,11 @@ def runs(tmp_path_factory) -> dict[str, dict]:
     def killed_and_resumed(agent):
         out_dir = tmp_path_factory.mktemp(f"{agent}-killed")
         at_kill = kill_after_a_checkpoint(agent, out_dir)
+        run_dir = run_dir_for(out_dir, agent, TASK, SEED)
+        killed_copy = tmp_path_factory.mktemp(f"{agent}-killed-copy") / "seed"
+        shutil.copytree(run_dir, killed_copy, symlinks=True)  # as the kill left it: for the refused resumes below
         code, output = run(agent, flags(agent, out_dir, "--resume"))
-        return {"code": code, "output": output, "run_dir": run_dir_for(out_dir, agent, TASK, SEED), **at_kill}
+        return {"code": code, "output": output, "run_dir": run_dir, "killed_copy": killed_copy, **at_kill}
 
     def resumed_from_the_previous_checkpoint(agent):
         """Killed after its second checkpoint, whose file is then damaged: resumed from checkpoint.prev.pt, as the
@@ -333,3 +338,112 @@ def test_a_nan_loss_stops_the_run_and_the_last_checkpoint_still_loads(tmp_path):
     assert all(math.isfinite(float(w.abs().sum())) for w in weights.values())
     assert not (run_dir / "summary.json").exists()  # not finished: --resume continues from that checkpoint
     assert (run_dir / "replay" / f"undo-{checkpoint['replay_buffer']['next_g']}.bin").is_file()
+
+
+# ---- untrusted run directories (issue 26): a refused resume changes nothing, a full disk ends in one line
+
+
+def file_hashes(root: Path) -> dict[str, str]:
+    """Every file under ``root`` by its path: its sha256 (a symlink: where it points)."""
+    found = {}
+    for path in sorted(root.rglob("*")):
+        if path.is_symlink():
+            found[str(path.relative_to(root))] = "-> " + os.readlink(path)
+        elif path.is_file():
+            found[str(path.relative_to(root))] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return found
+
+
+def write_code_checkpoint(path: Path, marker: Path) -> None:
+    """A checkpoint whose header and checksum are right and whose pickle runs code when fully unpickled."""
+    import io
+
+    import torch
+
+    from resact_bench.checkpoint import _header
+
+    class WritesMarker:
+        def __reduce__(self):
+            return (exec, (f"open({str(marker)!r}, 'w').write('code ran')",))
+
+    buffer = io.BytesIO()
+    torch.save({"env_steps": 96, "log": WritesMarker()}, buffer)
+    data = buffer.getvalue()
+    meta = {"format": 3, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest(), "env_steps": 96}
+    path.write_bytes(_header(meta) + data)
+
+
+@pytest.mark.parametrize("case", ["no replay", "another seed's checkpoint", "code in the checkpoint", "evals cut"])
+def test_a_refused_resume_leaves_the_run_directory_byte_for_byte(runs, tmp_path, case):
+    agent = AGENTS[0]
+    seed = 4 if case == "another seed's checkpoint" else SEED
+    out_dir = tmp_path / "runs"
+    run_dir = run_dir_for(out_dir, agent, TASK, seed)
+    ignore = shutil.ignore_patterns("replay") if case == "no replay" else None
+    shutil.copytree(runs[agent]["resumed"]["killed_copy"], run_dir, symlinks=True, ignore=ignore)
+    marker = tmp_path / "marker"
+    if case == "another seed's checkpoint":  # seed 3's checkpoint and replay in the directory of a run of seed 4
+        config = json.loads((run_dir / "config.json").read_text())
+        config["seed"] = config["args"]["seed"] = seed
+        (run_dir / "config.json").write_text(json.dumps(config))
+    elif case == "code in the checkpoint":
+        write_code_checkpoint(run_dir / "checkpoint.pt", marker)
+    elif case == "evals cut":
+        (run_dir / "evals.jsonl").write_bytes((run_dir / "evals.jsonl").read_bytes().split(b"\n")[0] + b"\n")
+    before = file_hashes(out_dir)
+    code, output = run(agent, flags(agent, out_dir, "--resume", "--seed", str(seed)))
+    expected = {
+        "no replay": f"it has no readable storage_id (the directory was not copied with the run",
+        "another seed's checkpoint": f"is not this run's: it is of agent {agent}, task {TASK}, seed 3",
+        "code in the checkpoint": "it holds more than tensors and plain data",
+        "evals cut": "holds 1 valid evaluations, but the checkpoint was taken after",
+    }[case]
+    assert code == 2 and expected in output, output[-3000:]
+    assert f".py: error: --resume: checkpoint {run_dir / 'checkpoint.pt'}" in output and "Traceback" not in output
+    assert file_hashes(out_dir) == before  # no record cut, no resume entry, no replay file, no lock details
+    assert not marker.exists()
+
+
+# A run whose disk fills up at its second checkpoint (torch.save fails as on a full disk), started as an agent is.
+FULL_DISK = """
+import errno, runpy, sys
+import torch
+
+saves, real_save = [], torch.save
+
+def save(obj, f, *args, **kwargs):
+    saves.append(1)
+    if len(saves) == 2:
+        f.write(b"half a checkpoint")
+        raise OSError(errno.ENOSPC, "No space left on device")
+    return real_save(obj, f, *args, **kwargs)
+
+torch.save = save
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+def test_a_full_disk_ends_in_one_line_with_the_resume_command_and_the_resumed_run_is_the_same(runs, tmp_path):
+    agent = AGENTS[0]
+    out_dir = tmp_path / "runs"
+    run_dir = run_dir_for(out_dir, agent, TASK, SEED)
+    proc = subprocess.run(
+        [sys.executable, "-c", FULL_DISK, str(REPO / "agents" / f"{agent}.py"), *flags(agent, out_dir)],
+        cwd=REPO,
+        env=agent_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith(
+        f"{agent}.py: error: no space left on the device of {run_dir} while writing the checkpoint at env step "
+    ), last
+    assert last.endswith(f" --resume` continues from env step {CHECKPOINT_EVERY} ({run_dir / 'checkpoint.pt'})."), last
+    assert not list(run_dir.glob(".*.tmp"))  # no half checkpoint left behind
+    code, output = run(agent, flags(agent, out_dir, "--resume"))  # what the line says to do, once there is space
+    assert code == 0, output[-3000:]
+    assert numbers(run_dir) == numbers(runs[agent]["uninterrupted"]["run_dir"])

@@ -138,3 +138,78 @@ def test_one_process_shares_its_lock_and_releases_it_with_the_last_user(tmp_path
     first.release()
     assert not first.held and run_dir_holder(tmp_path) is None
     assert (tmp_path / LOCK_NAME).read_bytes() == b""  # the holder's details go with the lock
+
+
+# ---- a lock file from elsewhere (issue 26): never followed, never truncated unless it is the lock's own file
+
+
+def test_a_symlinked_lock_is_refused_and_its_target_untouched(tmp_path):
+    from resact_bench.runlock import UnsafeLockFileError, lock_file_problem
+
+    target = tmp_path / "precious.txt"
+    target.write_text("the user's data\n")
+    run_dir = run_dir_for(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1)
+    run_dir.mkdir(parents=True)
+    (run_dir / LOCK_NAME).symlink_to(target)
+    message = f"{run_dir / LOCK_NAME} is a symlink (to {target}), not the regular file a run's lock is"
+    with pytest.raises(UnsafeLockFileError, match=re.escape(message)):
+        lock_run_dir(run_dir)
+    with pytest.raises(UnsafeLockFileError, match=re.escape(message)):
+        resume_checkpoint(run_dir)
+    with pytest.raises(UnsafeLockFileError, match=re.escape(message)):
+        RunLogger(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1, Args())
+    assert lock_file_problem(run_dir).startswith(message) and run_dir_holder(run_dir) is None
+    assert target.read_text() == "the user's data\n"
+
+
+@pytest.mark.parametrize("kind", ["fifo", "hard link"])
+def test_a_lock_that_is_no_regular_file_of_its_own_is_refused_without_waiting(tmp_path, kind):
+    from resact_bench.runlock import UnsafeLockFileError
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    if kind == "fifo":
+        os.mkfifo(run_dir / LOCK_NAME)  # a reader would wait forever for a writer
+    else:
+        (tmp_path / "other.txt").write_text("keep\n")
+        os.link(tmp_path / "other.txt", run_dir / LOCK_NAME)
+    what = "not a regular file (a FIFO, device or socket)" if kind == "fifo" else "a hard link to another file"
+    with pytest.raises(UnsafeLockFileError, match=re.escape(f"{run_dir / LOCK_NAME} is {what}")):
+        lock_run_dir(run_dir)
+    assert run_dir_holder(run_dir) is None
+    if kind != "fifo":
+        assert (tmp_path / "other.txt").read_text() == "keep\n"
+
+
+def test_the_agents_flag_check_names_an_unsafe_lock_in_one_line(tmp_path):
+    from resact_bench.validate import arg_problems
+
+    @dataclasses.dataclass
+    class AgentArgs:
+        exp_name: str = "sac_pixel"
+        env: str = "dmc/cartpole_swingup"
+        seed: int = 1
+        out_dir: str = str(tmp_path)
+        device: str = "cpu"
+        resume: bool = True
+
+    run_dir = run_dir_for(tmp_path, "sac_pixel", "dmc/cartpole_swingup", 1)
+    run_dir.mkdir(parents=True)
+    (run_dir / LOCK_NAME).symlink_to(tmp_path / "elsewhere")
+    (problem,) = arg_problems(AgentArgs())
+    assert problem.startswith(f"--seed 1: {run_dir / LOCK_NAME} is a symlink (to {tmp_path / 'elsewhere'})")
+    assert not (tmp_path / "elsewhere").exists()
+
+
+def test_a_resume_that_checks_first_writes_nothing_into_the_lock(tmp_path):
+    (tmp_path / LOCK_NAME).write_text('{"pid": 1, "host": "the killed run"}\n')
+    lock = lock_run_dir(tmp_path, record=False)
+    assert run_dir_holder(tmp_path)["pid"] == os.getpid()  # this process knows it holds it
+    lock.release()  # refused: the file is as it was
+    assert (tmp_path / LOCK_NAME).read_text() == '{"pid": 1, "host": "the killed run"}\n'
+    lock = lock_run_dir(tmp_path, record=False)
+    assert lock_run_dir(tmp_path) is lock  # the run goes on (RunLogger): now it says who holds it
+    assert json.loads((tmp_path / LOCK_NAME).read_text())["pid"] == os.getpid()
+    lock.release()
+    lock.release()
+    assert (tmp_path / LOCK_NAME).read_bytes() == b""

@@ -85,13 +85,14 @@ def attention(
     frames: int = 6,
     panels: str = "auto",
     agent_file: str | Path | None = None,
+    env: str | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Attention maps over ``frames`` frames evenly spaced over one episode of each policy (reset seed ``seed``)."""
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
         raise AnalysisError(f"--frames must be an int >= 1, got {frames!r}")
     out = Path(out)
-    policies = load_policies(run_dirs, agent_file)
+    policies = load_policies(run_dirs, agent_file, env)
     run_panels = [_panels(policy, panels) for policy in policies]  # refuse before any rollout
     names = labels(policies)
     n_rows = sum(1 + len(p) for p in run_panels)

@@ -80,7 +80,14 @@ def build_parser() -> argparse.ArgumentParser:
             "--agent-file",
             type=Path,
             default=None,
-            help="the agent's .py file (default: agents/<agent>.py, else the script the run was started as)",
+            help="the agent's .py file, imported (default: agents/<agent>.py for an agent of the roster; a run of "
+            "another agent needs it)",
+        )
+        sub.add_argument(
+            "--env",
+            default=None,
+            help="the task to roll out on (default: the run's registry task; a module:suite/task id, whose module is "
+            "imported, is taken only from here)",
         )
         return sub
 

@@ -40,11 +40,12 @@ def residuals(
     episodes: int = 5,
     seed: int = 0,
     agent_file: str | Path | None = None,
+    env: str | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Roll out each run's policy ``episodes`` episodes (reset seeds ``seed + i``) and plot a_t and a_t - a_{t-1}."""
     out = Path(out)
-    policies = load_policies(run_dirs, agent_file)
+    policies = load_policies(run_dirs, agent_file, env)
     names = labels(policies)
     rollouts = [rollout(policy, episodes, seed, progress=progress) for policy in policies]
     dims = max(r.actions.shape[1] for r in rollouts)

@@ -1,8 +1,10 @@
 """A run's trained policy, rebuilt from its run directory, and rollouts of it: what the policy analyses share.
 
 - ``AnalysisError``: input an analysis cannot use (no checkpoint, an agent without the part it needs); one line.
-- ``Policy`` / ``load_policy(run_dir, agent_file=None)``: the run's actor, built by the agent file's own
-  ``make_learner`` from the ``Args`` in ``config.json`` and loaded from ``checkpoint.pt``, on the run's own task.
+- ``Policy`` / ``load_policy(run_dir, agent_file=None, env=None)``: the run's actor, built by the agent file's own
+  ``make_learner`` from the ``Args`` in ``config.json`` and loaded from ``checkpoint.pt``, on the run's own task. The
+  agent file is the roster's (``agent_files.AGENTS``) of the recorded name, or the user's ``--agent-file``; the task
+  a registry name, or the user's ``--env`` for a ``module:suite/task`` id: nothing a run directory says is imported.
 - ``load_policies(run_dirs)``: the same for several runs, to be shown side by side.
 - ``capture(*modules)``: the outputs of some modules in a forward pass (forward hooks), e.g. a conv layer's maps.
 - ``Rollout`` / ``rollout(policy, episodes, seed)``: episodes of the policy mean with every action, previous action
@@ -39,12 +41,13 @@ import numpy as np
 import torch
 
 import resact_bench as rb
-from resact_bench.agent_files import AGENTS_DIR, load_agent
+from resact_bench.agent_files import AGENTS, AGENTS_DIR, load_agent
 from resact_bench.augment import center_crop, center_translate
-from resact_bench.checkpoint import load_checkpoint
+from resact_bench.checkpoint import CheckpointError, load_checkpoint
 from resact_bench.errors import ResactBenchError
 from resact_bench.evaluate import mean_action_distance
 from resact_bench.progress import TrainingProgress
+from resact_bench.records import _task_name
 from resact_bench.registry import OVERRIDABLE_FIELDS
 
 __all__ = ["AnalysisError", "Policy", "Rollout", "capture", "load_policies", "load_policy", "read_config", "rollout"]
@@ -62,28 +65,49 @@ def read_config(run_dir: Path) -> dict[str, Any]:
             f"{run_dir}: not a run directory (no config.json); pass the folder of one run, "
             "e.g. runs/sac_pixel_resact/dmc__cartpole_swingup/seed1"
         )
-    return json.loads(path.read_text())
+    try:
+        config = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as err:
+        raise AnalysisError(f"{path}: not readable as JSON ({type(err).__name__}: {err})") from None
+    kinds = {"agent": str, "task": str, "seed": int, "args": dict}
+    wrong = [k for k, t in kinds.items() if not isinstance(config, dict) or not isinstance(config.get(k), t)]
+    if wrong or isinstance(config.get("seed"), bool):
+        raise AnalysisError(f"{path}: not a run's config ({', '.join(wrong) or 'seed'} missing or of the wrong type)")
+    return config
 
 
 def _agent_file(run_dir: Path, agent: str, agent_file: str | Path | None) -> Path:
-    """``agent_file``; else ``agents/<agent>.py`` of this checkout; else the script the run was started as."""
+    """``agent_file`` (the user's, from the command line); else the roster's ``agents/<agent>.py``. A name outside the
+    roster is refused: the record is data from wherever the run came from, and importing a file runs it."""
     if agent_file is not None:
         if not Path(agent_file).is_file():
             raise AnalysisError(f"--agent-file {agent_file}: no such file")
         return Path(agent_file)
-    candidates = [AGENTS_DIR / f"{agent}.py"]
-    provenance = Path(run_dir) / "provenance.json"
-    if provenance.is_file():
-        argv = json.loads(provenance.read_text()).get("argv") or []
-        if argv and str(argv[0]).endswith(".py"):
-            candidates.append(Path(argv[0]))
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise AnalysisError(
-        f"{run_dir}: cannot find the file of agent {agent!r} (looked at "
-        f"{', '.join(map(str, candidates))}); pass it with --agent-file PATH"
-    )
+    if agent not in AGENTS:
+        raise AnalysisError(
+            f"{run_dir}: its config.json names agent {agent!r}, which is not one of the roster's "
+            f"({', '.join(AGENTS)}); an analysis imports only those agent files or the one you name: if you trust "
+            "the agent's code, pass its file with --agent-file PATH"
+        )
+    return AGENTS_DIR / f"{agent}.py"
+
+
+def _env_id(run_dir: Path, config: dict[str, Any], env: str | None) -> str:
+    """The task to roll out on: ``env`` (the user's ``--env``), else the record's, which must be a registry name: a
+    ``module:suite/task`` id imports its module (runs its code), so one from a record is refused."""
+    recorded = config["args"].get("env", config["task"])
+    if not isinstance(recorded, str):
+        raise AnalysisError(f"{run_dir}: its config.json's env is {recorded!r}, not a task id")
+    if env is not None:
+        if _task_name(env) != _task_name(recorded):
+            raise AnalysisError(f"--env {env}: {run_dir} was trained on {recorded}, not on {_task_name(env)}")
+        return env
+    if ":" in recorded:
+        raise AnalysisError(
+            f"{run_dir}: its config.json's env {recorded!r} names a module to import (its code would run); an "
+            f"analysis imports only what you name: if you trust it, pass --env {recorded}"
+        )
+    return recorded
 
 
 def _import_agent(path: Path) -> Any:
@@ -129,7 +153,7 @@ class Policy:
     """The agent's ``Args``, as the run resolved them."""
     actor: torch.nn.Module
     env_id: str
-    """What ``rb.make`` is given: ``--env`` as the run got it (a ``module:`` prefix included)."""
+    """What ``rb.make`` is given: the run's registry task, or the analysis' ``--env`` (a ``module:`` prefix included)."""
     env_overrides: dict[str, Any]
     action_dim: int
     takes_previous: bool
@@ -183,15 +207,24 @@ class Policy:
         return torch.tanh(mean)[0].numpy(), latent[0].numpy(), watched
 
 
-def load_policy(run_dir: str | Path, agent_file: str | Path | None = None) -> Policy:
+def load_policy(run_dir: str | Path, agent_file: str | Path | None = None, env: str | None = None) -> Policy:
     """The actor of the run in ``run_dir``, on CPU, with its checkpoint's weights.
 
+    What the run directory says is data, never code: the checkpoint is read safely and must be the run's own
+    (``checkpoint.load_checkpoint``), the agent file is the roster's of the recorded name or ``agent_file``, and the
+    task a registry name or ``env`` (both given by the user, on the command line).
+
     Raises:
-        AnalysisError: ``run_dir`` is not a run directory, it holds no checkpoint, or its agent file cannot be found or
-            lacks the interface described in this module's docstring.
+        AnalysisError: ``run_dir`` is not a run directory, it holds no checkpoint, its agent is not in the roster (and
+            no ``agent_file`` given), its task names a module (and no ``env`` given), or the agent file cannot be
+            found or lacks the interface described in this module's docstring.
+        CheckpointError: the checkpoint is damaged, unsafe, of an old format, another run's, or does not fit the
+            agent's networks.
     """
     run_dir = Path(run_dir)
     config = read_config(run_dir)
+    path = _agent_file(run_dir, config["agent"], agent_file)
+    env_id = _env_id(run_dir, config, env)
     checkpoint = load_checkpoint(run_dir)
     if checkpoint is None:
         raise AnalysisError(
@@ -199,30 +232,37 @@ def load_policy(run_dir: str | Path, agent_file: str | Path | None = None) -> Po
             "(--checkpoint-every 0) or stopped before its first; train with --checkpoint-every N "
             "(environment steps, at most the budget) to keep one"
         )
-    module = _import_agent(_agent_file(run_dir, config["agent"], agent_file))
+    module = _import_agent(path)
     known = {field.name for field in dataclasses.fields(module.Args)}
     args = module.Args(**{key: value for key, value in config["args"].items() if key in known})
 
     spec = config.get("task_spec") or {}
-    overrides = {key: spec[key] for key in OVERRIDABLE_FIELDS if spec.get(key) is not None}
-    env_id = config["args"].get("env", config["task"])
-    env = rb.make(env_id, previous_step=True, **overrides)
-    obs_shape = env.observation_space["pixels"].shape
-    action_dim = env.action_space.shape[0]
-    env.close()
+    overrides = {key: spec[key] for key in OVERRIDABLE_FIELDS if isinstance(spec, dict) and spec.get(key) is not None}
+    probe = rb.make(env_id, previous_step=True, **overrides)
+    obs_shape = probe.observation_space["pixels"].shape
+    action_dim = probe.action_space.shape[0]
+    probe.close()
     if hasattr(args, "translate_size"):  # RAD's translate: the networks see the canvas
         input_shape = (obs_shape[0], args.translate_size, args.translate_size)
     else:
         input_shape = obs_shape
 
     learner = module.make_learner(args, input_shape, action_dim, torch.device("cpu"))
-    if "actor" not in learner or "actor" not in checkpoint.get("learner", {}):
+    saved = checkpoint.get("learner")
+    if "actor" not in learner or not isinstance(saved, dict) or "actor" not in saved:
         raise AnalysisError(
             f"{run_dir}: agent {config['agent']!r} has no 'actor' in its make_learner() or its "
             "checkpoint, which the analyses act with"
         )
     actor = learner["actor"]
-    actor.load_state_dict(checkpoint["learner"]["actor"])
+    try:
+        actor.load_state_dict(saved["actor"])
+    except (RuntimeError, KeyError, TypeError, ValueError, AttributeError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(
+            f"checkpoint {run_dir / 'checkpoint.pt'} holds an actor that {path} does not build ({first}): it is "
+            "of another agent or other network sizes; pass the run's own agent file with --agent-file PATH"
+        ) from None
     actor.eval()
     if not hasattr(actor, "encoder"):
         raise AnalysisError(
@@ -321,8 +361,10 @@ def rollout(
     return Rollout(**arrays, returns=returns, observations=observations)
 
 
-def load_policies(run_dirs: Sequence[str | Path], agent_file: str | Path | None = None) -> list[Policy]:
-    """``load_policy`` of each run directory (one ``--agent-file`` serves them all, where given)."""
+def load_policies(
+    run_dirs: Sequence[str | Path], agent_file: str | Path | None = None, env: str | None = None
+) -> list[Policy]:
+    """``load_policy`` of each run directory (one ``--agent-file`` and one ``--env`` serve them all, where given)."""
     if not run_dirs:
         raise AnalysisError("no run directory given")
-    return [load_policy(run_dir, agent_file) for run_dir in run_dirs]
+    return [load_policy(run_dir, agent_file, env) for run_dir in run_dirs]

@@ -56,13 +56,14 @@ def tsne(
     perplexity: float = 30.0,
     dim: int | None = None,
     agent_file: str | Path | None = None,
+    env: str | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Embed each run's latents over ``episodes`` episodes (reset seeds ``seed + i``) and colour them."""
     if perplexity <= 0:
         raise AnalysisError(f"--perplexity must be > 0, got {perplexity}")
     out = Path(out)
-    policies = load_policies(run_dirs, agent_file)
+    policies = load_policies(run_dirs, agent_file, env)
     for policy in policies:
         if dim is not None and not 0 <= dim < policy.action_dim:
             raise AnalysisError(

@@ -274,6 +274,25 @@ def disk_full_message(run_dir: str | os.PathLike, what: str = "a file") -> str:
     return f"no space left on the device of {run_dir} while writing {what}: {then}."
 
 
+def _write_payload(tmp: Path, payload: Any, env_steps: Any) -> None:
+    """``payload`` (``_plain`` already) to ``tmp`` behind its header, fsynced. An OSError torch reported as its own
+    RuntimeError (a full disk) is raised as itself, with torch's error as its cause."""
+    with open(tmp, "wb") as f:
+        f.write(_header({}))  # rewritten below, once the payload's size and hash are known
+        writer = _HashingWriter(f)
+        try:
+            torch.save(payload, writer)
+        except BaseException as err:
+            if writer.error is not None and not isinstance(err, OSError):
+                raise writer.error from err
+            raise
+        f.seek(0)
+        meta = {"format": CHECKPOINT_FORMAT, "bytes": writer.bytes, "sha256": writer.sha256.hexdigest()}
+        f.write(_header({**meta, "env_steps": env_steps}))
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Path:
     """Write ``state`` to ``run_dir/checkpoint.pt`` atomically, checksummed; return its path.
 
@@ -291,25 +310,8 @@ def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Pat
     path, previous = run_dir / CHECKPOINT_NAME, run_dir / PREVIOUS_CHECKPOINT_NAME
     tmp, kept = run_dir / _TEMP_FILES[0], run_dir / _TEMP_FILES[1]
     payload = _plain({"run": _read_identity(run_dir)[0], **state}, "")
-    writer = None
     try:
-        with open(tmp, "wb") as f:
-            f.write(_header({}))  # rewritten below, once the payload's size and hash are known
-            writer = _HashingWriter(f)
-            torch.save(payload, writer)
-            f.seek(0)
-            f.write(
-                _header(
-                    {
-                        "format": CHECKPOINT_FORMAT,
-                        "bytes": writer.bytes,
-                        "sha256": writer.sha256.hexdigest(),
-                        "env_steps": state.get("env_steps"),
-                    }
-                )
-            )
-            f.flush()
-            os.fsync(f.fileno())
+        _write_payload(tmp, payload, state.get("env_steps"))
         if path.is_file() and _problem(path) is None:
             kept.unlink(missing_ok=True)
             try:
@@ -322,7 +324,7 @@ def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Pat
     except BaseException as err:
         tmp.unlink(missing_ok=True)
         kept.unlink(missing_ok=True)
-        if _is_disk_full(err) or (writer is not None and _is_disk_full(writer.error)):
+        if _is_disk_full(err):
             raise DiskFullError(
                 disk_full_message(run_dir, f"the checkpoint at env step {state.get('env_steps')}")
             ) from None
@@ -441,7 +443,8 @@ def _old_format(path: Path, version: int) -> CheckpointError:
         f"checkpoint {path} cannot be used: it {what}, written by a resact-bench before format "
         f"{CHECKPOINT_FORMAT}; reading it needs Python's full unpickler, which runs whatever code a file names, and it "
         "records no run to check it against, so it is not loaded. Resume the run with the commit that wrote it "
-        "(provenance.json's git_commit), or move the directory away and start the run again."
+        f"(provenance.json's git_commit); or, if you know it is this run's, convert it: `resact-bench "
+        f"upgrade-checkpoint {path.parent}` (reads it without running code, keeps the original)."
     )
 
 

@@ -6,6 +6,7 @@
 - ``resact-bench reproduce table1|table2|table3|table4 [--budget 100K] [--dry-run]``: a paper table's runs and
   leaderboard.
 - ``resact-bench analyze mad|residuals|attention|tsne RUN_DIRS... --out DIR``: the paper's analyses as PNGs.
+- ``resact-bench upgrade-checkpoint RUN_DIR...``: your own runs' checkpoints of formats 1 and 2 in format 3.
 """
 
 from __future__ import annotations
@@ -97,7 +98,20 @@ def _analyze(argv: list[str]) -> int:
     return analyze_main(argv)
 
 
-COMMANDS = {"tasks": _tasks, "leaderboard": _leaderboard, "sweep": _sweep, "reproduce": _reproduce, "analyze": _analyze}
+def _upgrade_checkpoint(argv: list[str]) -> int:
+    from resact_bench.checkpoint_upgrade import main as upgrade_main
+
+    return upgrade_main(argv)
+
+
+COMMANDS = {
+    "tasks": _tasks,
+    "leaderboard": _leaderboard,
+    "sweep": _sweep,
+    "reproduce": _reproduce,
+    "analyze": _analyze,
+    "upgrade-checkpoint": _upgrade_checkpoint,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

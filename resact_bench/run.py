@@ -272,7 +272,10 @@ class TrainingRun:
         # --resume continues from the run directory's checkpoint.pt (docs/run_records.md), once every check passed:
         # till start() restores it, nothing in the directory is written (a refused resume leaves it as it was)
         self._checkpoint = self._resume_checkpoint() if args.resume else None
-        self.log: RunLogger | None = None if self._checkpoint is not None else self._open_log(None)
+        self.log: RunLogger | None = None
+        if self._checkpoint is None:
+            self.log = self._open_log(None)
+            remove_stale_temp_files(self.run_dir)  # locked now: no write of another process is under way
         self.counters = Counters(env_steps=0, agent_steps=0, episodes=0, updates=0, next_eval=0)
         self._loss_check = DeferredLossCheck(LOG_EVERY_UPDATES, self.run_dir)
         self._learner: Mapping[str, Any] = {}

@@ -72,12 +72,16 @@ def _jsonable(obj: Any) -> Any:
 def _write_json_atomic(path: Path, obj: Any) -> None:
     """Write to a temporary file, fsync, rename over ``path``: a reader sees the old file or the new, never half."""
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(_jsonable(obj), f, indent=2, allow_nan=False)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            json.dump(_jsonable(obj), f, indent=2, allow_nan=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # a full disk, a kill: no half file left behind
+        raise
 
 
 def _as_dict(name: str, obj: Any) -> dict[str, Any]:
@@ -300,11 +304,15 @@ class RunLogger:
         kept, data = kept_evals(self._evals_path, keep)
         if kept != data:
             tmp = self._evals_path.with_name(f".{self._evals_path.name}.tmp")
-            with open(tmp, "wb") as f:
-                f.write(kept)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self._evals_path)
+            try:
+                with open(tmp, "wb") as f:
+                    f.write(kept)
+                    f.flush()
+                    os.fsync(f.fileno())
+                os.replace(tmp, self._evals_path)
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
             directory = os.open(self.run_dir, os.O_RDONLY)
             try:
                 os.fsync(directory)  # the rename is durable before anything is appended

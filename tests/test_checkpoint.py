@@ -412,3 +412,51 @@ def test_a_state_the_safe_loader_would_refuse_fails_at_the_save(tmp_path):
 
         save_checkpoint(tmp_path, {"env_steps": 1, "log": {"when": datetime.datetime.now()}})
     assert not any(tmp_path.iterdir())
+
+
+def write_format_2(run_dir, state):
+    """A checkpoint as resact-bench wrote it before format 3: a header, NumPy arrays inside, no run."""
+    return write_raw_checkpoint(run_dir, state, fmt=2)
+
+
+def test_an_old_checkpoint_is_converted_only_on_request_and_without_running_code(tmp_path, capsys):
+    from resact_bench.cli import main as cli_main
+
+    write_config(tmp_path, seed=1)
+    np.random.seed(5)
+    old_rng = np.random.get_state()
+    state = {**training_like_state(10), "rng": {"numpy": old_rng}}
+    state["replay_buffer"] = {"last_obs": np.arange(12, dtype=np.uint8).reshape(3, 2, 2), "next_g": np.int64(7)}
+    write_format_2(tmp_path, state)
+    torch.save({"env_steps": 5}, tmp_path / "checkpoint.prev.pt")  # format 1
+    with pytest.raises(CheckpointError, match=re.escape(f"convert it: `resact-bench upgrade-checkpoint {tmp_path}`")):
+        load_checkpoint(tmp_path)
+    assert cli_main(["upgrade-checkpoint", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert f"{tmp_path / 'checkpoint.pt'}: format 2 -> 3 (env step 10" in out
+    assert f"the original is kept as {tmp_path / 'checkpoint.prev.pt.format1'}" in out
+    upgraded = load_checkpoint(tmp_path)
+    assert upgraded["run"]["seed"] == 1 and upgraded["replay_buffer"]["next_g"] == 7
+    assert torch.equal(upgraded["replay_buffer"]["last_obs"], torch.arange(12, dtype=torch.uint8).reshape(3, 2, 2))
+    set_rng_state({**rng_state(), "numpy": upgraded["rng"]["numpy"]})
+    np.random.set_state(old_rng)
+    expected = np.random.rand()
+    set_rng_state({**rng_state(), "numpy": upgraded["rng"]["numpy"]})
+    assert np.random.rand() == expected
+    assert (tmp_path / "checkpoint.pt.format2").is_file()
+    assert verify_checkpoint(tmp_path / "checkpoint.prev.pt")["format"] == 3
+    assert cli_main(["upgrade-checkpoint", str(tmp_path)]) == 0  # again: nothing to do
+    assert "already of format 3, left alone" in capsys.readouterr().out
+
+
+def test_an_old_checkpoint_that_would_run_code_is_not_converted(tmp_path, capsys):
+    from resact_bench.cli import main as cli_main
+
+    write_config(tmp_path)
+    marker = tmp_path / "marker"
+    path = write_format_2(tmp_path, {"env_steps": 10, "log": WritesMarker(marker)})
+    before = path.read_bytes()
+    assert cli_main(["upgrade-checkpoint", str(tmp_path)]) == 1
+    assert "holds more than tensors, plain data and NumPy arrays" in capsys.readouterr().err
+    assert not marker.exists() and path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt", "config.json", "run.lock"]

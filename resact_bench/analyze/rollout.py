@@ -247,7 +247,13 @@ def load_policy(run_dir: str | Path, agent_file: str | Path | None = None, env: 
     else:
         input_shape = obs_shape
 
-    learner = module.make_learner(args, input_shape, action_dim, torch.device("cpu"))
+    try:
+        learner = module.make_learner(args, input_shape, action_dim, torch.device("cpu"))
+    except (TypeError, ValueError, RuntimeError, KeyError, AttributeError) as err:
+        raise AnalysisError(
+            f"{run_dir}: the args of its config.json do not build the networks of {path} ({type(err).__name__}: "
+            f"{err}); pass the run's own agent file with --agent-file PATH"
+        ) from None
     saved = checkpoint.get("learner")
     if "actor" not in learner or not isinstance(saved, dict) or "actor" not in saved:
         raise AnalysisError(

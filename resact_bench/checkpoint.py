@@ -11,7 +11,8 @@
   saying what is wrong and what to do (for a damaged one: whether ``checkpoint.prev.pt`` is intact to fall back to).
 - ``run_identity(config)``: what a checkpoint records of its run (agent, task, seed, ``flags_digest`` of the learning
   flags), from a ``config.json``.
-- ``DiskFullError``: the disk filled up while a checkpoint was written; says which folder and the ``--resume`` step.
+- ``DiskFullError``: the disk filled up while a checkpoint was written; says which folder and the ``--resume`` step
+  (``disk_full_message(run_dir)``); ``is_disk_full(err)``: whether an error is, or was raised over, a full disk.
 - ``verify_checkpoint(path)``: the header of an intact checkpoint (format, size, sha256, env step), without loading it.
 - ``CheckpointSchedule``: when to take one: at the first episode boundary at or after each multiple of
   ``every_env_steps``. At a boundary the next episode starts from a reset with a seed derived from the run's, so a
@@ -67,8 +68,10 @@ __all__ = [
     "NonFiniteLossError",
     "ResumeError",
     "check_finite",
+    "disk_full_message",
     "episode_seed",
     "flags_digest",
+    "is_disk_full",
     "load_checkpoint",
     "remove_stale_temp_files",
     "restore_training_state",
@@ -246,7 +249,7 @@ def _numpy(obj: Any) -> Any:
     return obj
 
 
-def _is_disk_full(err: BaseException | None) -> bool:
+def is_disk_full(err: BaseException | None) -> bool:
     """Whether ``err`` is, or was raised while handling, an OSError for a full disk or quota."""
     seen = 0
     while err is not None and seen < 10:
@@ -256,7 +259,7 @@ def _is_disk_full(err: BaseException | None) -> bool:
     return False
 
 
-def resume_command() -> str:
+def _resume_command() -> str:
     """The command this process was started with, ``--resume`` added: what continues it."""
     argv = [a for a in sys.argv if a != "--resume"]
     return shlex.join([Path(sys.executable).name, *argv, "--resume"])
@@ -270,7 +273,7 @@ def disk_full_message(run_dir: str | os.PathLike, what: str = "a file") -> str:
     if steps is None:
         then = "the run has no checkpoint yet, so it cannot be continued: free some space and start it again"
     else:
-        then = f"free some space, then `{resume_command()}` continues from env step {steps} ({path})"
+        then = f"free some space, then `{_resume_command()}` continues from env step {steps} ({path})"
     return f"no space left on the device of {run_dir} while writing {what}: {then}."
 
 
@@ -324,7 +327,7 @@ def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Pat
     except BaseException as err:
         tmp.unlink(missing_ok=True)
         kept.unlink(missing_ok=True)
-        if _is_disk_full(err):
+        if is_disk_full(err):
             raise DiskFullError(
                 disk_full_message(run_dir, f"the checkpoint at env step {state.get('env_steps')}")
             ) from None

@@ -50,10 +50,10 @@ from resact_bench.checkpoint import (
     Counters,
     DiskFullError,
     ResumeError,
-    _is_disk_full,
     check_finite,
     disk_full_message,
     episode_seed,
+    is_disk_full,
     remove_stale_temp_files,
     restore_training_state,
     resume_checkpoint,
@@ -167,7 +167,7 @@ def _end_a_full_disk_in_one_line(run: TrainingRun) -> None:
 
     def hook(kind: type[BaseException], err: BaseException, tb: Any) -> None:
         run = ref()
-        if run is None or not (isinstance(err, DiskFullError) or _is_disk_full(err)):
+        if run is None or not (isinstance(err, DiskFullError) or is_disk_full(err)):
             previous(kind, err, tb)
             return
         message = str(err) if isinstance(err, DiskFullError) else disk_full_message(run.run_dir, "its records")

@@ -72,12 +72,16 @@ def _jsonable(obj: Any) -> Any:
 def _write_json_atomic(path: Path, obj: Any) -> None:
     """Write to a temporary file, fsync, rename over ``path``: a reader sees the old file or the new, never half."""
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(_jsonable(obj), f, indent=2, allow_nan=False)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            json.dump(_jsonable(obj), f, indent=2, allow_nan=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # a full disk, a kill: no half file left behind
+        raise
 
 
 def _as_dict(name: str, obj: Any) -> dict[str, Any]:
@@ -90,6 +94,35 @@ def _as_dict(name: str, obj: Any) -> dict[str, Any]:
     if isinstance(obj, Mapping):
         return dict(obj)
     raise TypeError(f"{name} must be a dataclass instance (or a dict), got {type(obj).__name__}")
+
+
+def kept_evals(path: Path, keep: int) -> tuple[bytes, bytes]:
+    """The first ``keep`` records of the ``evals.jsonl`` at ``path`` (the lines ``read_evals`` accepts, byte for
+    byte), and the file's bytes: what a resume from a checkpoint taken after ``keep`` evaluations keeps. Reads only.
+
+    Raises:
+        ValueError: the file holds fewer than ``keep`` valid whole lines (it is not the one of the checkpoint's run).
+    """
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        data = b""
+    lines = data.split(b"\n")[:-1]  # whole lines only: a last line without its newline was cut short
+    kept: list[bytes] = []
+    for line in lines:
+        if len(kept) == keep:
+            break
+        try:
+            if check_record(json.loads(line.decode("utf-8"))) is None:
+                kept.append(line + b"\n")
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+            pass  # a line read_evals skips too
+    if len(kept) < keep:
+        raise ValueError(
+            f"{path} holds {len(kept)} valid evaluations, but the checkpoint was taken after "
+            f"{keep}: this evals.jsonl is not the one of the checkpoint's run"
+        )
+    return b"".join(kept), data
 
 
 class RunLogger:
@@ -266,34 +299,20 @@ class RunLogger:
             )
 
     def _cut_evals_back(self, keep: int) -> int:
-        """Keep the first ``keep`` records of ``evals.jsonl`` (the lines ``read_evals`` accepts, byte for byte) and
-        drop every later line, rewriting the file atomically; return ``keep``."""
-        try:
-            data = self._evals_path.read_bytes()
-        except FileNotFoundError:
-            data = b""
-        lines = data.split(b"\n")[:-1]  # whole lines only: a last line without its newline was cut short
-        kept: list[bytes] = []
-        for line in lines:
-            if len(kept) == keep:
-                break
-            try:
-                if check_record(json.loads(line.decode("utf-8"))) is None:
-                    kept.append(line + b"\n")
-            except (UnicodeDecodeError, json.JSONDecodeError):
-                pass  # a line read_evals skips too
-        if len(kept) < keep:
-            raise ValueError(
-                f"{self._evals_path} holds {len(kept)} valid evaluations, but the checkpoint was taken after "
-                f"{keep}: this evals.jsonl is not the one of the checkpoint's run"
-            )
-        if b"".join(kept) != data:
+        """Keep the first ``keep`` records of ``evals.jsonl`` (``kept_evals``) and drop every later line, rewriting
+        the file atomically; return ``keep``."""
+        kept, data = kept_evals(self._evals_path, keep)
+        if kept != data:
             tmp = self._evals_path.with_name(f".{self._evals_path.name}.tmp")
-            with open(tmp, "wb") as f:
-                f.write(b"".join(kept))
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self._evals_path)
+            try:
+                with open(tmp, "wb") as f:
+                    f.write(kept)
+                    f.flush()
+                    os.fsync(f.fileno())
+                os.replace(tmp, self._evals_path)
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
             directory = os.open(self.run_dir, os.O_RDONLY)
             try:
                 os.fsync(directory)  # the rename is durable before anything is appended

@@ -393,7 +393,7 @@ def test_a_refused_resume_leaves_the_run_directory_byte_for_byte(runs, tmp_path,
     before = file_hashes(out_dir)
     code, output = run(agent, flags(agent, out_dir, "--resume", "--seed", str(seed)))
     expected = {
-        "no replay": f"it has no readable storage_id (the directory was not copied with the run",
+        "no replay": "it has no readable storage_id (the directory was not copied with the run",
         "another seed's checkpoint": f"is not this run's: it is of agent {agent}, task {TASK}, seed 3",
         "code in the checkpoint": "it holds more than tensors and plain data",
         "evals cut": "holds 1 valid evaluations, but the checkpoint was taken after",

@@ -214,7 +214,7 @@ def test_a_hostile_tree_is_read_safely_and_every_problem_named(tmp_path):
     assert seconds < 60, f"took {seconds:.0f} s"
     md = out.read_text()
     assert "Generated from 2 runs (1 agent, 1 task)" in md
-    assert "| Cartpole, Swingup |" in md and "500 ± 141" in md  # the two good runs, tabulated: (400 + 600) / 2, sample std
+    assert "| Cartpole, Swingup |" in md and "500 ± 141" in md  # the two good runs: (400 + 600) / 2, sample std
     for name, (path, says) in cases.items():
         lines = [line for line in md.splitlines() if line.startswith("- ") and str(path) in line]
         assert any(says in line for line in lines), f"{name}: no problem naming {path} with {says!r}: {lines}"

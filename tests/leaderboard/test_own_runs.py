@@ -156,4 +156,4 @@ def test_a_run_of_an_agent_without_an_agent_file_is_not_compared(tmp_path, write
     (run / "config.json").write_text(json.dumps({**config, "agent": "my_agent"}))
     (tmp_path / "runs" / "rad").rename(tmp_path / "runs" / "my_agent")
     md = build(tmp_path)
-    assert "| `my_agent` | `dmc/cartpole_swingup` | not compared (no defaults of agent my_agent under preset sources" in md
+    assert "| `my_agent` | `dmc/cartpole_swingup` | not compared (no defaults of agent my_agent under preset" in md

@@ -9,8 +9,9 @@
   ``CheckpointError`` saying what is wrong and whether ``checkpoint.prev.pt`` is intact to fall back to.
 - ``verify_checkpoint(path)``: the header of an intact checkpoint (format, size, sha256, env step), without loading it.
 - ``CheckpointSchedule``: when to take one: at the first episode boundary at or after each multiple of
-  ``every_env_steps``. At a boundary the next episode starts from a reset with a seed derived from the run's, so a
-  resumed run meets the same environment states as one never interrupted, with nothing of the simulator to save.
+  ``every_env_steps``, and after every ``every_s`` seconds of wall time (``--checkpoint-minutes``). At a boundary
+  the next episode starts from a reset with a seed derived from the run's, so a resumed run meets the same
+  environment states as one never interrupted, with nothing of the simulator to save.
 - ``check_finite(losses, env_steps, run_dir)``: raises ``NonFiniteLossError`` naming the loss, the step and the last
   good checkpoint, which stays usable (it is only ever replaced by a complete newer one).
 - ``episode_seed(seed, episode)``: the reset seed of a training episode, from the run's seed and the episode's index.
@@ -33,6 +34,7 @@ import math
 import os
 import random
 import shutil
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -276,21 +278,41 @@ def load_checkpoint(run_dir: str | os.PathLike, map_location: str | torch.device
 
 
 class CheckpointSchedule:
-    """Checkpoint at the first episode boundary at or after each multiple of ``every_env_steps`` (0: never)."""
+    """Checkpoint at the first episode boundary at or after each multiple of ``every_env_steps`` (0: never), and at
+    the first one after ``every_s`` seconds of wall time since the last checkpoint (None or 0: no time-based ones).
 
-    def __init__(self, every_env_steps: int, last_env_steps: int = 0):
+    The time-based checkpoints bound what a crash or a ``kill -9`` costs on a slow device (minutes, where 50K env steps
+    are days on a CPU); any episode boundary is as good a place as another to resume from, so they change nothing in
+    what the run learns. ``clock`` (``time.monotonic``) is for tests.
+    """
+
+    def __init__(
+        self,
+        every_env_steps: int,
+        last_env_steps: int = 0,
+        every_s: float | None = None,
+        clock: Any = time.monotonic,
+    ):
         if isinstance(every_env_steps, bool) or not isinstance(every_env_steps, int) or every_env_steps < 0:
             raise ValueError(f"checkpoint interval must be an int >= 0 env steps, got {every_env_steps!r}")
+        if every_s is not None and not (isinstance(every_s, (int, float)) and math.isfinite(every_s) and every_s >= 0):
+            raise ValueError(f"checkpoint wall-time interval must be a number of seconds >= 0, got {every_s!r}")
         self.every = every_env_steps
+        self.every_s = every_s or None
         self.last = last_env_steps
+        self._clock = clock
+        self.last_time = clock()
 
     def due(self, env_steps: int, episode_ended: bool) -> bool:
         if not self.every or not episode_ended:
             return False
+        if self.every_s is not None and self._clock() - self.last_time >= self.every_s:
+            return True
         return env_steps // self.every > self.last // self.every
 
     def taken(self, env_steps: int) -> None:
         self.last = env_steps
+        self.last_time = self._clock()
 
 
 def check_finite(losses: Mapping[str, Any], env_steps: int, run_dir: str | os.PathLike | None = None) -> None:

@@ -147,6 +147,8 @@ def cli(args_type: type[T], argv: Sequence[str] | None = None) -> T:
     """
     import tyro
 
+    from resact_bench.argv_errors import parse_or_exit
+
     argv = list(sys.argv[1:] if argv is None else argv)
     pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     pre.add_argument("--preset")
@@ -158,4 +160,4 @@ def cli(args_type: type[T], argv: Sequence[str] | None = None) -> T:
     except (UnknownPresetError, UnknownTaskError) as err:
         print(f"{os.path.basename(sys.argv[0])}: error: --preset {name}: {err}", file=sys.stderr)
         raise SystemExit(2) from None
-    return tyro.cli(args_type, args=argv, default=default)
+    return parse_or_exit(lambda: tyro.cli(args_type, args=argv, default=default), args_type, argv)  # one-line errors

@@ -2,9 +2,11 @@
 
 - ``TrainingProgress``: a tqdm bar in environment steps with the last evaluation return, an "evaluating" phase that
   counts episodes, and an ETA that counts the evaluations still due; it prints the budget in environment and agent
-  steps, then, after the first updates it measures, the run's estimated wall time on this device (saying so plainly
-  when that is days), and at the end where the results are and the leaderboard command that aggregates them.
-  ``TrainingProgress.for_run`` builds it from an agent's ``Args``.
+  steps, then the run's estimated wall time on this device (saying so plainly when that is days, and on a CPU which
+  flags make a run fit): first from a probe's timings (``prime_updates``: ``TrainingRun`` times a few updates on a
+  copy of the learner before the step-0 evaluation) and that evaluation's first env steps, within the first minute;
+  revised once the first updates are measured. The bar's ETA is the same estimate, kept current. At the end it says where the results are and the leaderboard command that
+  aggregates them. ``TrainingProgress.for_run`` builds it from an agent's ``Args``.
 - ``format_duration``: seconds in words (``"7 min"``, ``"3.1 days"``).
 
 Why here: every agent loop wants the same messages, and the same behaviour in a CI log (a line every 30 s instead of
@@ -34,9 +36,12 @@ __all__ = ["ESTIMATE_AFTER_UPDATES", "TrainingProgress", "format_duration"]
 _TTY_REFRESH_S = 0.5
 _LOG_REFRESH_S = 30.0  # stderr is a file or a CI log: refresh rarely
 ESTIMATE_AFTER_UPDATES = 10
-"""The wall-time estimate is printed after this many agent steps with an update (their median time is used)."""
+"""The wall-time estimate is printed (or, after a probe's, revised) after this many agent steps with an update; their
+median time then stands for an agent step with an update."""
 _SMOOTHING = 0.05  # weight of the newest step in the ETA's running step times
 _DAY_S = 86_400.0
+_PROBE_STEPS, _PROBE_S = 20, 5.0  # the first estimate: after this many env steps timed, or this many seconds
+_FITS_S = 2 * 3600.0  # the wall time of "a run that fits", for the budget suggested on a CPU
 
 
 def format_duration(seconds: float) -> str:
@@ -106,6 +111,9 @@ class TrainingProgress:
         disable: bool = False,
         mininterval: float | None = None,
         step_label: str = "agent step with its update",
+        episode_agent_steps: int | None = None,
+        default_budget: bool = False,
+        sizes: tuple[int, int | None] | None = None,
     ) -> None:
         if (
             isinstance(total_env_steps, bool)
@@ -120,6 +128,12 @@ class TrainingProgress:
         self.action_repeat, self.learning_starts = int(action_repeat), int(learning_starts)
         self.eval_every, self.eval_episodes, self.eval_envs = eval_every, int(eval_episodes), int(eval_envs)
         self.device = device
+        # the budget is the task's largest (no --total-timesteps) and the frame side and batch size: what the CPU
+        # advice names
+        self._default_budget, self._sizes = default_budget, sizes
+        self.episode_agent_steps = episode_agent_steps  # for an evaluation's length from its first steps
+        self._probe: tuple[float, float, str] | None = None  # prime_updates(): update and action seconds, how timed
+        self._eval_calls: list[float] = []  # when the first policy calls of the evaluation under way came
         self._mininterval = mininterval
         self._bar = tqdm(
             total=self.total_env_steps,
@@ -149,6 +163,8 @@ class TrainingProgress:
         # where the last evaluation was; a resumed run evaluates next at its step if that is a multiple of eval_every
         self._last_eval_at = int(env_steps) - 1
         self._estimated = False
+        self._primed: str | None = None  # what the probe measured, until the first updates replace it
+        self._steps_timed = 0  # agent steps seen while a probe's timings wait for an env step's
         self._results: tuple[Path, Path] | None = None
         self._previous_hook: Callable[..., Any] | None = None
 
@@ -167,8 +183,8 @@ class TrainingProgress:
         """The bar of an agent's run, from its ``Args`` and ``TaskSpec``; prints the budget.
 
         At ``close()`` it names ``run_dir`` and the leaderboard command for ``args.out_dir``. A run that is not
-        ``resumed`` and stops with an exception before its first update has its ``run_dir`` removed (it holds at most
-        the step-0 evaluation, and would block the same command's rerun): ``discard_on_early_failure``.
+        ``resumed`` and crashes before its first update and its first checkpoint has its ``run_dir`` removed (it
+        would block the same command's rerun): ``discard_on_early_failure``.
         """
         bar = cls(
             total_env_steps,
@@ -180,9 +196,14 @@ class TrainingProgress:
             eval_envs=getattr(args, "eval_envs", 1),
             env_steps=env_steps,
             device=device,
+            episode_agent_steps=-(-task.episode_env_steps // task.action_repeat)
+            if getattr(task, "episode_env_steps", None)
+            else None,
+            default_budget=getattr(args, "total_timesteps", None) is None,
+            sizes=(getattr(task, "image_size", None), getattr(args, "batch_size", None)),
         )
         bar._results = (Path(run_dir), Path(args.out_dir))
-        bar.write(bar.budget_text(batch_size=getattr(args, "batch_size", None)))
+        bar.write(bar.budget_text(batch_size=getattr(args, "batch_size", None), probed=True))
         if not resumed:
             bar.discard_on_early_failure(run_dir)
         return bar
@@ -211,8 +232,9 @@ class TrainingProgress:
             return 0
         return max(0, (self.total_env_steps - 1) // self.eval_every - last // self.eval_every) + 1
 
-    def budget_text(self, batch_size: int | None = None) -> str:
-        """The run's budget in environment and agent steps, its updates and its evaluations, in one paragraph."""
+    def budget_text(self, batch_size: int | None = None, probed: bool = False) -> str:
+        """The run's budget in environment and agent steps, its updates and its evaluations, in one paragraph;
+        ``probed``: the run times a few updates next (``prime_updates``)."""
         warmup, learning = self._agent_steps(self.env_steps, self.total_env_steps)
         start = f" from env step {self.env_steps:,} (resumed)" if self.env_steps else ""
         batch = f" at batch {batch_size}" if batch_size else ""
@@ -222,8 +244,52 @@ class TrainingProgress:
             f"(action repeat {self.action_repeat}): {self._random_steps():,} of random actions (--learning-starts "
             f"{self.learning_starts:,}) and {_plural(learning, 'update')}{batch}; "
             f"{_plural(self._evals_left(), 'evaluation')} of {_plural(self.eval_episodes, 'episode')}{every}. "
-            f"A wall-time estimate follows the first {ESTIMATE_AFTER_UPDATES} updates."
+            + (
+                "A wall-time estimate follows in seconds (a few updates timed on a copy of the learner, then the first "
+                f"env steps), revised after the first {ESTIMATE_AFTER_UPDATES} updates."
+                if probed
+                else f"A wall-time estimate follows the first {ESTIMATE_AFTER_UPDATES} updates."
+            )
         )
+
+    def seconds_to(self, env_steps: int) -> float:
+        """Seconds from here to ``env_steps`` at the measured step times (no evaluations); NaN if not measured."""
+        warmup, learning = self._agent_steps(self.env_steps, env_steps)
+        return (warmup * self._step_s["warmup"] if warmup else 0.0) + (
+            learning * self._step_s["learn"] if learning else 0.0
+        )
+
+    def evaluation_left_s(self) -> float | None:
+        """Seconds left of the evaluation under way (NaN if not measured yet), or None when none is."""
+        if self._evaluating is None:
+            return None
+        return self._eval_s * (1 - self._eval_episodes_done() / max(1, self.eval_episodes))
+
+    def prime_updates(self, update_s: float, act_s: float, measured: str) -> None:
+        """A probe's seconds per update and per action (NaN: not measured), ``measured`` saying how it timed them.
+
+        With them the estimate needs only the env's step time, which the first steps of the step-0 evaluation (or of
+        the warm-up) give within seconds: it is printed then, in the first minute, instead of after the evaluation,
+        the warm-up and ``ESTIMATE_AFTER_UPDATES`` real updates, which then revise it.
+        """
+        self._probe = (update_s, act_s, measured)
+
+    def _prime(self, step_s: float, warmup_s: float, eval_s: float) -> None:
+        """Print the first estimate: an agent step with its update = an env step with an action (``step_s``) plus the
+        probe's update; warm-up steps at ``warmup_s``; evaluations at ``eval_s`` (NaN: not measured)."""
+        update_s, _, measured = self._probe
+        self._probe = None
+        if math.isnan(self._step_s["learn"]):
+            self._step_s["learn"] = step_s + update_s
+        if math.isnan(self._step_s["warmup"]):
+            self._step_s["warmup"] = warmup_s
+        if math.isnan(self._eval_s):
+            self._eval_s = eval_s
+        self._primed = f"{measured + ' and ' if measured else ''}the first env steps timed; revised after the first "
+        self._primed += f"{ESTIMATE_AFTER_UPDATES} updates"
+        self._estimated = False
+        self.write(self.estimate_text())
+        self._show(force=True)
 
     def _remaining_s(self, learn_s: float) -> float:
         """Seconds left: warm-up steps, steps with an update and evaluations, each at its measured time."""
@@ -276,15 +342,32 @@ class TrainingProgress:
         ``update(env_steps, eval_return=...)``.
         """
         self._evaluating = 0
+        self._eval_calls = []
         self._show(force=True)
 
         def counting_policy(obs: Any) -> Any:
             if isinstance(obs, dict) and "prev_pixels" in obs and not obs["prev_pixels"].any():
                 self._evaluating = (self._evaluating or 0) + 1
                 self._show()
+            if self._probe is not None:
+                self._time_evaluation_steps()
             return policy(obs)
 
         return counting_policy
+
+    def _time_evaluation_steps(self) -> None:
+        """The first estimate from the evaluation's first steps: each is an env step and an action."""
+        now = time.perf_counter()
+        self._eval_calls.append(now)
+        calls = len(self._eval_calls)
+        if calls < 3 or (calls < _PROBE_STEPS and now - self._eval_calls[0] < _PROBE_S):
+            return
+        step_s = (now - self._eval_calls[1]) / (calls - 2)  # the first call came after the reset
+        act_s = self._probe[1]
+        env_s = max(0.0, step_s - (0.0 if math.isnan(act_s) else act_s))
+        steps = self.episode_agent_steps
+        eval_s = step_s * steps * self.eval_episodes if steps else math.nan
+        self._prime(step_s, env_s, eval_s)
 
     def update(self, env_steps: int, eval_return: float | None = None) -> None:
         """Move to ``env_steps`` done; with ``eval_return``, an evaluation just ended: show its return."""
@@ -308,6 +391,11 @@ class TrainingProgress:
                     self._learn_times.append(elapsed)
         self._bar.update(int(env_steps) - self.env_steps)
         self.env_steps = int(env_steps)
+        if self._probe is not None and eval_return is None:  # no evaluation came first (a resumed run): the steps
+            self._steps_timed += 1
+            if self._steps_timed >= _PROBE_STEPS or not math.isnan(self._step_s["learn"]):
+                warmup_s, act_s = self._step_s["warmup"], self._probe[1]
+                self._prime(warmup_s + (0.0 if math.isnan(act_s) else act_s), warmup_s, math.nan)
         _, learning_left = self._agent_steps(self.env_steps, self.total_env_steps)
         if (
             not self._estimated
@@ -315,16 +403,21 @@ class TrainingProgress:
             and (len(self._learn_times) == ESTIMATE_AFTER_UPDATES or not learning_left)
         ):
             self._estimated = True
-            self.write(self.estimate_text())
+            self._step_s["learn"] = statistics.median(self._learn_times)  # the bar's ETA goes on from the estimate's
+            revised, self._primed = self._primed is not None, None  # the probe's estimate, replaced
+            self.write(("revised " if revised else "") + self.estimate_text())
         self._show(force=eval_return is not None)
 
     def estimate_text(self) -> str:
-        """The run's wall time from here, from the steps and evaluations measured so far, on this device."""
-        learn_s = statistics.median(self._learn_times)
+        """The run's wall time from here, from the steps and evaluations measured so far, on this device: the same
+        figure as the bar's ETA."""
+        learn_s = self._step_s["learn"]
+        if math.isnan(learn_s) and self._learn_times:
+            learn_s = statistics.median(self._learn_times)
         total_s = now_s = time.perf_counter() - self._start
         total_s += self._remaining_s(learn_s)
         on = f" on {self.device}" if self.device is not None else ""
-        parts = [f"{learn_s:.3g} s per {self.step_label}"]
+        parts = [f"{learn_s:.3g} s per {self.step_label}" if not math.isnan(learn_s) else "updates not measured"]
         if not math.isnan(self._step_s["warmup"]):
             parts.append(f"{self._step_s['warmup']:.3g} s per warm-up step")
         if self.eval_every:  # a rollout (resact_bench.analyze) has no evaluations to speak of
@@ -333,32 +426,82 @@ class TrainingProgress:
                 if math.isnan(self._eval_s)
                 else f"{format_duration(self._eval_s)} per evaluation"
             )
+        if self._primed:
+            parts.append(self._primed)
         text = (
             f"estimate: this run takes about {format_duration(total_s)}{on} ({format_duration(now_s)} so far; "
             f"{', '.join(parts)})"
         )
-        if total_s >= _DAY_S:
+        if total_s >= _DAY_S and self._default_budget and str(self.device).startswith("cpu"):
+            text += ". " + self._cpu_advice(learn_s)
+        elif total_s >= _DAY_S:
             text += (
                 ". That is days on this device: use a GPU (--device cuda) or a smaller --total-timesteps "
                 "for a first try"
             )
         return text
 
+    def _seconds_for(self, total_env_steps: int, learn_s: float) -> float:
+        """Wall time of a whole run of ``total_env_steps`` at the measured rates (warm-up, updates, evaluations)."""
+        warmup = min(total_env_steps, self.learning_starts) / self.action_repeat
+        learning = max(0, total_env_steps - self.learning_starts) / self.action_repeat
+        evals = total_env_steps // self.eval_every + 1 if self.eval_every else 0
+        eval_s = 0.0 if math.isnan(self._eval_s) else self._eval_s
+        warmup_s = 0.0 if math.isnan(self._step_s["warmup"]) else self._step_s["warmup"]
+        return warmup * warmup_s + learning * learn_s + evals * eval_s
+
+    def _cpu_advice(self, learn_s: float) -> str:
+        """What makes a run with the GPU-sized defaults fit on a CPU: the flags, a budget that fits, the dry run."""
+        image, batch = self._sizes or (None, None)
+        sizes = ", ".join(
+            part
+            for part in (
+                f"{image} px frames" if image else "",
+                f"batch {batch}" if batch else "",
+            )
+            if part
+        )
+        fits = ""
+        if learn_s > 0 and not math.isnan(learn_s):
+            low, high = 0, self.total_env_steps // self.action_repeat  # in agent steps
+            while low < high:  # the largest budget whose run fits in _FITS_S
+                mid = (low + high + 1) // 2
+                low, high = (
+                    (mid, high) if self._seconds_for(mid * self.action_repeat, learn_s) <= _FITS_S else (low, mid - 1)
+                )
+            steps = low * self.action_repeat
+            if steps:
+                nice = max(self.action_repeat, int(float(f"{steps:.2g}")) // self.action_repeat * self.action_repeat)
+                warm = " (with a --learning-starts below it)" if nice <= self.learning_starts else ""
+                fits = f" (about {nice:,} env steps fit in {format_duration(_FITS_S)} at these rates{warm})"
+        return (
+            f"That is days on this CPU: the defaults (the task's {self.total_env_steps:,} env steps"
+            f"{', ' + sizes if sizes else ''}) are sized for a GPU. For a run that fits, lower --total-timesteps"
+            f"{fits}, --image-size and --batch-size (e.g. 64 and 64), or price a whole paper table here first with "
+            "`resact-bench reproduce table1 --dry-run`"
+        )
+
     # ---- the end -------------------------------------------------------------------------------------------------
 
     def discard_on_early_failure(self, run_dir: str | Path) -> None:
-        """If the process dies of an exception (Ctrl-C included) before the first update, remove ``run_dir``.
+        """If the process dies of an exception before the first update and the first checkpoint, remove ``run_dir``.
 
-        Before its first update a run holds at most the step-0 evaluation, which the rerun computes again, while the
-        directory would make the same command refuse to start (it holds results). A run that has saved a checkpoint
-        (a warm-up longer than ``--checkpoint-every``) is kept: ``--resume`` continues it. Installed as
-        ``sys.excepthook``; ``close()`` uninstalls it.
+        Such a run holds at most the step-0 evaluation of a run without checkpoints (``--checkpoint-every 0``), which
+        the rerun computes again, while the directory would make the same command refuse to start (it holds results).
+        A run that has saved a checkpoint (``TrainingRun`` takes one right after the step-0 evaluation) is kept:
+        ``--resume`` continues it; so is one stopped by a ``KeyboardInterrupt``: a stop asked for never deletes work.
+        Installed as ``sys.excepthook``; ``close()`` uninstalls it.
         """
         run_dir = Path(run_dir)
         previous = self._previous_hook = sys.excepthook
 
         def hook(exc_type: type[BaseException], exc: BaseException, tb: Any) -> None:
-            if self.updates == 0 and run_dir.is_dir() and not (run_dir / "checkpoint.pt").exists():
+            if (
+                self.updates == 0
+                and not issubclass(exc_type, KeyboardInterrupt)  # a stop asked for keeps what was done
+                and run_dir.is_dir()
+                and not (run_dir / "checkpoint.pt").exists()
+            ):
                 self._bar.close()
                 shutil.rmtree(run_dir, ignore_errors=True)
                 previous(exc_type, exc, tb)
@@ -372,15 +515,16 @@ class TrainingProgress:
 
         sys.excepthook = hook
 
-    def close(self) -> None:
-        """Close the bar; for ``for_run``'s bar, print where the results are and how to aggregate them. Once."""
+    def close(self, finished: bool = True) -> None:
+        """Close the bar; for ``for_run``'s bar of a ``finished`` run, print where the results are and how to aggregate
+        them. Once."""
         if self._closed:
             return
         self._closed = True
         self._bar.close()
         if self._previous_hook is not None:
             sys.excepthook, self._previous_hook = self._previous_hook, None
-        if self._results is not None:
+        if self._results is not None and finished:
             run_dir, out_dir = self._results
             took = format_duration(time.perf_counter() - self._start)
             self.write(

@@ -41,6 +41,8 @@ RESUME_MAY_CHANGE = frozenset(
         "channels_last",
         "replay_on_device",
         "checkpoint_every",
+        "checkpoint_minutes",
+        "keep_checkpoints",
         "track",
         "wandb_project_name",
         "wandb_entity",

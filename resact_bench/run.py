@@ -3,8 +3,10 @@
 Every agent in ``agents/`` does the same things around its algorithm: check its flags, seed, pick the device, resolve
 the task, build the training env (on a worker thread) and the evaluation env, open the run directory and its records,
 start wandb, resume from a checkpoint, count environment and agent steps, evaluate on schedule, check the losses,
-log, save checkpoints between episodes, show progress. ``TrainingRun`` does them, in the order the agents always did
-them (so a fixed seed draws the same random numbers), and the agent's ``while`` loop calls it::
+log, save checkpoints between episodes (on schedule, every ``--checkpoint-minutes``, and at a stop asked for with
+SIGINT or SIGTERM: ``resact_bench.stopping``), show progress and a time estimate in the first minute.
+``TrainingRun`` does them, in the order the agents always did them (so a fixed seed draws the same random numbers),
+and the agent's ``while`` loop calls it::
 
     run = TrainingRun(args)                    # flags, seeds, device, task, envs, run directory, wandb, --resume
     learner = make_learner(args, input_shape, run.action_dim, run.device)
@@ -30,7 +32,12 @@ deterministic)`` returning one action for one observation, and ``learn(agent_ste
 
 from __future__ import annotations
 
+import contextlib
+import copy
+import math
 import os
+import signal
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Literal, Mapping, Optional
@@ -43,22 +50,29 @@ import resact_bench as rb
 from resact_bench.allocator import keep_freed_memory
 from resact_bench.budget import fit_to_budget
 from resact_bench.checkpoint import (
+    CHECKPOINT_NAME,
+    PREVIOUS_CHECKPOINT_NAME,
+    CheckpointError,
     CheckpointSchedule,
     Counters,
     check_finite,
     episode_seed,
     restore_training_state,
     resume_checkpoint,
+    rng_state,
     save_checkpoint,
+    set_rng_state,
     training_state,
+    verify_checkpoint,
 )
 from resact_bench.errors import ResactBenchError
 from resact_bench.evaluate import EvalResult, evaluate, make_eval_env
 from resact_bench.fastpath import FastPath, select_fast_path
 from resact_bench.overlap import BackgroundStepper
-from resact_bench.progress import TrainingProgress
+from resact_bench.progress import TrainingProgress, format_duration
 from resact_bench.replay import ReplayBuffer
 from resact_bench.runlog import RunLogger, run_dir_for
+from resact_bench.stopping import StopSignals, exit_status, resume_command, signal_name
 from resact_bench.threads import configure_threads
 from resact_bench.torch_utils import resolve_device, seed_everything
 from resact_bench.validate import check_args
@@ -109,6 +123,10 @@ class RunArgs:
     """root of the run directories (<out_dir>/<agent>/<task>/seed<seed>/)"""
     checkpoint_every: int = 50_000
     """environment steps (action repeat included) between checkpoints, each at the next episode end; 0: none"""
+    checkpoint_minutes: float = 15.0
+    """also checkpoint at the first episode end after this many minutes of wall time since the last one; 0: off"""
+    keep_checkpoints: bool = False
+    """keep checkpoint.prev.pt when the run finishes (by default only the final checkpoint.pt stays)"""
     resume: bool = False
     """continue the run in its run directory from checkpoint.pt (one without results starts afresh)"""
     resume_with_changes: bool = False
@@ -200,9 +218,14 @@ class TrainingRun:
     """
 
     def __init__(self, args: Any):
-        check_args(args)  # every flag, before any env or directory: one line per mistake, exit 2; then --overwrite
-        seed_everything(args.seed, deterministic=True)
+        # every flag, before any env or directory: one line per mistake, exit 2; then --overwrite, which says where
+        # the earlier run went
+        self._overwritten = check_args(args)
         self.args = args
+        self._planned_run_dir = run_dir_for(args.out_dir, args.exp_name, args.env, args.seed)
+        # SIGINT, SIGTERM: at once while nothing is worth saving; from start() on, a checkpoint at the episode's end
+        self._stop = StopSignals(self._stop_requested_text, self._hard_stop_text)
+        seed_everything(args.seed, deterministic=True)
         self.device = resolve_device(args.device)
         print(configure_threads(self.device, args.threads), flush=True)  # resact_bench.threads: the policy and why
         print(keep_freed_memory(), flush=True)  # resact_bench.allocator: each update reuses the last one's memory
@@ -234,9 +257,13 @@ class TrainingRun:
         if args.track:
             _start_wandb(args)
         # --resume continues from the run directory's checkpoint.pt (docs/run_records.md)
-        self._checkpoint = (
-            resume_checkpoint(run_dir_for(args.out_dir, args.exp_name, args.env, args.seed)) if args.resume else None
-        )
+        self._checkpoint = resume_checkpoint(self._planned_run_dir) if args.resume else None
+        if args.resume and self._checkpoint is None:  # resume_checkpoint refuses a run with results but no checkpoint
+            print(
+                f"--resume: {self._planned_run_dir} holds no checkpoint and no evaluation (the run stopped before its "
+                "step-0 evaluation ended, or never started): starting it afresh",
+                flush=True,
+            )
         self.log = RunLogger(
             args.out_dir,
             agent=args.exp_name,
@@ -251,7 +278,10 @@ class TrainingRun:
         self._learner: Mapping[str, Any] = {}
         self._replay_buffer: ReplayBuffer | None = None
         self._act: Act | None = None
+        self._fast: FastPath | None = None
+        self._update: Callable[..., Any] | None = None
         self._episode_return = 0.0
+        self._episode_start = 0  # env steps when this episode started
         self._looped = False
 
     @property
@@ -273,10 +303,16 @@ class TrainingRun:
         fast = select_fast_path(self.device, bf16=self.args.bf16, channels_last=self.args.channels_last)
         fast.prepare(*(module for module in learner.values() if isinstance(module, torch.nn.Module)))
         print(f"learner: {fast.name} on {self.device} ({fast.reason})", flush=True)
+        self._fast = fast
         return fast
 
     def compiled(self, update: Callable[..., Any]) -> Callable[..., Any]:
-        """``torch.compile(update)`` with ``--compile``, else ``update`` itself."""
+        """``torch.compile(update)`` with ``--compile``, else ``update`` itself.
+
+        ``update(batch, agent_steps, args, **learner)`` is also what ``start`` times on a copy of the learner, for the
+        estimate of the first minute.
+        """
+        self._update = update
         return torch.compile(update) if self.args.compile else update
 
     def replay_buffer(self) -> ReplayBuffer:
@@ -302,6 +338,11 @@ class TrainingRun:
 
         Call it after building the networks, optimisers and buffer as a fresh run does: their construction draws from
         the RNGs, which the checkpoint then resets. Evaluations use ``act(obs, deterministic=True)``.
+
+        Before the first reset: the budget, a few updates timed on a copy of the learner (the time estimate follows
+        the step-0 evaluation's first steps: within the first minute), the evaluation due here (step 0), and then a
+        checkpoint, so that a stop or a crash during the warm-up keeps it. The evaluation uses its own env and draws
+        from no training RNG, so it gives the records it gave after the reset.
         """
         self._learner, self._replay_buffer, self._act = learner, replay_buffer, act
         self.env.action_space.seed(self.args.seed)
@@ -323,7 +364,19 @@ class TrainingRun:
             env_steps=self.env_steps,
             resumed=resumed,
         )
-        self._checkpoints = CheckpointSchedule(self.args.checkpoint_every, last_env_steps=self.env_steps)
+        minutes = getattr(self.args, "checkpoint_minutes", 0.0)
+        self._checkpoints = CheckpointSchedule(
+            self.args.checkpoint_every, last_env_steps=self.env_steps, every_s=60.0 * minutes if minutes else None
+        )
+        self._probe()
+        self._stop.graceful = True  # from here a stop keeps the run: a checkpoint at the next episode boundary
+        c = self.counters
+        if c.env_steps >= c.next_eval and c.env_steps < self.total_env_steps:
+            self._evaluate_due()
+            if self.args.checkpoint_every:
+                self._save_checkpoint()  # the evaluation kept: a checkpoint between two episodes, as at an episode end
+        if self._stop.requested:
+            self._stop_here()
         return self._reset()
 
     def training(self) -> bool:
@@ -333,10 +386,9 @@ class TrainingRun:
         self._looped = True
         c = self.counters
         if c.env_steps >= c.next_eval or c.env_steps >= self.total_env_steps:
-            self._loss_check.flush()  # a diverged learner stops before its policy is evaluated
-            result = self._evaluate()
-            self.progress.update(c.env_steps, eval_return=result.return_mean)
-            self.counters = c._replace(next_eval=(c.env_steps // self.args.eval_every + 1) * self.args.eval_every)
+            self._evaluate_due()
+        if self._stop.requested and not self.args.checkpoint_every and self.env_steps < self.total_env_steps:
+            self._stop_here()  # no checkpoint to wait for (--checkpoint-every 0)
         return self.env_steps < self.total_env_steps
 
     def step(
@@ -384,7 +436,48 @@ class TrainingRun:
             {"charts/episodic_return": self._episode_return, "charts/agent_steps": c.agent_steps}, c.env_steps
         )
         self.counters = c._replace(episodes=c.episodes + 1)
-        if self._checkpoints.due(self.env_steps, episode_ended=True):
+        stopping = self._stop.requested is not None and self.args.checkpoint_every
+        if stopping or self._checkpoints.due(self.env_steps, episode_ended=True):
+            self._save_checkpoint()
+        if stopping and self.env_steps < self.total_env_steps:
+            self._stop_here()
+        return self._reset()
+
+    def close(self) -> None:
+        """The run is over: a final checkpoint (the analyses load its networks), the envs and the records closed,
+        the replay ring deleted and ``checkpoint.prev.pt`` too (unless ``--keep-checkpoints``); where the results are.
+        """
+        self._loss_check.flush()
+        if self.args.checkpoint_every and self._checkpoints.last != self.env_steps:
+            self._save_checkpoint()
+        self._stop.graceful = False  # a signal from here on ends the process at once, the records written or not
+        self.env.close()
+        self.eval_env.close()
+        self.log.close(finished=True)
+        self._replay_buffer.delete_storage()
+        if not getattr(self.args, "keep_checkpoints", False):
+            (self.run_dir / PREVIOUS_CHECKPOINT_NAME).unlink(missing_ok=True)
+        self.progress.close()
+        self._stop.restore()
+
+    # ---- inside ------------------------------------------------------------------------------------------------
+
+    def _reset(self) -> Any:
+        obs, _ = self.env.reset(seed=episode_seed(self.args.seed, self.counters.episodes))  # seed: run's and index
+        self._episode_return = 0.0
+        self._episode_start = self.env_steps
+        return obs
+
+    def _evaluate_due(self) -> None:
+        c = self.counters
+        self._loss_check.flush()  # a diverged learner stops before its policy is evaluated
+        result = self._evaluate()
+        self.progress.update(c.env_steps, eval_return=result.return_mean)
+        self.counters = c._replace(next_eval=(c.env_steps // self.args.eval_every + 1) * self.args.eval_every)
+
+    def _save_checkpoint(self) -> None:
+        """Save the checkpoint now (between two episodes); a second signal meanwhile waits for the file."""
+        with self._stop.critical():
             self._loss_check.flush()  # a checkpoint never holds a learner whose losses were not finite
             state = training_state(
                 self.counters,
@@ -395,24 +488,129 @@ class TrainingRun:
             )
             save_checkpoint(self.run_dir, state)
             self._checkpoints.taken(self.env_steps)
-        return self._reset()
 
-    def close(self) -> None:
-        """The run is over: close the envs and the records, delete the replay ring (checkpoint.pt stays), say where
-        the results are."""
+    # ---- the first minute ----------------------------------------------------------------------------------------
+
+    def _probe(self) -> None:
+        """Time an action and a few updates before the step-0 evaluation, for the estimate of the first minute.
+
+        The updates run on a deep copy of the learner, on a small buffer of random frames of its own, and every
+        global RNG is put back afterwards (``rng_state``): the run learns and records exactly what it would without
+        the probe. The estimate itself follows the first steps of the evaluation (its env steps) or of the warm-up
+        (``TrainingProgress.prime_updates``).
+        """
+        args = self.args
+        state = rng_state()
+        probe_rng = np.random.default_rng(12345)  # frames and actions of the probe: drawn from no RNG of the run
+        obs = {key: np.zeros(space.shape, space.dtype) for key, space in self.env.observation_space.spaces.items()}
+        update_s, act_s, measured = float("nan"), float("nan"), ""
+        try:
+            started = time.perf_counter()
+            self._act(obs, True)
+            act_s = time.perf_counter() - started
+            if self._update is not None and self._learner and not args.compile and hasattr(args, "batch_size"):
+                frame_stack, frame = self.task.frame_stack, (3, *self.obs_shape[1:])
+                buffer = ReplayBuffer(64, frame, frame_stack, self.action_dim, seed=0)
+                stack = np.concatenate([probe_rng.integers(0, 256, frame, dtype=np.uint8)] * frame_stack)
+                buffer.reset(stack)
+                for _ in range(48):
+                    stack = np.concatenate([stack[3:], probe_rng.integers(0, 256, frame, dtype=np.uint8)])
+                    buffer.add(probe_rng.uniform(-1, 1, self.action_dim).astype(np.float32), 0.0, stack, False, False)
+                learner = copy.deepcopy(dict(self._learner))  # the run's own learner is never touched
+                times: list[float] = []
+                deadline = time.perf_counter() + 20.0
+                for agent_steps in range(1, 5):  # the first is a warm-up (allocations, oneDNN's kernel choice)
+                    started = time.perf_counter()
+                    with self._fast.autocast() if self._fast is not None else contextlib.nullcontext():
+                        self._update(buffer.sample(args.batch_size, self.device), agent_steps, args, **learner)
+                    if self.device.type == "cuda":
+                        torch.cuda.synchronize(self.device)
+                    times.append(time.perf_counter() - started)
+                    if time.perf_counter() > deadline and len(times) >= 2:
+                        break
+                timed = times[1:]
+                update_s = float(np.median(timed))
+                measured = f"{_count(len(timed), 'update')} timed on a copy of the learner"
+                del learner, buffer
+        finally:
+            set_rng_state(state)
+        self.progress.prime_updates(update_s, act_s, measured)
+
+    # ---- stopping ------------------------------------------------------------------------------------------------
+
+    def _last_checkpoint(self) -> str:
+        """The run directory's checkpoint in words: ``"the checkpoint at env step 1,200"``, or why there is none."""
+        path = self._planned_run_dir / CHECKPOINT_NAME
+        if not self.args.checkpoint_every:
+            return "no checkpoint (--checkpoint-every 0)"
+        try:
+            steps = verify_checkpoint(path).get("env_steps") if path.is_file() else None
+        except (CheckpointError, OSError):
+            return f"no usable checkpoint ({path} is damaged)"
+        return "no checkpoint yet" if steps is None else f"the checkpoint at env step {steps:,}"
+
+    def _where_else(self) -> str:
+        if self._overwritten is None:
+            return ""
+        return f"; the earlier run that --overwrite moved aside is in {self._overwritten}"
+
+    def _stop_requested_text(self, signum: int) -> str:
+        """The line of the first signal: what the run does before it stops, how long that takes, and the way out."""
+        bar, task = self.progress, self.task
+        eval_left = bar.evaluation_left_s()
+        steps: list[str] = []
+        if eval_left is not None:
+            steps.append(f"the evaluation under way ({_about(eval_left)})")
+        if self.args.checkpoint_every:
+            if self._looped:  # inside an episode: a checkpoint is exact only at its end
+                end = min(self._episode_start + task.episode_env_steps, self.total_env_steps)
+                agent_steps = -(-(end - self.env_steps) // task.action_repeat)
+                steps.append(
+                    f"the end of this episode ({_count(agent_steps, 'agent step')}, {_about(bar.seconds_to(end))})"
+                )
+            what = "then saving a checkpoint, from which --resume goes on exactly as if never stopped"
+        else:
+            what = "then writing the records (no checkpoint: --checkpoint-every 0)"
+        again = "Ctrl-C again" if signum == signal.SIGINT else "a second signal"
+        return (
+            f"{signal_name(signum)}: stopping after {' and '.join(steps) or 'this step'}, {what}; {again} stops at "
+            f"once, keeping {self._last_checkpoint()}"
+        )
+
+    def _hard_stop_text(self, signum: int) -> str:
+        """The line of a stop at once: what is kept, how to go on."""
+        kept = self._last_checkpoint()
+        at = f" at env step {self.env_steps:,}" if hasattr(self, "counters") else ""
+        evals = self._planned_run_dir / "evals.jsonl"
+        if kept.startswith("the checkpoint"):
+            then = f"resume with: {resume_command()}"
+        elif evals.is_file() and evals.stat().st_size:
+            then = f"its evaluations are in {self._planned_run_dir}, but it cannot be resumed"
+        else:
+            then = "nothing to resume: the same command starts the run afresh"
+        return f"{signal_name(signum)}: stopped at once{at}, keeping {kept}; {then}{self._where_else()}"
+
+    def _stop_here(self) -> None:
+        """Stop as asked (the checkpoint taken, or none to take): close the envs and the records, say how to go on,
+        exit with 128 + the signal's number."""
+        signum = self._stop.requested
+        self._stop.graceful = False  # a signal from here on stops at once
         self._loss_check.flush()
         self.env.close()
         self.eval_env.close()
-        self.log.close(finished=True)
-        self._replay_buffer.delete_storage()
-        self.progress.close()
-
-    # ---- inside ------------------------------------------------------------------------------------------------
-
-    def _reset(self) -> Any:
-        obs, _ = self.env.reset(seed=episode_seed(self.args.seed, self.counters.episodes))  # seed: run's and index
-        self._episode_return = 0.0
-        return obs
+        self.log.close(finished=False, env_steps=self.env_steps)
+        self.progress.close(finished=False)
+        kept = self._last_checkpoint()
+        if kept.startswith("the checkpoint"):
+            then = f"{kept} is in {self.run_dir}; resume with: {resume_command()}"
+        else:
+            then = f"{kept}: the run cannot be resumed; its evaluations are in {self.run_dir}"
+        print(
+            f"{signal_name(signum)}: stopped at env step {self.env_steps:,} of {self.total_env_steps:,}; {then}"
+            f"{self._where_else()}",
+            flush=True,
+        )
+        raise SystemExit(exit_status(signum))
 
     def _evaluate(self) -> EvalResult:
         """The policy mean on the eval env, recorded; with --capture-video, a GIF of its first episode."""
@@ -436,3 +634,11 @@ class TrainingRun:
             first, *rest = [Image.fromarray(frame) for frame in frames]
             first.save(videos / f"eval_{self.env_steps}.gif", save_all=True, append_images=rest, duration=40)
         return result
+
+
+def _count(n: int, word: str) -> str:
+    return f"{n:,} {word}{'' if n == 1 else 's'}"
+
+
+def _about(seconds: float) -> str:
+    return "time not measured yet" if math.isnan(seconds) else f"about {format_duration(seconds)}"

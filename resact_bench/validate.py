@@ -37,6 +37,8 @@ from resact_bench.torch_utils import resolve_device
 
 __all__ = ["MIN_NETWORK_INPUT", "arg_problems", "check_args", "overwritten_dir"]
 
+_MUJOCO_FRAMEBUFFER = 480  # the smaller side of MuJoCo's default offscreen framebuffer (640x480)
+
 MIN_NETWORK_INPUT = 15
 """Smallest frame side the RAD/CURL encoder takes: 3x3 convs, stride 2 then three of stride 1, leave 1 px at 15."""
 
@@ -70,6 +72,7 @@ _FLOATS: dict[str, tuple[Callable[[float], bool], str]] = {
     "encoder_tau": (lambda v: 0 < v <= 1, "a smoothing coefficient in (0, 1]"),
     "alpha_beta": (lambda v: 0 <= v < 1, "an Adam beta in [0, 1)"),
     "init_temperature": (lambda v: v > 0, "a temperature > 0"),
+    "checkpoint_minutes": (lambda v: v >= 0, "a number of minutes >= 0 (0: no time-based checkpoints)"),
 }
 
 
@@ -140,8 +143,29 @@ def _check_budget(fields: dict[str, Any], task: TaskSpec, bad: Callable[[str, st
         bad("learning_starts", f"must be below the budget ({given}), or the run never updates")
 
 
+def _image_size_bound(task: TaskSpec) -> tuple[int, str] | None:
+    """The backend's largest ``image_size`` for ``task`` and why, where it can be told without building an env."""
+    try:
+        if task.backend == "dmc":
+            from resact_bench.backends.dmc import image_size_bound  # imports dm_control: says which GL it renders with
+
+            return image_size_bound(task)
+        module = importlib.import_module(f"resact_bench.backends.{task.backend}")
+    except Exception:  # a simulator not installed, a user's backend: make() checks when it builds the env
+        return None
+    limit = getattr(module, "MAX_IMAGE_SIZE", None)
+    return None if limit is None else (limit, f"the {task.backend} backend's bound")
+
+
 def _check_sizes(fields: dict[str, Any], task: TaskSpec, bad: Callable[[str, str], None]) -> None:
     image = task.image_size if fields.get("image_size") is None else fields["image_size"]
+    # the table's own size always renders; a DMC model's offscreen framebuffer is MuJoCo's default 640x480 unless it
+    # sets a larger one, so only a larger frame needs the model loaded
+    floor = _MUJOCO_FRAMEBUFFER if task.backend == "dmc" else task.image_size
+    if fields.get("image_size") is not None and image > max(task.image_size, floor):
+        bound = _image_size_bound(task)
+        if bound is not None and image > bound[0]:
+            bad("image_size", f"must be at most {bound[0]} px for {task.name} ({bound[1]})")
     crop, canvas = fields.get("crop_size"), fields.get("translate_size")
     if crop is None:  # the networks see the frames as rendered
         if image < MIN_NETWORK_INPUT and fields.get("image_size") is not None:
@@ -255,11 +279,12 @@ def overwritten_dir(out_dir: str | os.PathLike, run_dir: Path, now: datetime.dat
     return base / stamp / run_dir.relative_to(out)
 
 
-def check_args(args: Any) -> None:
+def check_args(args: Any) -> Path | None:
     """Exit 2 with one line per mistake (``arg_problems``) before anything is built; then apply ``--overwrite``.
 
     Call it right after parsing. With ``--overwrite`` and an earlier run in the run directory, that run is moved (not
-    deleted) to ``overwritten_dir(...)``, and this says so on stderr: the one thing written here.
+    deleted) to ``overwritten_dir(...)``, and this says so on stderr: the one thing written here. Returns where it
+    went (None: nothing moved), so that the run's last line can say it again.
     """
     problems = arg_problems(args)
     if problems:
@@ -274,3 +299,5 @@ def check_args(args: Any) -> None:
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.move(str(run_dir), str(target))
             print(f"--overwrite: moved the earlier run {run_dir} to {target}", file=sys.stderr, flush=True)
+            return target
+    return None

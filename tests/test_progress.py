@@ -111,3 +111,61 @@ def test_close_names_the_results_and_the_leaderboard_command(tmp_path, capsys):
     assert out.startswith("budget: 8 env steps = 2 agent steps (action repeat 4)")
     assert f"results in {run_dir}" in out
     assert f"resact-bench leaderboard {tmp_path / 'runs'} --out {tmp_path / 'runs' / 'leaderboard.md'}" in out
+
+
+def test_the_first_estimate_comes_from_a_probe_and_the_evaluations_first_steps(clock, capsys):
+    """The card's command on a CPU: the estimate is printed a few steps into the step-0 evaluation (not after it, the
+    warm-up and 10 updates), says that the defaults are sized for a GPU and which flags make a run fit; the bar's ETA
+    is the same estimate."""
+    bar = TrainingProgress(
+        500_000,
+        "deeprad_resact dmc/finger_spin seed 1",
+        action_repeat=2,
+        learning_starts=10_000,
+        eval_every=10_000,
+        eval_episodes=10,
+        episode_agent_steps=500,
+        device="cpu",
+        default_budget=True,
+        sizes=(108, 128),
+        disable=True,
+    )
+    bar.prime_updates(update_s=3.0, act_s=0.01, measured="3 updates timed on a copy of the learner")
+    policy = bar.evaluating(lambda obs: 0)
+    start = {"prev_pixels": np.zeros(3, np.uint8)}
+    for step in range(progress._PROBE_STEPS):
+        clock.now += 0.05  # an env step and an action
+        policy(start if step == 0 else {"prev_pixels": np.ones(3, np.uint8)})
+    line = capsys.readouterr().out.strip()
+    assert line.startswith("estimate: this run takes about ") and "8.8 days on cpu" in line, line
+    assert "3.05 s per agent step with its update" in line and "0.04 s per warm-up step" in line, line
+    assert "4 min per evaluation" in line and "3 updates timed on a copy of the learner" in line, line
+    assert "the defaults (the task's 500,000 env steps, 108 px frames, batch 128) are sized for a GPU" in line, line
+    assert "lower --total-timesteps (about 14,000 env steps fit in 2.0 h at these rates)" in line, line
+    assert "--image-size and --batch-size" in line and "`resact-bench reproduce table1 --dry-run`" in line, line
+    eta = progress.format_duration(bar._remaining_s(bar._step_s["learn"]))
+    assert bar._postfix() == f"evaluating 0/10 episodes, ETA {eta}"
+    total = line.split("takes about ", 1)[1].split(" on cpu", 1)[0]
+    assert total == eta  # the line's figure and the bar's: one estimate (a second so far, nothing at this scale)
+
+
+def test_the_first_updates_revise_the_probes_estimate(clock, capsys):
+    bar = quick_start_bar(device="cpu", episode_agent_steps=125)
+    bar.prime_updates(update_s=1.0, act_s=0.0, measured="3 updates timed on a copy of the learner")
+    policy = bar.evaluating(lambda obs: 0)
+    for step in range(progress._PROBE_STEPS):
+        clock.now += 0.1
+        policy({"prev_pixels": np.zeros(3, np.uint8) if step == 0 else np.ones(3, np.uint8)})
+    clock.now += 10
+    bar.update(0, eval_return=1.0)
+    env_steps = 0
+    while bar.updates < progress.ESTIMATE_AFTER_UPDATES:
+        clock.now += 2.0 if env_steps + 8 >= 1000 else 0.1
+        env_steps += 8
+        bar.update(env_steps)
+        if env_steps % 400 == 0:
+            evaluate(bar, clock, 10.0, env_steps)
+    first, revised = capsys.readouterr().out.strip().splitlines()
+    assert first.startswith("estimate: ") and "1.1 s per agent step with its update" in first, first
+    assert revised.startswith("revised estimate: ") and "2 s per agent step with its update" in revised, revised
+    assert bar._step_s["learn"] == 2.0  # the bar goes on from the measured median, not from the probe's figure

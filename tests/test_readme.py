@@ -1,11 +1,16 @@
 """The README stays true: its task table is the registry's, and CI runs its install and test commands."""
 
+import json
+import os
 import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from resact_bench.checkpoint import verify_checkpoint
 from resact_bench.cli import README_BEGIN, README_END, task_table_markdown
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -86,3 +91,56 @@ def test_cpu_mini_pair_figures_are_pairs_py_output():
         ("evaluations at 15,000-50,000: 167.4", "pixel SAC\n  158.7, +ResAct 167.4"),
     ]:
         assert printed in done.stdout and quoted in readme, (printed, quoted)
+
+
+def quick_start_command() -> str:
+    """The quick start's agent command, as the README's first Set up block gives it after the install steps."""
+    setup = _bash_blocks(README.split("## Set up", 1)[1])[0].strip()
+    return setup.split('pip install -e ".[all]" && ', 1)[1]
+
+
+def test_the_quick_start_pins_what_its_numbers_depend_on():
+    command = quick_start_command().split()
+    assert command[:2] == ["python", "agents/sac_pixel.py"]
+    flags = dict(zip(command[2::2], command[3::2]))
+    assert flags["--threads"] == "1"  # the float sums, so the records, depend on the thread count
+    assert int(flags["--eval-episodes"]) >= 5  # a mean of episodes, not one lucky one
+    assert "--checkpoint-every" not in flags  # checkpoints on (the default): a final checkpoint.pt for the analyses
+
+
+@pytest.mark.slow
+def test_the_quick_start_as_written_does_what_the_readme_says(tmp_path):
+    """The README's quick start command, word for word (in a fresh folder holding only ``agents/``, no thread
+    variables set): its step-0 return, the return it passes by step 2,400, the results and the final checkpoint it
+    names, and every analysis on its run."""
+    (tmp_path / "agents").symlink_to(ROOT / "agents")
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    command = quick_start_command().replace("python ", f"{sys.executable} ", 1)
+    done = subprocess.run(command, shell=True, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=3600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    run_dir = tmp_path / "runs/quickstart/sac_pixel/dmc__cartpole_swingup/seed1"
+    assert f"results in {run_dir.relative_to(tmp_path)}" in done.stdout
+    assert "resact-bench leaderboard runs/quickstart --out runs/quickstart/leaderboard.md" in done.stdout
+    records = [json.loads(line) for line in (run_dir / "evals.jsonl").read_text().splitlines()]
+    returns = {r["env_steps"]: r["return_mean"] for r in records}
+    assert list(returns) == list(range(0, 4001, 400)) and all(r["episodes"] == 5 for r in records)
+    assert 45 < returns[0] < 55, returns  # "about 50 (the pole hangs)"
+    assert max(v for step, v in returns.items() if step <= 2400) > 125, returns  # "passes 125 ... by step 2,400"
+    assert verify_checkpoint(run_dir / "checkpoint.pt")["env_steps"] == 4000  # the final networks
+    analyses = tmp_path / "analyses"
+    for analysis in (
+        ["mad", str(tmp_path / "runs/quickstart")],
+        ["residuals", str(run_dir), "--episodes", "1"],
+        ["attention", str(run_dir), "--frames", "2"],
+        ["tsne", str(run_dir), "--episodes", "1"],
+    ):
+        done = subprocess.run(
+            [sys.executable, "-m", "resact_bench", "analyze", *analysis, "--out", str(analyses)],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=1200,
+        )
+        assert done.returncode == 0, (analysis, done.stderr[-3000:])

@@ -21,8 +21,8 @@ What an agent file needs for these analyses (the eight in ``agents/`` have it, a
 - RAD's geometry, where ``Args`` has ``crop_size`` and ``translate_size``: the networks see the central crop of the
   frames at the centre of a ``translate_size`` canvas, as the agents act.
 
-The checkpoint holds the networks as of the last checkpoint (``--checkpoint-every``), which for a finished run whose
-budget is a multiple of the interval are the final ones; every analysis states its ``env_steps``.
+The checkpoint holds the networks as of the last checkpoint, which for a finished run are the final ones (a run
+checkpoints at its end); every analysis states its ``env_steps``.
 """
 
 from __future__ import annotations

@@ -59,6 +59,23 @@ class _DmcPixels(DmControlCompatibilityV0):
         return super().render()
 
 
+def _framebuffer_bound(physics, domain: str) -> tuple[int, str]:
+    """The largest frame side the model renders, and why."""
+    framebuffer = physics.model.vis.global_
+    return min(framebuffer.offwidth, framebuffer.offheight), (
+        f"the offscreen framebuffer of dm_control's {domain} model is {framebuffer.offwidth}x"
+        f"{framebuffer.offheight}, and MuJoCo renders no larger frame"
+    )
+
+
+def image_size_bound(spec) -> tuple[int, str]:
+    """``(largest image_size, why)`` for the task of ``spec``, from its model alone (nothing rendered): for the
+    agents' early checks (``resact_bench.validate``), before any env is built."""
+    domain, task = spec.kwargs["domain"], spec.kwargs["task"]
+    _check_domain_task(domain, task)
+    return _framebuffer_bound(suite.load(domain, task).physics, domain)
+
+
 def make_env(spec) -> DmControlCompatibilityV0:
     """Build ``spec.kwargs['domain']/['task']`` rendering ``spec.image_size`` squares from ``spec.camera``."""
     unknown = set(spec.kwargs) - set(_KWARGS)
@@ -72,13 +89,7 @@ def make_env(spec) -> DmControlCompatibilityV0:
     _check_domain_task(domain, task)
     env = suite.load(domain, task, task_kwargs={"time_limit": float("inf")})
     _check_camera(env.physics, spec.camera, domain)
-    framebuffer = env.physics.model.vis.global_
-    check_image_size(
-        spec,
-        min(framebuffer.offwidth, framebuffer.offheight),
-        f"the offscreen framebuffer of dm_control's {domain} model is {framebuffer.offwidth}x"
-        f"{framebuffer.offheight}, and MuJoCo renders no larger frame",
-    )
+    check_image_size(spec, *_framebuffer_bound(env.physics, domain))
     size = spec.image_size
     return _DmcPixels(
         env, render_mode="rgb_array", render_kwargs={"height": size, "width": size, "camera_id": spec.camera}

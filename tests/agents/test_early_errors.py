@@ -218,6 +218,8 @@ rb.register("mine/fails_at_3", backend="fails_at_3", action_repeat=1, episode_en
 
 
 def test_a_run_that_fails_before_its_first_update_leaves_nothing_behind(agent_runner, tmp_path, monkeypatch):
+    """Without checkpoints (--checkpoint-every 0): a run with checkpoints keeps its step-0 evaluation, and the
+    checkpoint taken right after it, for --resume (tests/test_stop.py)."""
     (tmp_path / "fails_task.py").write_text(textwrap.dedent(FAILING_MODULE))
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]))
     out = tmp_path / "runs"
@@ -244,6 +246,8 @@ def test_a_run_that_fails_before_its_first_update_leaves_nothing_behind(agent_ru
             "16",
             "--device",
             "cpu",
+            "--checkpoint-every",
+            "0",
             "--out-dir",
             str(out),
         ],

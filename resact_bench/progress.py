@@ -472,7 +472,7 @@ class TrainingProgress:
             steps = low * self.action_repeat
             if steps:
                 nice = max(self.action_repeat, int(float(f"{steps:.2g}")) // self.action_repeat * self.action_repeat)
-                warm = " (with a --learning-starts below it)" if nice <= self.learning_starts else ""
+                warm = ", with a lower --learning-starts" if nice <= self.learning_starts else ""
                 fits = f" (about {nice:,} env steps fit in {format_duration(_FITS_S)} at these rates{warm})"
         return (
             f"That is days on this CPU: the defaults (the task's {self.total_env_steps:,} env steps"

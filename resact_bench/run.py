@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import io
 import math
 import os
 import signal
@@ -510,7 +511,8 @@ class TrainingRun:
             act_s = time.perf_counter() - started
             if self._update is not None and self._learner and not args.compile and hasattr(args, "batch_size"):
                 frame_stack, frame = self.task.frame_stack, (3, *self.obs_shape[1:])
-                buffer = ReplayBuffer(64, frame, frame_stack, self.action_dim, seed=0)
+                with contextlib.redirect_stderr(io.StringIO()):  # not the run's buffer: no size line for it
+                    buffer = ReplayBuffer(64, frame, frame_stack, self.action_dim, seed=0)
                 stack = np.concatenate([probe_rng.integers(0, 256, frame, dtype=np.uint8)] * frame_stack)
                 buffer.reset(stack)
                 for _ in range(48):
@@ -518,7 +520,7 @@ class TrainingRun:
                     buffer.add(probe_rng.uniform(-1, 1, self.action_dim).astype(np.float32), 0.0, stack, False, False)
                 learner = copy.deepcopy(dict(self._learner))  # the run's own learner is never touched
                 times: list[float] = []
-                deadline = time.perf_counter() + 20.0
+                deadline = time.perf_counter() + 10.0
                 for agent_steps in range(1, 5):  # the first is a warm-up (allocations, oneDNN's kernel choice)
                     started = time.perf_counter()
                     with self._fast.autocast() if self._fast is not None else contextlib.nullcontext():
@@ -526,9 +528,9 @@ class TrainingRun:
                     if self.device.type == "cuda":
                         torch.cuda.synchronize(self.device)
                     times.append(time.perf_counter() - started)
-                    if time.perf_counter() > deadline and len(times) >= 2:
+                    if time.perf_counter() > deadline:  # seconds an update (a CPU): the first one says enough
                         break
-                timed = times[1:]
+                timed = times[1:] or times
                 update_s = float(np.median(timed))
                 measured = f"{_count(len(timed), 'update')} timed on a copy of the learner"
                 del learner, buffer

@@ -5,6 +5,7 @@
   a checkpoint there, writes its records and exits 130 or 143). A second signal, or one while nothing is yet worth
   saving, stops at once (``os._exit``): one line saying what was kept, no traceback, and none of the EGL contexts'
   errors at interpreter exit. While ``critical()`` is held (a checkpoint being written) a second signal waits for it.
+  Installed only in a script's main thread: a notebook keeps its Ctrl-C, which interrupts a cell.
 - ``resume_command(argv)``: the command line that resumes this run: the same flags, ``--resume`` added,
   ``--overwrite`` dropped.
 - ``exit_status(signum)``: 128 + the signal's number, the shell's convention (130 for SIGINT, 143 for SIGTERM).
@@ -41,8 +42,8 @@ def signal_name(signum: int) -> str:
 
 
 def resume_command(argv: Sequence[str] | None = None, python: str = "python") -> str:
-    """The command that resumes the run started by ``argv`` (``sys.argv``): ``--resume`` added, ``--overwrite`` and
-    ``--resume-with-changes`` kept only as a resume allows (``--overwrite`` dropped: it would move the run aside).
+    """The command that resumes the run started by ``argv`` (``sys.argv``): the same flags, ``--resume`` added once,
+    ``--overwrite`` dropped (it would move the run aside, and a resume refuses it).
 
     Example:
         >>> resume_command(["agents/rad.py", "--env", "dmc/finger_spin", "--overwrite", "--out-dir", "my runs"])
@@ -72,6 +73,8 @@ class StopSignals:
         self._critical = 0
         self._hard_pending: int | None = None
         self._previous: dict[int, Any] = {}
+        if not getattr(sys.modules.get("__main__"), "__file__", None):
+            return  # an interactive session (a notebook's kernel): its Ctrl-C interrupts a cell, it does not end it
         for signum in SIGNALS:
             try:
                 self._previous[signum] = signal.signal(signum, self._handle)

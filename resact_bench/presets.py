@@ -332,6 +332,8 @@ def cli(args_type: type[T], argv: Sequence[str] | None = None) -> T:
     """
     import tyro
 
+    from resact_bench.argv_errors import parse_or_exit
+
     argv = list(sys.argv[1:] if argv is None else argv)
     pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     pre.add_argument("--preset")
@@ -346,4 +348,6 @@ def cli(args_type: type[T], argv: Sequence[str] | None = None) -> T:
         flag = f"--preset {name}" if isinstance(err, UnknownPresetError) else f"--env {env}"
         print(f"{os.path.basename(sys.argv[0])}: error: {flag}: {err}", file=sys.stderr)
         raise SystemExit(2) from None
-    return tyro.cli(args_type, args=argv, default=default, description=description)
+    return parse_or_exit(  # one-line errors
+        lambda: tyro.cli(args_type, args=argv, default=default, description=description), args_type, argv
+    )

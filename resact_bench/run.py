@@ -108,8 +108,8 @@ class RunArgs:
     """the name of this experiment (the agent's name in the run directory)"""
     env: str = "dmc/cartpole_swingup"
     """the task id in the resact_bench registry (`rb.list_tasks()` lists them)"""
-    preset: str = "ours"
-    """named defaults (resact_bench.presets): ours, official-script, official-readme; explicit flags override them"""
+    preset: str = "sources"
+    """named defaults (resact_bench.presets): sources (per task), cheetah-everywhere, official-script, official-readme"""
     seed: int = 1
     """seed of the experiment (the evaluation env is seeded with seed + 10_000)"""
     total_timesteps: Optional[int] = None

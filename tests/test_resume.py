@@ -442,7 +442,9 @@ def test_a_full_disk_ends_in_one_line_with_the_resume_command_and_the_resumed_ru
     assert last.startswith(
         f"{agent}.py: error: no space left on the device of {run_dir} while writing the checkpoint at env step "
     ), last
-    assert last.endswith(f" --resume` continues from env step {CHECKPOINT_EVERY} ({run_dir / 'checkpoint.pt'})."), last
+    # the first save is the checkpoint after the step-0 evaluation; the second, at CHECKPOINT_EVERY, fails
+    assert f"while writing the checkpoint at env step {CHECKPOINT_EVERY}:" in last, last
+    assert last.endswith(f" --resume` continues from env step 0 ({run_dir / 'checkpoint.pt'})."), last
     assert not list(run_dir.glob(".*.tmp"))  # no half checkpoint left behind
     code, output = run(agent, flags(agent, out_dir, "--resume"))  # what the line says to do, once there is space
     assert code == 0, output[-3000:]

@@ -129,7 +129,7 @@ def test_the_quick_start_as_written_does_what_the_readme_says(tmp_path):
     records = [json.loads(line) for line in (run_dir / "evals.jsonl").read_text().splitlines()]
     returns = {r["env_steps"]: r["return_mean"] for r in records}
     assert list(returns) == list(range(0, 4001, 400)) and all(r["episodes"] == 5 for r in records)
-    assert 45 < returns[0] < 55, returns  # "about 50 (the pole hangs)"
+    assert 10 < returns[0] < 20, returns  # "about 15 (the pole hangs)"
     assert max(v for step, v in returns.items() if step <= 2400) > 125, returns  # "passes 125 ... by step 2,400"
     assert verify_checkpoint(run_dir / "checkpoint.pt")["env_steps"] == 4000  # the final networks
     analyses = tmp_path / "analyses"

@@ -55,10 +55,11 @@ def test_the_quick_start_is_the_learning_check():
         "--total-timesteps": str(TOTAL),
         "--learning-starts": str(LEARNING_STARTS),
         "--eval-every": str(EVAL_EVERY),
-        "--eval-episodes": "1",
+        "--eval-episodes": "5",
         "--image-size": "64",
         "--batch-size": "64",
         "--buffer-size": "10000",
+        "--threads": "1",
         "--out-dir": "runs/quickstart",
     }
     assert f"{CARD_COMMAND}  " in README

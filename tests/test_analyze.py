@@ -321,7 +321,7 @@ def test_every_agent_is_rebuilt_from_its_run(agent, tmp_path):
     assert all(p["sum"] == pytest.approx([1.0, 1.0], abs=1e-5) for p in panels.values())
 
 
-# ---- untrusted run directories (issue 26): what a run directory says is data, never code
+# ---- untrusted run directories: what a run directory says is data, never code
 
 
 def hostile_copy(run_dir: Path, tmp_path: Path, **config_changes) -> Path:

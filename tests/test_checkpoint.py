@@ -238,7 +238,7 @@ def test_checkpoints_of_formats_1_and_2_are_refused_unread(tmp_path):
         load_checkpoint(tmp_path)
 
 
-# ---- untrusted checkpoints (issue 26): data never runs, a checkpoint belongs to its run, a full disk ends clearly
+# ---- untrusted checkpoints: data never runs, a checkpoint belongs to its run, a full disk ends clearly
 
 
 def write_raw_checkpoint(run_dir, payload, fmt=CHECKPOINT_FORMAT):

@@ -340,7 +340,7 @@ def test_a_nan_loss_stops_the_run_and_the_last_checkpoint_still_loads(tmp_path):
     assert (run_dir / "replay" / f"undo-{checkpoint['replay_buffer']['next_g']}.bin").is_file()
 
 
-# ---- untrusted run directories (issue 26): a refused resume changes nothing, a full disk ends in one line
+# ---- untrusted run directories: a refused resume changes nothing, a full disk ends in one line
 
 
 def file_hashes(root: Path) -> dict[str, str]:

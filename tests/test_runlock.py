@@ -140,7 +140,7 @@ def test_one_process_shares_its_lock_and_releases_it_with_the_last_user(tmp_path
     assert (tmp_path / LOCK_NAME).read_bytes() == b""  # the holder's details go with the lock
 
 
-# ---- a lock file from elsewhere (issue 26): never followed, never truncated unless it is the lock's own file
+# ---- a lock file from elsewhere: never followed, never truncated unless it is the lock's own file
 
 
 def test_a_symlinked_lock_is_refused_and_its_target_untouched(tmp_path):

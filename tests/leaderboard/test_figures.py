@@ -1,4 +1,4 @@
-"""Pre-registered statistics (issue 25): a stated protocol's primary and secondary figures, validated and both shown;
+"""Pre-registered statistics: a stated protocol's primary and secondary figures, validated and both shown;
 the sample std; the note where an interval at <= 4 runs per task only restates the ordering of the seeds."""
 
 from __future__ import annotations

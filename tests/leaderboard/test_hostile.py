@@ -1,5 +1,5 @@
 """A results tree sent by someone else: the leaderboard reads it safely, shows no impossible record, escapes what it
-prints, writes only under --out's folder, and names every problem (issue 26, findings 5-8).
+prints, writes only under --out's folder, and names every problem.
 
 The payloads are written here. The leaderboard runs in a subprocess with a timeout and a memory limit, so a FIFO
 that blocks or a symlink to /dev/zero fails the test instead of hanging or exhausting the machine.

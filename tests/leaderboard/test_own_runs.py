@@ -1,5 +1,5 @@
 """A leaderboard of one's own runs: only what holds runs, each run at the budget it was declared for, its protocol
-labelled as it ran (issue 27: a 4K-step quick-start run gave ~245 lines of mostly empty paper tables, sat in the 100K
+labelled as it ran (before: a 4K-step quick-start run gave ~245 lines of mostly empty paper tables, sat in the 100K
 row beside "paper (100K) 237 ± 49" and was labelled "paper" although it ran at 64 px and batch 64)."""
 
 from __future__ import annotations

@@ -338,14 +338,11 @@ def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Pat
 
 
 def remove_stale_temp_files(run_dir: str | os.PathLike) -> list[Path]:
-    """Delete the temporary files a write killed midway left in ``run_dir`` (``.checkpoint.pt.tmp``, the records'
-    ``.<name>.tmp``); return them. Only for a directory this process holds the lock of (no write of another is
-    under way)."""
-    run_dir = Path(run_dir)
-    names = [*_TEMP_FILES, ".evals.jsonl.tmp", ".config.json.tmp", ".provenance.json.tmp", ".summary.json.tmp"]
+    """Delete the temporary files a write killed midway left in ``run_dir``: every atomic write of a run's files
+    (checkpoints, records) goes through ``.<name>.tmp`` beside its target; return them. Only for a directory this
+    process holds the lock of (no write of another is under way)."""
     removed = []
-    for name in names:
-        path = run_dir / name
+    for path in sorted(Path(run_dir).glob(".*.tmp")):
         if path.is_file() and not path.is_symlink():
             path.unlink()
             removed.append(path)

@@ -17,14 +17,10 @@ import json
 import sys
 from pathlib import Path
 
+from resact_bench.leaderboard.aggregate import format_budget
 from resact_bench.leaderboard.runs import Run, load_runs
 
 BEGIN, END = "<!-- status:begin -->", "<!-- status:end -->"
-
-
-def _steps(n: int) -> str:
-    """``50K``, ``100K``, ``0``."""
-    return f"{n // 1000}K" if n and n % 1000 == 0 else str(n)
 
 
 def _finished_at(run: Run) -> str:
@@ -72,7 +68,7 @@ def left_line(runs: list[Run], plan: dict[str, int]) -> str:
 def status_block(runs: list[Run], protocol: dict) -> str:
     budget, every, plan = protocol["budget"], protocol["settings"]["eval_every"], protocol["plan"]
     header = [
-        f"| agent | seed | return at {_steps(budget)} | evaluations at 0, {_steps(every)}, ..., {_steps(budget)} "
+        f"| agent | seed | return at {format_budget(budget)} | evaluations at 0, {format_budget(every)}, ..., {format_budget(budget)} "
         "| finished (UTC) | wall time | CPU | commit |",
         "|---|---:|---:|---|---|---:|---|---|",
     ]

@@ -99,3 +99,23 @@ def write_run(
 @pytest.fixture
 def write():
     return write_run
+
+
+PROTOCOL_SETTINGS = {"image_size": 64, "batch_size": 64, "bf16": "off"}
+
+
+def declare(root: Path, **over) -> Path:
+    """A stated protocol "mini" (2K steps, 64 px, batch 64) in ``root/protocol.json``, fields ``over`` replaced."""
+    root.mkdir(parents=True, exist_ok=True)
+    data = {
+        "schema": 1,
+        "name": "mini",
+        "title": "a small test protocol",
+        "budget": 2000,
+        "description": "Two agents on cartpole at a tiny budget.",
+        "reductions": ["2K environment steps (paper: 100K and 500K)", "64 px frames (paper: 84)"],
+        "settings": PROTOCOL_SETTINGS,
+        **over,
+    }
+    (root / "protocol.json").write_text(json.dumps(data))
+    return root / "protocol.json"

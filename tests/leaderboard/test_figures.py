@@ -13,24 +13,10 @@ from resact_bench.leaderboard import stats
 from resact_bench.leaderboard.cli import main
 from resact_bench.leaderboard.protocols import read_protocol
 
+from .conftest import PROTOCOL_SETTINGS, declare
+
 TASK = "dmc/cartpole_swingup"
-SETTINGS = {"image_size": 64, "batch_size": 64, "bf16": "off"}
-
-
-def declare(root: Path, **over) -> Path:
-    root.mkdir(parents=True, exist_ok=True)
-    data = {
-        "schema": 1,
-        "name": "mini",
-        "title": "a small test protocol",
-        "budget": 2000,
-        "description": "Two agents on cartpole at a tiny budget.",
-        "reductions": ["2K environment steps (paper: 100K and 500K)"],
-        "settings": SETTINGS,
-        **over,
-    }
-    (root / "protocol.json").write_text(json.dumps(data))
-    return root / "protocol.json"
+SETTINGS = PROTOCOL_SETTINGS
 
 
 def mini_runs(write, root: Path, seeds=(1, 2, 3)) -> None:

@@ -3,9 +3,9 @@
 import importlib.util
 
 _OPTIONAL = {
-    "resact_bench/backends/highway.py": "highway_env",
-    "resact_bench/backends/metaworld.py": "metaworld",
-    "resact_bench/backends/pybullet.py": "pybullet",
+    "resact_bench/envs/backends/highway.py": "highway_env",
+    "resact_bench/envs/backends/metaworld.py": "metaworld",
+    "resact_bench/envs/backends/pybullet.py": "pybullet",
 }
 
 collect_ignore = [path for path, module in _OPTIONAL.items() if importlib.util.find_spec(module) is None]

@@ -7,7 +7,7 @@ randomly translated frames. As in RAD's code and the official ResAct settings (`
 a sample; acting and evaluation place the central 100 px at the canvas' centre.
 This is the "RAD" baseline of Liu, Peng and Tian, "Visual Reinforcement Learning with Residual Action" (ResAct,
 Table 1). Networks, initialisation and update order follow RAD's `curl_sac.py` (github.com/MishaLaskin/rad); the
-defaults are per task, as the sources published them (`--help` with `--env` shows them; resact_bench/presets.py).
+defaults are per task, as the sources published them (`--help` with `--env` shows them; resact_bench/training/presets.py).
 Parent file: sac_pixel.py; this file adds the augmentation and its sizes, nothing else.
 
     python agents/rad.py --env dmc/finger_spin
@@ -18,7 +18,7 @@ import os
 from dataclasses import dataclass
 from typing import Optional
 
-from resact_bench.threads import set_openmp_env
+from resact_bench.perf.threads import set_openmp_env
 
 set_openmp_env()  # before torch loads OpenMP: idle threads then sleep, so runs sharing cores do not collapse
 import numpy as np
@@ -27,14 +27,14 @@ import torch.nn as nn
 import torch.nn.functional as F
 import torch.optim as optim
 
-from resact_bench import presets
 from resact_bench.augment import center_crop, center_translate, random_translate
-from resact_bench.run import RunArgs, TrainingRun
+from resact_bench.training import presets
+from resact_bench.training.run import RunArgs, TrainingRun
 
 
 @dataclass
 class Args(RunArgs):
-    # the run's flags (task, seed, budget, evaluation, device, records, resume): resact_bench.run.RunArgs
+    # the run's flags (task, seed, budget, evaluation, device, records, resume): resact_bench.training.run.RunArgs
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (the agent's name in the run directory)"""
     image_size: Optional[int] = 108
@@ -294,7 +294,7 @@ def update(
 if __name__ == "__main__":
     args = presets.cli(Args)  # tyro.cli(Args), its defaults those of --preset
     # TRY NOT TO MODIFY: flags checked, seeds, device, the task, the training env (on a worker thread) and the eval env
-    # (seeded with seed + 10_000), the run directory and its records, wandb, --resume (resact_bench.run)
+    # (seeded with seed + 10_000), the run directory and its records, wandb, --resume (resact_bench.training.run)
     run = TrainingRun(args)
     env, task, device = run.env, run.task, run.device
     input_shape = (run.obs_shape[0], args.translate_size, args.translate_size)  # what the networks see

@@ -14,7 +14,7 @@ at an episode start o_{t-1} and a_{t-1} are zeros, in training and in evaluation
 `--no-ral` and `--no-odl` give the paper's ablations (with both, this file runs its parent's algorithm).
 This is "pixel SAC +ResAct" of Liu, Peng and Tian, "Visual Reinforcement Learning with Residual Action" (ResAct,
 Table 1). Networks, initialisation and update order follow RAD's `curl_sac.py` (github.com/MishaLaskin/rad); the
-defaults are per task, as the sources published them (`--help` with `--env` shows them; resact_bench/presets.py).
+defaults are per task, as the sources published them (`--help` with `--env` shows them; resact_bench/training/presets.py).
 Parent file: sac_pixel.py; this file adds ResAct (RAL, ODL and their flags), nothing else.
 No augmentation and no auxiliary loss: frames are rendered at the task table's size (84 px for DMC).
 
@@ -25,7 +25,7 @@ import functools
 import os
 from dataclasses import dataclass
 
-from resact_bench.threads import set_openmp_env
+from resact_bench.perf.threads import set_openmp_env
 
 set_openmp_env()  # before torch loads OpenMP: idle threads then sleep, so runs sharing cores do not collapse
 import numpy as np
@@ -34,13 +34,13 @@ import torch.nn as nn
 import torch.nn.functional as F
 import torch.optim as optim
 
-from resact_bench import presets
-from resact_bench.run import RunArgs, TrainingRun
+from resact_bench.training import presets
+from resact_bench.training.run import RunArgs, TrainingRun
 
 
 @dataclass
 class Args(RunArgs):
-    # the run's flags (task, seed, budget, evaluation, device, records, resume): resact_bench.run.RunArgs
+    # the run's flags (task, seed, budget, evaluation, device, records, resume): resact_bench.training.run.RunArgs
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (the agent's name in the run directory)"""
 
@@ -337,7 +337,7 @@ def update(
 if __name__ == "__main__":
     args = presets.cli(Args)  # tyro.cli(Args), its defaults those of --preset
     # TRY NOT TO MODIFY: flags checked, seeds, device, the task, the training env (on a worker thread) and the eval env
-    # (seeded with seed + 10_000), the run directory and its records, wandb, --resume (resact_bench.run)
+    # (seeded with seed + 10_000), the run directory and its records, wandb, --resume (resact_bench.training.run)
     run = TrainingRun(args)
     env, task, device = run.env, run.task, run.device
     input_shape = run.obs_shape  # what the networks see: (3 * frame_stack, H, W), the frames as rendered and stored

@@ -5,7 +5,7 @@
 
 Sections (benchmarks/README.md says what each figure is and which reference it is compared with):
 
-- ``replay``: bytes per transition, and for 100k / 1M transitions, of ``resact_bench.replay.ReplayBuffer`` against a
+- ``replay``: bytes per transition, and for 100k / 1M transitions, of ``resact_bench.replay.buffer.ReplayBuffer`` against a
   buffer laid out as the official ResAct code lays it out (computed from the layout), at 84 and 108 px.
 - ``augment``: images/s of our batched ``random_crop`` / ``random_translate`` against RAD's per-sample numpy loop
   (written below, marked REFERENCE), at batch 128 and 512.
@@ -44,7 +44,7 @@ import numpy as np
 import torch
 
 from resact_bench.agent_files import ACTION_DIM, load_agent, make_agent_learner, synthetic_replay
-from resact_bench.allocator import applied_policy, keep_freed_memory
+from resact_bench.perf.allocator import applied_policy, keep_freed_memory
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1
@@ -148,7 +148,7 @@ class torch_threads:
 
 
 def loadavg() -> list[float] | None:
-    from resact_bench.provenance import load_average
+    from resact_bench.training.provenance import load_average
 
     return load_average()
 
@@ -158,10 +158,10 @@ def loadavg() -> list[float] | None:
 
 
 def machine() -> dict[str, Any]:
-    """What the figures were measured on: ``resact_bench.provenance``'s facts (those a run's provenance.json states),
+    """What the figures were measured on: ``resact_bench.training.provenance``'s facts (those a run's provenance.json states),
     and what a timing needs beside them."""
-    from resact_bench import provenance
-    from resact_bench.fastpath import bf16_support
+    from resact_bench.perf.fastpath import bf16_support
+    from resact_bench.training import provenance
 
     bf16, bf16_reason = bf16_support("cpu")
     threads = provenance.threads()
@@ -225,7 +225,7 @@ def official_bytes_per_transition(image_size: int, frame_stack: int, action_dim:
 
 def bench_replay(args: argparse.Namespace) -> dict[str, Any]:
     import resact_bench as rb
-    from resact_bench.replay import ReplayBuffer
+    from resact_bench.replay.buffer import ReplayBuffer
 
     task = rb.spec(OVERLAP_TASK)
     action_dim = 6  # cheetah
@@ -354,7 +354,7 @@ def bench_augment(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _pixel_wrapper(env):
-    from resact_bench.wrappers import PixelObservation
+    from resact_bench.envs.wrappers import PixelObservation
 
     while not isinstance(env, PixelObservation):
         env = env.env
@@ -363,8 +363,8 @@ def _pixel_wrapper(env):
 
 def bench_env(args: argparse.Namespace) -> dict[str, Any]:
     import resact_bench as rb
+    from resact_bench.envs.rendering import ensure_mujoco_gl
     from resact_bench.errors import SimulatorNotInstalledError
-    from resact_bench.rendering import ensure_mujoco_gl
 
     gl = ensure_mujoco_gl()
     rows = []
@@ -534,8 +534,8 @@ def _gil_probe(task: str, seconds: float) -> dict[str, Any]:
 
 def bench_overlap(args: argparse.Namespace) -> dict[str, Any]:
     import resact_bench as rb
-    from resact_bench.overlap import BackgroundStepper
-    from resact_bench.rendering import ensure_mujoco_gl
+    from resact_bench.envs.rendering import ensure_mujoco_gl
+    from resact_bench.training.overlap import BackgroundStepper
 
     gl = ensure_mujoco_gl()
     batches = (8,) if args.quick else (8, 128)
@@ -610,7 +610,7 @@ def bench_overlap(args: argparse.Namespace) -> dict[str, Any]:
         "reference": "the same env step and torch update run one after the other (sequential)",
         "notes": f"MUJOCO_GL={gl}; learner = a sleep as long as the env step (checks the mechanism), or the critic "
         "half of a pixel-SAC update (stand-in, see _critic_update); overlapped = step_async, update, "
-        "step_wait on resact_bench.overlap.BackgroundStepper; ideal = sequential / max(env, learner)",
+        "step_wait on resact_bench.training.overlap.BackgroundStepper; ideal = sequential / max(env, learner)",
         "rows": rows,
         "gil_probe": probe,
     }
@@ -644,7 +644,7 @@ def check_agent_fast_path(
     """``check_against_fp32`` on an agent's losses: ``updates`` updates (the first critic-only, the second with the
     actor and temperature: RAD's delayed actor) from the same weights on the same fixed batches, fp32 against
     ``fast``; every loss of every update is compared."""
-    from resact_bench.fastpath import check_against_fp32
+    from resact_bench.perf.fastpath import check_against_fp32
 
     learner = make_agent_learner(module, agent_args, seed)
     buffer = synthetic_replay(agent_args.image_size or 84, seed=seed)
@@ -679,7 +679,7 @@ def matmul_gflop_per_s(repeats: int, n: int = 2048) -> float:
 
 
 def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
-    from resact_bench.fastpath import select_fast_path
+    from resact_bench.perf.fastpath import select_fast_path
 
     batch = 16 if args.quick else 128
     matmul_n = 512 if args.quick else 2048
@@ -776,8 +776,8 @@ def bench_end_to_end(args: argparse.Namespace) -> dict[str, Any]:
     import tempfile
 
     import resact_bench as rb
-    from resact_bench.fastpath import select_fast_path
-    from resact_bench.rendering import ensure_mujoco_gl
+    from resact_bench.envs.rendering import ensure_mujoco_gl
+    from resact_bench.perf.fastpath import select_fast_path
 
     gl = ensure_mujoco_gl()
     module = load_agent_file(E2E_AGENT)
@@ -1103,12 +1103,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
         show(args.show)
         return None
     if args.threads is not None:
-        from resact_bench.fastpath import set_threads
+        from resact_bench.perf.fastpath import set_threads
 
         set_threads(args.threads)
     print(keep_freed_memory(), flush=True)  # as a training run does (TrainingRun): the updates timed are a run's
     if any(s in args.sections for s in ("env", "overlap")):
-        from resact_bench.rendering import ensure_mujoco_gl
+        from resact_bench.envs.rendering import ensure_mujoco_gl
 
         ensure_mujoco_gl()  # before machine() records MUJOCO_GL
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")

@@ -24,7 +24,7 @@ Parts, each a table in ``<out>/gpu_check.md`` and a key of ``<out>/gpu_check.jso
 - ``concurrency``: 1, 2, 4, 8 such runs started together on the one GPU: each one's learning speed against the solo
   run's.
 
-Subprocess runs get the thread policy of ``resact_bench.threads`` (``policy_env``) for their device.
+Subprocess runs get the thread policy of ``resact_bench.perf.threads`` (``policy_env``) for their device.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ from resact_bench.agent_files import (
     prepared_learner,
     synthetic_replay,
 )
-from resact_bench.allocator import keep_freed_memory
+from resact_bench.perf.allocator import keep_freed_memory
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1
@@ -148,7 +148,7 @@ def update_losses(
     module: Any, agent_args: Any, batches: list[Any], device: str, kind: str, channels_last: bool, seed: int = 0
 ) -> dict[str, float]:
     """Every loss of ``len(batches)`` updates from the weights of ``seed``, on ``device`` in precision ``kind``."""
-    from resact_bench.fastpath import select_fast_path
+    from resact_bench.perf.fastpath import select_fast_path
 
     with precision("tf32" if kind == "tf32" else "fp32"):
         fast = select_fast_path(device, bf16="on" if kind == "bf16" else "off", channels_last=channels_last)
@@ -248,7 +248,7 @@ def fill(buffer: Any, image_size: int, steps: int = 120, episode: int = 40, seed
 def check_replay_on_device(args: argparse.Namespace) -> dict[str, Any]:
     if not torch.cuda.is_available():
         return _row("-", "device replay vs host replay", True, status=NO_CUDA)
-    from resact_bench.replay import ReplayBuffer
+    from resact_bench.replay.buffer import ReplayBuffer
 
     size = 32 if args.quick else 84
     host = fill(ReplayBuffer(200, (3, size, size), FRAME_STACK, 6, seed=3), size)
@@ -324,7 +324,7 @@ def sync_free(module, agent_args, learner, buffer, fast, device) -> str:
 
 
 def time_updates(args: argparse.Namespace, budget: Budget) -> dict[str, Any]:
-    from resact_bench.replay import ReplayBuffer
+    from resact_bench.replay.buffer import ReplayBuffer
 
     device = "cuda" if torch.cuda.is_available() else "cpu"
     rows, compiled_fns = [], {}
@@ -442,7 +442,7 @@ def run_flags(args: argparse.Namespace, device: str, seed: int, out_dir: Path) -
 
 
 def start_runs(args: argparse.Namespace, device: str, n: int, base: Path) -> list[dict[str, Any]]:
-    from resact_bench.threads import policy_env
+    from resact_bench.perf.threads import policy_env
 
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
     env.update(policy_env(device, environ={}))
@@ -567,7 +567,7 @@ def machine() -> dict[str, Any]:
             capability=f"{props.major}.{props.minor}",
             gpu_count=torch.cuda.device_count(),
         )
-    from resact_bench.provenance import git_state
+    from resact_bench.training.provenance import git_state
 
     info["git_commit"] = git_state(REPO)["git_commit"]
     return info

@@ -16,7 +16,7 @@ Sections (benchmarks/README.md, "Shared cores", says what each figure is):
 A thread policy is a set of environment variables given to a subprocess (OpenMP reads them when torch loads):
 ``spin`` is torch's default (all cores, libgomp's default spin-waiting: ``GOMP_SPINCOUNT=300000`` is that default
 made explicit), ``passive`` all cores with ``OMP_WAIT_POLICY=PASSIVE``, ``1-thread`` ``OMP_NUM_THREADS=1``,
-``policy`` what ``resact_bench.threads`` chooses (``policy_env``: the variables that reproduce ``set_openmp_env()``
+``policy`` what ``resact_bench.perf.threads`` chooses (``policy_env``: the variables that reproduce ``set_openmp_env()``
 then ``configure_threads("cpu")``), ``as-is`` no thread variable at all (whatever the agent file does itself).
 """
 
@@ -52,7 +52,7 @@ LOADED_AGENT = "deeprad_resact"
 
 
 def cores() -> int:
-    from resact_bench.threads import available_cores
+    from resact_bench.perf.threads import available_cores
 
     return available_cores()
 
@@ -67,7 +67,7 @@ def policy_vars(name: str) -> dict[str, str]:
     if name == "1-thread":
         return {"OMP_NUM_THREADS": "1"}
     if name == "policy":
-        from resact_bench.threads import policy_env
+        from resact_bench.perf.threads import policy_env
 
         return policy_env("cpu", environ={})
     if name == "as-is":
@@ -85,7 +85,7 @@ def policy_environ(name: str) -> dict[str, str]:
 
 
 def loadavg() -> list[float] | None:
-    from resact_bench.provenance import load_average
+    from resact_bench.training.provenance import load_average
 
     return load_average()
 
@@ -215,7 +215,7 @@ def worker_lone(config: dict[str, Any]) -> dict[str, Any]:
     import torch
 
     from resact_bench.agent_files import load_agent, seconds_per_update
-    from resact_bench.allocator import keep_freed_memory
+    from resact_bench.perf.allocator import keep_freed_memory
 
     keep_freed_memory()  # as a training run does (TrainingRun): the update timed is a run's
     module = load_agent(config["agent"])
@@ -513,10 +513,10 @@ RUNNERS = {"pair": bench_pair, "lone": bench_lone, "loaded": bench_loaded}
 
 
 def machine() -> dict[str, Any]:
-    """What the figures were measured on: ``resact_bench.provenance``'s facts and the thread environment."""
+    """What the figures were measured on: ``resact_bench.training.provenance``'s facts and the thread environment."""
     import torch
 
-    from resact_bench import provenance
+    from resact_bench.training import provenance
 
     return {
         "cpu": provenance.host()["cpu"],

@@ -11,26 +11,14 @@
 - ``register(name, backend=..., **fields)``, ``register_backend(name, factory)``, ``load_table(path)``: add your own.
 """
 
-from resact_bench import errors
-from resact_bench.registry import (
-    TaskSpec,
-    gym_id,
-    list_groups,
-    list_tasks,
-    load_table,
-    make,
-    register,
-    register_backend,
-    resolve,
-    spec,
-    unregister,
-)
+from importlib import import_module
 
 __version__ = "0.1.0"
 
-__all__ = [
+# The registry's names, loaded on first use (PEP 562): ``import resact_bench.perf.threads``, an agent's first line,
+# must not pay for gymnasium and the task tables.
+_REGISTRY_NAMES = (
     "TaskSpec",
-    "errors",
     "gym_id",
     "list_groups",
     "list_tasks",
@@ -41,8 +29,22 @@ __all__ = [
     "resolve",
     "spec",
     "unregister",
-]
+)
 
-from resact_bench.registry import _load_builtin_tables  # noqa: E402
+__all__ = ["errors", *_REGISTRY_NAMES]
 
-_load_builtin_tables()
+
+def __getattr__(name: str):
+    if name == "errors":
+        value = import_module("resact_bench.errors")
+        globals()[name] = value
+        return value
+    if name in _REGISTRY_NAMES:
+        value = getattr(import_module("resact_bench.envs.registry"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'resact_bench' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_REGISTRY_NAMES})

@@ -83,7 +83,7 @@ def synthetic_replay(
 ) -> Any:
     """A ``ReplayBuffer`` holding ``steps`` agent steps of random frames, actions and rewards, episodes of
     ``episode`` steps."""
-    from resact_bench.replay import ReplayBuffer
+    from resact_bench.replay.buffer import ReplayBuffer
 
     rng = np.random.default_rng(seed)
     frame = (3, image_size, image_size)
@@ -110,7 +110,7 @@ def prepared_learner(
     run trains it: the learner, and the ``FastPath`` whose ``autocast()`` its updates run in."""
     import torch
 
-    from resact_bench.fastpath import select_fast_path
+    from resact_bench.perf.fastpath import select_fast_path
 
     fast = select_fast_path(
         device,
@@ -167,6 +167,6 @@ def declared_defaults(name: str) -> dict[str, Any] | None:
     settings without the learning stack, and a name from a record never selects code to run."""
     if name not in AGENTS:
         return None
-    run_args = _literal_fields(Path(__file__).resolve().parent / "run.py", "RunArgs")
+    run_args = _literal_fields(Path(__file__).resolve().parent / "training" / "run.py", "RunArgs")
     fields = {**run_args, **_literal_fields(AGENTS_DIR / f"{name}.py", "Args")}
     return {k: v for k, v in fields.items() if v is not _EXPRESSION}

@@ -81,13 +81,13 @@ def _leaderboard(argv: list[str]) -> int:
 
 
 def _sweep(argv: list[str]) -> int:
-    from resact_bench.sweep import main as sweep_main
+    from resact_bench.experiments.sweep import main as sweep_main
 
     return sweep_main(argv)
 
 
 def _reproduce(argv: list[str]) -> int:
-    from resact_bench.reproduce import main as reproduce_main
+    from resact_bench.experiments.reproduce import main as reproduce_main
 
     return reproduce_main(argv)
 
@@ -99,7 +99,7 @@ def _analyze(argv: list[str]) -> int:
 
 
 def _upgrade_checkpoint(argv: list[str]) -> int:
-    from resact_bench.checkpoint_upgrade import main as upgrade_main
+    from resact_bench.training.checkpoint_upgrade import main as upgrade_main
 
     return upgrade_main(argv)
 

@@ -1,4 +1,4 @@
-"""The allocator policy (resact_bench.allocator): with it, a freed 100 MB tensor's memory serves the next one without
+"""The allocator policy (resact_bench.perf.allocator): with it, a freed 100 MB tensor's memory serves the next one without
 page faults; without it, glibc maps and faults it in afresh each time. Each case runs in a fresh interpreter."""
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ import textwrap
 
 import pytest
 
-from resact_bench.allocator import TUNING_ENV
+from resact_bench.perf.allocator import TUNING_ENV
 
 MALLOC_VARS = (*TUNING_ENV, "GLIBC_TUNABLES", "LD_PRELOAD")  # the variables the policy defers to, cleared
 
 FAULTS = textwrap.dedent("""
     import json, resource, sys, torch
-    from resact_bench.allocator import keep_freed_memory
+    from resact_bench.perf.allocator import keep_freed_memory
     line = keep_freed_memory() if sys.argv[1] == "policy" else None
     def faults_per_tensor(rounds=7):  # the median over tensors: a one-off growth of the heap is not the policy
         counts = []

@@ -29,7 +29,7 @@ from resact_bench.analyze.residuals import residuals
 from resact_bench.analyze.rollout import AnalysisError, load_policy, rollout
 from resact_bench.analyze.tsne import embed, tsne
 from resact_bench.cli import main as cli_main
-from resact_bench.runlog import read_evals, run_dir_for
+from resact_bench.training.runlog import read_evals, run_dir_for
 
 REPO = Path(__file__).resolve().parent.parent
 TASK, SEED = "dmc/cartpole_swingup", 3
@@ -327,7 +327,7 @@ def test_every_agent_is_rebuilt_from_its_run(agent, tmp_path):
 def hostile_copy(run_dir: Path, tmp_path: Path, **config_changes) -> Path:
     """A copy of ``run_dir`` whose config.json has ``config_changes`` (``args_*``: in its args), its checkpoint saved
     again to match: a directory made up to look consistent, as anyone can."""
-    from resact_bench.checkpoint import load_checkpoint, save_checkpoint
+    from resact_bench.training.checkpoint import load_checkpoint, save_checkpoint
 
     copy = tmp_path / "received" / run_dir.name
     shutil.copytree(run_dir, copy, ignore=shutil.ignore_patterns("replay"))

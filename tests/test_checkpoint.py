@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from resact_bench.checkpoint import (
+from resact_bench.training.checkpoint import (
     CHECKPOINT_FORMAT,
     CheckpointError,
     CheckpointSchedule,
@@ -91,7 +91,7 @@ class FakeLog:
 
 
 def test_training_state_round_trip(tmp_path):
-    from resact_bench.replay import ReplayBuffer
+    from resact_bench.replay.buffer import ReplayBuffer
 
     def build():
         torch.manual_seed(0)
@@ -246,7 +246,7 @@ def write_raw_checkpoint(run_dir, payload, fmt=CHECKPOINT_FORMAT):
     import hashlib
     import io
 
-    from resact_bench.checkpoint import _header
+    from resact_bench.training.checkpoint import _header
 
     buffer = io.BytesIO()
     torch.save(payload, buffer)
@@ -364,7 +364,7 @@ def test_a_resume_refuses_a_checkpoint_whose_evaluations_are_missing(tmp_path):
 def test_a_full_disk_names_the_folder_and_the_resume_step_and_leaves_no_temporary_file(tmp_path, monkeypatch, how):
     import errno
 
-    from resact_bench.checkpoint import DiskFullError
+    from resact_bench.training.checkpoint import DiskFullError
 
     save_checkpoint(tmp_path, {"env_steps": 10, "w": torch.ones(3)})
     before = (tmp_path / "checkpoint.pt").read_bytes()
@@ -397,7 +397,7 @@ def test_a_full_disk_names_the_folder_and_the_resume_step_and_leaves_no_temporar
 
 
 def test_stale_temporary_files_of_a_killed_write_are_removed(tmp_path):
-    from resact_bench.checkpoint import remove_stale_temp_files
+    from resact_bench.training.checkpoint import remove_stale_temp_files
 
     for name in (".checkpoint.pt.tmp", ".checkpoint.prev.pt.tmp", ".evals.jsonl.tmp", "keep.tmp"):
         (tmp_path / name).write_bytes(b"half")

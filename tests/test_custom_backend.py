@@ -14,7 +14,6 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import resact_bench as rb
-
 from tests.conftest import KNOWN_CHECK_ENV_WARNINGS
 
 REPO = Path(__file__).resolve().parent.parent

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from resact_bench.evaluate import EvalResult, evaluate, mean_action_distance
+from resact_bench.training.evaluate import EvalResult, evaluate, mean_action_distance
 
 
 class ScriptedEnv(gym.Env):
@@ -131,8 +131,8 @@ def test_real_env_counts_simulator_steps_and_is_seeded():
 def test_make_eval_env_refuses_what_validate_refuses_in_the_same_words(num_envs, episodes, video, problems, tmp_path):
     from types import SimpleNamespace
 
-    from resact_bench.evaluate import eval_envs_problems, make_eval_env
-    from resact_bench.validate import arg_problems
+    from resact_bench.training.evaluate import eval_envs_problems, make_eval_env
+    from resact_bench.training.validate import arg_problems
 
     assert eval_envs_problems(num_envs, episodes, video) == problems
     built = []

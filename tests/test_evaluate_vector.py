@@ -11,7 +11,7 @@ import pytest
 from gymnasium import spaces
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
-from resact_bench.evaluate import evaluate, evaluate_vector
+from resact_bench.training.evaluate import evaluate, evaluate_vector
 
 
 class SeededEnv(gym.Env):

@@ -8,8 +8,8 @@ import pytest
 import torch
 import torch.nn as nn
 
-from resact_bench import fastpath
-from resact_bench.fastpath import (
+from resact_bench.perf import fastpath
+from resact_bench.perf.fastpath import (
     autocast,
     bf16_support,
     check_against_fp32,

@@ -112,8 +112,8 @@ def test_an_update_on_cuda_makes_no_host_sync(name):
     """With its batch already on the GPU, one update (critic, actor, temperature, targets) queues work without ever
     waiting for the GPU: torch.cuda.set_sync_debug_mode("error") raises at any synchronising call."""
     from resact_bench.agent_files import load_agent, make_agent_learner
-    from resact_bench.fastpath import select_fast_path
-    from resact_bench.replay import ReplayBuffer
+    from resact_bench.perf.fastpath import select_fast_path
+    from resact_bench.replay.buffer import ReplayBuffer
 
     check = _load_check()
     module = load_agent(name)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from resact_bench.overlap import BackgroundStepper
+from resact_bench.training.overlap import BackgroundStepper
 
 
 class CountingEnv(gym.Env):

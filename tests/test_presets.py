@@ -1,4 +1,4 @@
-"""The preset table and its command line (resact_bench.presets), on a small Args of the agents' shape."""
+"""The preset table and its command line (resact_bench.training.presets), on a small Args of the agents' shape."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import dataclasses
 
 import pytest
 
-from resact_bench import presets
 from resact_bench.errors import UnknownTaskError
-from resact_bench.presets import PRESETS, UnknownPresetError, cli, preset_args, resolve
+from resact_bench.training import presets
+from resact_bench.training.presets import PRESETS, UnknownPresetError, cli, preset_args, resolve
 
 
 @dataclasses.dataclass

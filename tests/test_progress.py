@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import resact_bench.progress as progress
-from resact_bench.progress import TrainingProgress
+import resact_bench.training.progress as progress
+from resact_bench.training.progress import TrainingProgress
 
 
 class Clock:

@@ -1,4 +1,4 @@
-"""resact_bench.provenance: the facts a run's provenance.json and a benchmark's machine record share, stated once."""
+"""resact_bench.training.provenance: the facts a run's provenance.json and a benchmark's machine record share, stated once."""
 
 from __future__ import annotations
 
@@ -7,14 +7,14 @@ import sys
 from pathlib import Path
 
 import resact_bench as rb
-from resact_bench import provenance
+from resact_bench.training import provenance
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def test_importing_it_needs_no_torch():
     script = (
-        "import sys; import resact_bench.provenance, resact_bench.records; "
+        "import sys; import resact_bench.training.provenance, resact_bench.training.records; "
         "assert 'torch' not in sys.modules, 'torch was imported'"
     )
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=120)

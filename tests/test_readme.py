@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from resact_bench.checkpoint import verify_checkpoint
 from resact_bench.cli import README_BEGIN, README_END, task_table_markdown
+from resact_bench.training.checkpoint import verify_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()

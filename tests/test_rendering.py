@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from resact_bench import rendering
+from resact_bench.envs import rendering
 from resact_bench.errors import RenderingBackendError
 
 

@@ -13,8 +13,8 @@ import torch
 from gymnasium import spaces
 from gymnasium.wrappers import FrameStackObservation, ReshapeObservation
 
-from resact_bench import replay_storage
-from resact_bench.replay import Batch, ReplayBuffer
+from resact_bench.replay import storage
+from resact_bench.replay.buffer import Batch, ReplayBuffer
 
 H, W, K, A = 3, 4, 3, 2  # non-square frames catch an H/W swap
 

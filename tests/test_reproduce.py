@@ -11,7 +11,7 @@ import pytest
 
 import resact_bench as rb
 from resact_bench.agent_files import AGENTS
-from resact_bench.reproduce import main, parse_budget, plan
+from resact_bench.experiments.reproduce import main, parse_budget, plan
 
 TINY = [
     "--learning-starts",

@@ -1,4 +1,4 @@
-"""resact_bench.run: the finite-loss check reads losses in batches (no host sync per update) and still stops a
+"""resact_bench.training.run: the finite-loss check reads losses in batches (no host sync per update) and still stops a
 diverged run before it evaluates or checkpoints, naming the env step it diverged at."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from resact_bench.checkpoint import NonFiniteLossError, verify_checkpoint
-from resact_bench.run import DeferredLossCheck, RunArgs, TrainingRun
+from resact_bench.training.checkpoint import NonFiniteLossError, verify_checkpoint
+from resact_bench.training.run import DeferredLossCheck, RunArgs, TrainingRun
 
 
 def losses(value: float = 1.0) -> dict[str, torch.Tensor]:

@@ -12,14 +12,13 @@ import textwrap
 
 import pytest
 
-from resact_bench.checkpoint import resume_checkpoint
 from resact_bench.errors import RunDirLockedError
-from resact_bench.evaluate import EvalResult
-from resact_bench.runlock import LOCK_NAME, lock_run_dir, run_dir_holder
-from resact_bench.runlog import RunLogger, read_evals, run_dir_for
-from resact_bench.sweep import main as sweep_main
-from resact_bench.sweep import plan_sweep, run_sweep
-
+from resact_bench.experiments.sweep import main as sweep_main
+from resact_bench.experiments.sweep import plan_sweep, run_sweep
+from resact_bench.training.checkpoint import resume_checkpoint
+from resact_bench.training.evaluate import EvalResult
+from resact_bench.training.runlock import LOCK_NAME, lock_run_dir, run_dir_holder
+from resact_bench.training.runlog import RunLogger, read_evals, run_dir_for
 from tests.conftest import REPO
 
 RESULT = EvalResult([1.0], 1.0, 0.0, 0.1, [1000], {}, 1.0)
@@ -27,8 +26,8 @@ RESULT = EvalResult([1.0], 1.0, 0.0, 0.1, [1000], {}, 1.0)
 # A run in another process: it logs one evaluation, says so, waits for a line on stdin, logs a second, and ends.
 LIVE_RUN = textwrap.dedent("""
     import dataclasses, sys
-    from resact_bench.evaluate import EvalResult
-    from resact_bench.runlog import RunLogger
+    from resact_bench.training.evaluate import EvalResult
+    from resact_bench.training.runlog import RunLogger
 
     @dataclasses.dataclass
     class Args:
@@ -144,7 +143,7 @@ def test_one_process_shares_its_lock_and_releases_it_with_the_last_user(tmp_path
 
 
 def test_a_symlinked_lock_is_refused_and_its_target_untouched(tmp_path):
-    from resact_bench.runlock import UnsafeLockFileError, lock_file_problem
+    from resact_bench.training.runlock import UnsafeLockFileError, lock_file_problem
 
     target = tmp_path / "precious.txt"
     target.write_text("the user's data\n")
@@ -164,7 +163,7 @@ def test_a_symlinked_lock_is_refused_and_its_target_untouched(tmp_path):
 
 @pytest.mark.parametrize("kind", ["fifo", "hard link"])
 def test_a_lock_that_is_no_regular_file_of_its_own_is_refused_without_waiting(tmp_path, kind):
-    from resact_bench.runlock import UnsafeLockFileError
+    from resact_bench.training.runlock import UnsafeLockFileError
 
     run_dir = tmp_path / "run"
     run_dir.mkdir()
@@ -182,7 +181,7 @@ def test_a_lock_that_is_no_regular_file_of_its_own_is_refused_without_waiting(tm
 
 
 def test_the_agents_flag_check_names_an_unsafe_lock_in_one_line(tmp_path):
-    from resact_bench.validate import arg_problems
+    from resact_bench.training.validate import arg_problems
 
     @dataclasses.dataclass
     class AgentArgs:

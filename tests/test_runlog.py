@@ -13,9 +13,9 @@ import pytest
 import torch
 
 import resact_bench as rb
-from resact_bench import runlog
-from resact_bench.evaluate import EvalResult
-from resact_bench.runlog import EvalsProblem, RunLogger, read_evals, run_dir_for
+from resact_bench.training import runlog
+from resact_bench.training.evaluate import EvalResult
+from resact_bench.training.runlog import EvalsProblem, RunLogger, read_evals, run_dir_for
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -25,10 +25,10 @@ from pathlib import Path
 
 import pytest
 
-from resact_bench.checkpoint import CheckpointSchedule, verify_checkpoint
-from resact_bench.presets import cli
-from resact_bench.run import RunArgs
-from resact_bench.runlog import read_evals, run_dir_for
+from resact_bench.training.checkpoint import CheckpointSchedule, verify_checkpoint
+from resact_bench.training.presets import cli
+from resact_bench.training.run import RunArgs
+from resact_bench.training.runlog import read_evals, run_dir_for
 
 REPO = Path(__file__).resolve().parent.parent
 AGENT = "sac_pixel_resact"
@@ -381,7 +381,7 @@ def test_an_agent_file_says_its_parser_errors_in_one_line():
 
 def test_an_image_size_above_the_backend_bound_is_an_early_one_line_error(tmp_path, monkeypatch, capsys):
     from resact_bench.agent_files import load_agent
-    from resact_bench.validate import check_args
+    from resact_bench.training.validate import check_args
 
     monkeypatch.chdir(tmp_path)
     args = cli(load_agent("deeprad_resact").Args, ["--env", "dmc/finger_spin", "--image-size", "1000"])

@@ -6,8 +6,8 @@ import textwrap
 
 import pytest
 
-from resact_bench import sweep
-from resact_bench.runlog import run_dir_for
+from resact_bench.experiments import sweep
+from resact_bench.training.runlog import run_dir_for
 
 # A stand-in agent with the agents' command line: it writes the run files the sweep reads, and fails on request.
 FAKE_AGENT = textwrap.dedent("""

@@ -1,4 +1,4 @@
-"""The thread policy (resact_bench.threads): passive OpenMP waiting set before torch loads, the intra-op thread count
+"""The thread policy (resact_bench.perf.threads): passive OpenMP waiting set before torch loads, the intra-op thread count
 and its reason. Each case runs in a fresh interpreter: the wait policy is read once, when torch loads libgomp."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import textwrap
 
 import pytest
 
-from resact_bench import threads
+from resact_bench.perf import threads
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "MKL_NUM_THREADS")
 
@@ -27,7 +27,7 @@ def fresh(code: str, **env: str) -> dict:
 
 REPORT = textwrap.dedent("""
     import json, os, torch
-    from resact_bench import threads
+    from resact_bench.perf import threads
     calls = []
     for device, requested in CALLS:  # configure_threads may be called again: each call sets the count anew
         reason = threads.configure_threads(device, requested)
@@ -36,7 +36,7 @@ REPORT = textwrap.dedent("""
     print(json.dumps({"calls": calls, "passive": threads.openmp_waits_passively(),
                       "env": os.environ.get("OMP_WAIT_POLICY"), "cores": threads.available_cores()}))
 """)
-EARLY = "from resact_bench.threads import set_openmp_env; assert set_openmp_env()"
+EARLY = "from resact_bench.perf.threads import set_openmp_env; assert set_openmp_env()"
 
 
 def report(*calls: tuple[str, int | None]) -> str:
@@ -44,7 +44,7 @@ def report(*calls: tuple[str, int | None]) -> str:
 
 
 def test_importing_the_module_loads_no_torch():
-    out = fresh("import json, sys; import resact_bench.threads; print(json.dumps('torch' in sys.modules))")
+    out = fresh("import json, sys; import resact_bench.perf.threads; print(json.dumps('torch' in sys.modules))")
     assert out is False
 
 
@@ -61,12 +61,12 @@ def test_set_before_torch_gives_passive_waiting_and_every_core():
 
 
 def test_set_after_torch_is_too_late_and_falls_back_to_one_thread():
-    out = fresh("import torch\nfrom resact_bench.threads import set_openmp_env; set_openmp_env()" + report())
+    out = fresh("import torch\nfrom resact_bench.perf.threads import set_openmp_env; set_openmp_env()" + report())
     assert out["env"] == "PASSIVE" and not out["passive"]  # set for children, not for this process
     (call,) = out["calls"]
     assert call["threads"] == 1
     if out["cores"] > 1:
-        assert "torch was loaded before resact_bench.threads.set_openmp_env()" in call["reason"]
+        assert "torch was loaded before resact_bench.perf.threads.set_openmp_env()" in call["reason"]
 
 
 def test_without_the_call_spinning_openmp_gets_one_thread():
@@ -79,11 +79,11 @@ def test_the_environment_decides_what_it_sets():
     assert out["passive"] and out["calls"][0]["threads"] == 2
     assert "OMP_NUM_THREADS=2 from the environment" in out["calls"][0]["reason"]
     out = fresh(
-        "from resact_bench.threads import set_openmp_env; assert not set_openmp_env()" + report(),
+        "from resact_bench.perf.threads import set_openmp_env; assert not set_openmp_env()" + report(),
         OMP_WAIT_POLICY="ACTIVE",
     )  # kept: the user asked for spinning
     assert out["env"] == "ACTIVE" and not out["passive"] and out["calls"][0]["threads"] == 1
-    out = fresh("from resact_bench.threads import set_openmp_env; set_openmp_env()" + report(), GOMP_SPINCOUNT="0")
+    out = fresh("from resact_bench.perf.threads import set_openmp_env; set_openmp_env()" + report(), GOMP_SPINCOUNT="0")
     assert out["env"] is None and out["passive"] and out["calls"][0]["threads"] == out["cores"]
 
 

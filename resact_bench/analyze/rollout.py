@@ -9,7 +9,7 @@
 - ``capture(*modules)``: the outputs of some modules in a forward pass (forward hooks), e.g. a conv layer's maps.
 - ``Rollout`` / ``rollout(policy, episodes, seed)``: episodes of the policy mean with every action, previous action
   and latent z_t, a progress bar in env steps on stderr; episode ``i`` is reset with ``seed + i``, as
-  ``resact_bench.evaluate.evaluate`` does.
+  ``resact_bench.training.evaluate.evaluate`` does.
 
 What an agent file needs for these analyses (the eight in ``agents/`` have it, and so may a user's agent):
 
@@ -43,12 +43,12 @@ import torch
 import resact_bench as rb
 from resact_bench.agent_files import AGENTS, AGENTS_DIR, load_agent
 from resact_bench.augment import center_crop, center_translate
-from resact_bench.checkpoint import CheckpointError, load_checkpoint
+from resact_bench.envs.registry import OVERRIDABLE_FIELDS
 from resact_bench.errors import ResactBenchError
-from resact_bench.evaluate import mean_action_distance
-from resact_bench.progress import TrainingProgress
-from resact_bench.records import _task_name
-from resact_bench.registry import OVERRIDABLE_FIELDS
+from resact_bench.training.checkpoint import CheckpointError, load_checkpoint
+from resact_bench.training.evaluate import mean_action_distance
+from resact_bench.training.progress import TrainingProgress
+from resact_bench.training.records import _task_name
 
 __all__ = ["AnalysisError", "Policy", "Rollout", "capture", "load_policies", "load_policy", "read_config", "rollout"]
 
@@ -315,7 +315,7 @@ class Rollout:
 
     @property
     def mads(self) -> list[float]:
-        """Each episode's Mean Action Distance (``resact_bench.evaluate.mean_action_distance``)."""
+        """Each episode's Mean Action Distance (``resact_bench.training.evaluate.mean_action_distance``)."""
         return [mean_action_distance(self.actions[self.episode == e]) for e in range(len(self.returns))]
 
 

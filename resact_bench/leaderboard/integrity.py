@@ -36,7 +36,7 @@ import numpy as np
 
 from resact_bench.leaderboard.aggregate import registry_groups, run_facts, task_facts
 from resact_bench.leaderboard.runs import MAX_STEPS, EvalRecord, Problem, Run, protocol_file, show
-from resact_bench.records import RESUME_MAY_CHANGE
+from resact_bench.training.records import RESUME_MAY_CHANGE
 
 __all__ = ["check_runs"]
 
@@ -47,7 +47,7 @@ MAX_REPORTED = 5
 
 def run_budget(run: Run) -> tuple[int | None, str]:
     """The environment steps ``run`` was to train for and where that comes from: ``args.total_timesteps``, else the
-    largest budget of its recorded ``task_spec`` (what the loop does, ``resact_bench.run``); None when unknown."""
+    largest budget of its recorded ``task_spec`` (what the loop does, ``resact_bench.training.run``); None when unknown."""
     budget = run.config.get("args", {}).get("total_timesteps")
     if isinstance(budget, int) and not isinstance(budget, bool):
         return budget, "args.total_timesteps"

@@ -102,7 +102,7 @@ DRIVING_METRICS = (
     ("average_brake", "Average brake ↓", 100.0, "%"),
 )
 """Table 4's columns: (metric key, header, scale, unit). The keys are those of ``leaderboard/paper/driving.csv`` and
-of the highway backend's ``episode_metrics`` (``resact_bench.backends.metrics.DrivingMetrics``); the backend's steer
+of the highway backend's ``episode_metrics`` (``resact_bench.envs.backends.metrics.DrivingMetrics``); the backend's steer
 and brake are fractions in [0, 1], printed x100 in % as the paper prints them."""
 DRIVING_BUDGET = 100_000  # Table 4's caption: "at 100k training steps"
 
@@ -463,7 +463,7 @@ def _agent_defaults(agent: str, preset: str | None, task: str) -> tuple[dict, st
     read (an agent outside the roster, an unknown preset or task)."""
     from resact_bench.agent_files import declared_defaults
     from resact_bench.errors import ResactBenchError
-    from resact_bench.presets import resolve
+    from resact_bench.training.presets import resolve
 
     defaults = declared_defaults(agent)
     if defaults is None or not isinstance(defaults.get("preset"), str):
@@ -482,7 +482,7 @@ def run_settings(run: Run) -> str:
     has the agent's default under the run's preset for its task, the preset is the agent's default one and the
     budget is one of the task's; else ``custom: 64 px, batch 64, ...`` (``preset X`` first where the preset is not
     the default). The defaults are those of the agent files of the code that renders the leaderboard."""
-    from resact_bench.records import COMMAND_FLAGS, RESUME_MAY_CHANGE
+    from resact_bench.training.records import COMMAND_FLAGS, RESUME_MAY_CHANGE
 
     if run.protocol:
         return run.protocol

@@ -45,7 +45,7 @@ from resact_bench.leaderboard.runs import (
     read_input,
     show,
 )
-from resact_bench.records import COMMAND_FLAGS, RESUME_MAY_CHANGE
+from resact_bench.training.records import COMMAND_FLAGS, RESUME_MAY_CHANGE
 
 __all__ = ["PROTOCOL_FILE", "Protocol", "read_protocol", "assign_protocols", "LOGISTICS"]
 

@@ -256,7 +256,7 @@ def driving_table(ctx: Context) -> list[str]:
         "Paper rows: the paper's Table 4, CARLA Town04 highway (after DBC), at 100k *training* steps (the caption "
         "does not say whether these are agent or environment steps), as printed. Our rows: the highway-env "
         "stand-in (`docs/suites.md`: reward and the five metrics rebuilt from highway-env's state, see "
-        "`resact_bench/backends/metrics.py`), a different simulator: compare orderings rather than values. Ours "
+        "`resact_bench/envs/backends/metrics.py`), a different simulator: compare orderings rather than values. Ours "
         "are mean ± std over seeds of each run's evaluation mean of the per-episode metrics (`metrics` in "
         "evals.jsonl); steer and brake are the backend's fractions printed in %.",
         "",

@@ -17,7 +17,7 @@ import pytest
 
 import resact_bench as rb
 from resact_bench.agent_files import AGENTS
-from resact_bench.runlog import read_evals, run_dir_for
+from resact_bench.training.runlog import read_evals, run_dir_for
 
 TASKS = ("dmc/cartpole_swingup", "dmc/finger_spin")
 # Per task, in environment steps: (episode, learning starts, budget, eval every). Cartpole repeats each action 8 times,
@@ -141,7 +141,9 @@ def test_agent_runs_end_to_end(finished_runs, case):
     assert config["task_spec"]["image_size"] == (36 if "rad" in case.agent else 32)
     provenance = json.loads((run.run_dir / "provenance.json").read_text())
     assert provenance["device"] == "cpu" and provenance["precision"] == "fp32"  # the default, whatever the CPU
-    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":  # resact_bench.allocator's policy, applied
+    if (
+        platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+    ):  # resact_bench.perf.allocator's policy, applied
         assert provenance["allocator"].startswith("allocator: glibc malloc keeps freed blocks"), provenance["allocator"]
 
     tags = tensorboard_tags(run.run_dir)  # the first update logs its losses: the updates ran

@@ -10,7 +10,7 @@ import pytest
 import tyro
 
 from resact_bench.agent_files import AGENTS, BASELINES
-from resact_bench.run import RunArgs
+from resact_bench.training.run import RunArgs
 
 AGENTS_DIR = Path(__file__).resolve().parents[2] / "agents"
 RUN_MODULE = Path(__file__).resolve().parents[2] / "resact_bench" / "run.py"
@@ -66,7 +66,7 @@ def help_strings(path, class_name):
 @pytest.mark.parametrize("name", AGENTS)
 def test_every_field_has_a_one_line_help_string(agent, name):
     """CleanRL's convention, which tyro turns into --help: a string literal right under each field (the agent's
-    own in its file, the run's in resact_bench/run.py's RunArgs, which every agent's Args extends)."""
+    own in its file, the run's in resact_bench/training/run.py's RunArgs, which every agent's Args extends)."""
     assert issubclass(agent(name).Args, RunArgs)
     helps = {**help_strings(RUN_MODULE, "RunArgs"), **help_strings(AGENTS_DIR / f"{name}.py", "Args")}
     assert set(helps) == {f.name for f in dataclasses.fields(agent(name).Args)}
@@ -76,7 +76,7 @@ def test_every_field_has_a_one_line_help_string(agent, name):
 
 @pytest.mark.parametrize("name", AGENTS)
 def test_defaults_are_the_sources_settings_of_the_default_task(agent, name):
-    """``Args()`` is cartpole's row of the per-task table (RAD and CURL's settings; resact_bench.presets.SOURCES)."""
+    """``Args()`` is cartpole's row of the per-task table (RAD and CURL's settings; resact_bench.training.presets.SOURCES)."""
     args = agent(name).Args()
     official = dict(
         batch_size=128,

@@ -2,7 +2,7 @@
 
 Episodes of 5 environment steps end inside the action repeat (2 or 4), as a crash on ``highway/carla_highway`` does,
 so the count stops being a multiple of the repeat after the first episode; the last agent step is then shortened to
-the steps left (``resact_bench.budget``). A budget that is itself no multiple of the repeat is refused before the run
+the steps left (``resact_bench.training.budget``). A budget that is itself no multiple of the repeat is refused before the run
 starts (``tests/agents/test_early_errors.py``).
 """
 
@@ -13,7 +13,7 @@ import json
 
 import pytest
 
-from resact_bench.runlog import read_evals, run_dir_for
+from resact_bench.training.runlog import read_evals, run_dir_for
 
 EPISODE = 5  # environment steps: 2 + 2 + 1 with repeat 2, 4 + 1 with repeat 4
 # task -> (budget, agent steps to reach it): repeat 2: 3 + 2 steps reach 7, one of 1 reaches 8;

@@ -15,9 +15,9 @@ import textwrap
 import pytest
 
 from resact_bench.agent_files import AGENTS
-from resact_bench.presets import cli
-from resact_bench.runlog import run_dir_for
-from resact_bench.validate import check_args
+from resact_bench.training.presets import cli
+from resact_bench.training.runlog import run_dir_for
+from resact_bench.training.validate import check_args
 
 TASK = "dmc/cartpole_swingup"  # action repeat 8, frame stack 3, largest budget 500K
 
@@ -138,7 +138,7 @@ def test_an_unfinished_run_without_checkpoint_says_how_to_run_again(agent, tmp_p
 
 
 def test_a_live_run_is_never_overwritten(agent, tmp_path, monkeypatch, capsys):
-    from resact_bench.runlock import lock_run_dir
+    from resact_bench.training.runlock import lock_run_dir
 
     run_dir = finished_run(tmp_path / "runs")
     lock = lock_run_dir(run_dir)  # as the run writing there holds it

@@ -2,7 +2,7 @@
 
 ``benchmarks/bench.py``'s ``check_agent_fast_path`` builds an agent's learner (``make_learner``), runs two updates
 (critic only, then with the delayed actor) from the same weights on the same fixed batches in fp32 and in the fast
-setting, and compares every loss (``resact_bench.fastpath.check_against_fp32``). The benchmark's learner section runs
+setting, and compares every loss (``resact_bench.perf.fastpath.check_against_fp32``). The benchmark's learner section runs
 the same check at batch 128 beside its timings.
 """
 
@@ -13,7 +13,7 @@ import importlib.util
 import pytest
 import torch
 
-from resact_bench.fastpath import select_fast_path
+from resact_bench.perf.fastpath import select_fast_path
 
 from .conftest import AGENTS, REPO, load_agent
 

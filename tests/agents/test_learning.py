@@ -25,9 +25,9 @@ from pathlib import Path
 
 import pytest
 
-from resact_bench.presets import cli
-from resact_bench.runlog import read_evals, run_dir_for
-from resact_bench.validate import check_args
+from resact_bench.training.presets import cli
+from resact_bench.training.runlog import read_evals, run_dir_for
+from resact_bench.training.validate import check_args
 
 REPO = Path(__file__).resolve().parents[2]
 README = (REPO / "README.md").read_text()

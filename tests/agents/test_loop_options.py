@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import concurrent.futures
 
-from resact_bench.checkpoint import load_checkpoint
-from resact_bench.runlog import read_evals, run_dir_for
+from resact_bench.training.checkpoint import load_checkpoint
+from resact_bench.training.runlog import read_evals, run_dir_for
 
 TASK = "dmc/cartpole_swingup"  # action repeat 8
 # 2 agent steps per episode (16 env steps); learning from the first step; a checkpoint at every episode end

@@ -11,7 +11,7 @@ import pytest
 import tyro
 
 import resact_bench as rb
-from resact_bench.presets import PRESETS, cli, source_row, sources_markdown
+from resact_bench.training.presets import PRESETS, cli, source_row, sources_markdown
 
 from .conftest import AGENTS, REPO
 
@@ -47,8 +47,8 @@ def test_every_dmc_task_takes_its_row_of_the_sources_table(agent, name):
 
 def test_the_sources_table_in_protocol_doc_is_the_code_table():
     assert sources_markdown() in PROTOCOL, (
-        "docs/protocol.md's sources table differs from resact_bench.presets.SOURCES: paste the output of "
-        "`python -c 'from resact_bench.presets import sources_markdown; print(sources_markdown())'`"
+        "docs/protocol.md's sources table differs from resact_bench.training.presets.SOURCES: paste the output of "
+        "`python -c 'from resact_bench.training.presets import sources_markdown; print(sources_markdown())'`"
     )
 
 

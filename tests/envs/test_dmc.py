@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 import resact_bench as rb
-
 from tests.conftest import unexpected_check_env_warnings
 
 DMC_TASKS = rb.list_tasks(suite="dmc")

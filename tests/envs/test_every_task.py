@@ -20,7 +20,6 @@ from resact_bench.errors import (
     ResetNeededError,
     SimulatorNotInstalledError,
 )
-
 from tests.conftest import unexpected_check_env_warnings
 
 DEFAULT = {"dmc/finger_spin", "highway/carla_highway", "metaworld/reach", "pybullet/panda_reach"}

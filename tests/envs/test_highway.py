@@ -13,14 +13,13 @@ import pytest
 
 import resact_bench as rb
 from resact_bench.errors import InvalidOverrideError, SimulatorNotInstalledError
-
 from tests.conftest import run_tiny_agent, unexpected_check_env_warnings
 
 pytest.importorskip("highway_env", reason='highway-env is not installed: pip install "resact-bench[highway]"')
 
 from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
-from resact_bench.backends.highway import CarlaActionOrder, CarlaHighwayEnv  # noqa: E402
+from resact_bench.envs.backends.highway import CarlaActionOrder, CarlaHighwayEnv  # noqa: E402
 
 TASK = "highway/carla_highway"
 DT = 1 / 20  # s per tick at the table's 20 ticks per second
@@ -270,7 +269,7 @@ def test_missing_highway_env_names_the_pip_command(monkeypatch):
     # None in sys.modules makes an import fail, as if the package were absent (its submodules too: they are cached)
     for name in [m for m in sys.modules if m == "highway_env" or m.startswith("highway_env.")]:
         monkeypatch.setitem(sys.modules, name, None)
-    monkeypatch.delitem(sys.modules, "resact_bench.backends.highway")
+    monkeypatch.delitem(sys.modules, "resact_bench.envs.backends.highway")
     with pytest.raises(SimulatorNotInstalledError, match=re.escape('pip install "resact-bench[highway]"')):
         rb.make(TASK)
 

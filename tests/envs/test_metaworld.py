@@ -16,9 +16,8 @@ import numpy as np
 import pytest
 
 import resact_bench as rb
+from resact_bench.envs.rendering import ensure_mujoco_gl
 from resact_bench.errors import InvalidOverrideError, SimulatorNotInstalledError
-from resact_bench.rendering import ensure_mujoco_gl
-
 from tests.conftest import run_tiny_agent, unexpected_check_env_warnings
 
 ensure_mujoco_gl()  # before mujoco is imported
@@ -216,7 +215,7 @@ def test_missing_metaworld_names_the_pip_command(monkeypatch):
     # None in sys.modules makes an import fail, as if the package were absent (its submodules too: they are cached)
     for name in [m for m in sys.modules if m == "metaworld" or m.startswith("metaworld.")]:
         monkeypatch.setitem(sys.modules, name, None)
-    monkeypatch.delitem(sys.modules, "resact_bench.backends.metaworld", raising=False)
+    monkeypatch.delitem(sys.modules, "resact_bench.envs.backends.metaworld", raising=False)
     with pytest.raises(
         SimulatorNotInstalledError,
         match=re.escape("task metaworld/reach needs the metaworld simulator, which could not be imported"),

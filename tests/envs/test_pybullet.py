@@ -12,12 +12,11 @@ import pytest
 
 import resact_bench as rb
 from resact_bench.errors import InvalidOverrideError, SimulatorNotInstalledError
-
 from tests.conftest import run_tiny_agent, unexpected_check_env_warnings
 
 pytest.importorskip("pybullet", reason='pybullet is not installed: pip install "resact-bench[pybullet]"')
 
-from resact_bench.backends.pybullet import HalfCheetahRun, PandaPush, PandaReach  # noqa: E402
+from resact_bench.envs.backends.pybullet import HalfCheetahRun, PandaPush, PandaReach  # noqa: E402
 
 TASKS = rb.list_tasks(suite="pybullet")
 
@@ -213,7 +212,7 @@ def test_missing_pybullet_names_the_pip_command(monkeypatch):
     # None in sys.modules makes an import fail, as if the package were absent (its submodules too: they are cached)
     for name in [m for m in sys.modules if m.split(".")[0] in ("pybullet", "pybullet_data", "pybullet_utils")]:
         monkeypatch.setitem(sys.modules, name, None)
-    monkeypatch.delitem(sys.modules, "resact_bench.backends.pybullet", raising=False)
+    monkeypatch.delitem(sys.modules, "resact_bench.envs.backends.pybullet", raising=False)
     with pytest.raises(SimulatorNotInstalledError, match=re.escape('pip install "resact-bench[pybullet]"')):
         rb.make("pybullet/panda_reach")
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from resact_bench.agent_files import load_agent
 from resact_bench.leaderboard.cli import main
-from resact_bench.presets import preset_args
+from resact_bench.training.presets import preset_args
 
 TASK = "dmc/cartpole_swingup"
 # the README's quick start: python agents/sac_pixel.py --env dmc/cartpole_swingup --total-timesteps 4000
@@ -131,7 +131,7 @@ def test_a_short_run_of_a_peer_table_agent_is_named_beside_that_table(tmp_path, 
 
 
 def test_a_named_preset_other_than_the_default_is_named(tmp_path, write):
-    from resact_bench.presets import resolve
+    from resact_bench.training.presets import resolve
 
     values = {k: v for k, v in resolve("official-readme", TASK).items() if k in full_args("rad")}
     own_run(write, tmp_path / "runs", agent="rad", total_timesteps=100_000, preset="official-readme", **values)

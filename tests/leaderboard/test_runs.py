@@ -111,11 +111,11 @@ def test_long_csv_has_one_row_per_evaluation(tmp_path, write):
 
 
 def test_reads_what_runlog_writes(tmp_path):
-    """The writer of the run records (resact_bench.runlog) and this reader agree on the schema."""
+    """The writer of the run records (resact_bench.training.runlog) and this reader agree on the schema."""
     import dataclasses
 
-    from resact_bench.evaluate import EvalResult
-    from resact_bench.runlog import RunLogger
+    from resact_bench.training.evaluate import EvalResult
+    from resact_bench.training.runlog import RunLogger
 
     @dataclasses.dataclass
     class Args:

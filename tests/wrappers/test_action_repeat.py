@@ -5,8 +5,7 @@ import re
 import numpy as np
 import pytest
 
-from resact_bench.wrappers import ActionRepeat, EnvStepCounter
-
+from resact_bench.envs.wrappers import ActionRepeat, EnvStepCounter
 from tests.conftest import ActionEchoEnv
 
 

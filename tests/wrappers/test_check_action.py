@@ -5,9 +5,8 @@ import re
 import numpy as np
 import pytest
 
+from resact_bench.envs.wrappers import CheckAction
 from resact_bench.errors import InvalidActionError
-from resact_bench.wrappers import CheckAction
-
 from tests.conftest import ActionEchoEnv
 
 SPACE = "Box(-1.0, 1.0, (2,), float32)"

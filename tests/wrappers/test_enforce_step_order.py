@@ -6,9 +6,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from resact_bench.envs.wrappers import EnforceStepOrder
 from resact_bench.errors import ClosedEnvError, ResetNeededError
-from resact_bench.wrappers import EnforceStepOrder
-
 from tests.conftest import ActionEchoEnv
 
 ACTION = np.zeros(2, np.float32)

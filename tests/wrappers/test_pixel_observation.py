@@ -6,8 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from resact_bench.wrappers import EnvStepCounter, NormalizeAction, PixelObservation
-
+from resact_bench.envs.wrappers import EnvStepCounter, NormalizeAction, PixelObservation
 from tests.conftest import ActionEchoEnv
 
 

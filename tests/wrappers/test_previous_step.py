@@ -3,13 +3,12 @@
 import re
 
 import gymnasium as gym
-from gymnasium.utils.env_checker import check_env
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 from gymnasium.wrappers import FrameStackObservation
 
-from resact_bench.wrappers import PreviousStep
-
+from resact_bench.envs.wrappers import PreviousStep
 from tests.conftest import ActionEchoEnv
 
 

@@ -19,7 +19,7 @@ import time
 import torch
 
 from resact_bench.agent_files import load_agent, prepared_learner, synthetic_replay
-from resact_bench.presets import preset_args
+from resact_bench.training.presets import preset_args
 
 # (label, rendered side, RAD's translated window, RAD's canvas, batch); pixel SAC and DeepMDP see the rendered frames.
 CANDIDATES = (

@@ -1,7 +1,7 @@
 """Where a replay ring's arrays live: the slot layout every backend shares, and the in-memory backend.
 
 A backend holds one row per slot of each array (``ARRAY_NAMES``) and knows what a checkpoint of it needs: a copy of
-the arrays here, only an id in ``MappedStorage`` (``resact_bench.replay_mapped``), whose files stay on disk.
+the arrays here, only an id in ``MappedStorage`` (``resact_bench.replay.mapped``), whose files stay on disk.
 """
 
 from __future__ import annotations

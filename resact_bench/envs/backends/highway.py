@@ -22,7 +22,7 @@ metrics (Table 4). This backend builds the same task from highway-env's straight
   CARLA's impulses in Table 4.
 - Pixels: highway-env's top-down view following the car, ``image_size`` square (at most ``MAX_IMAGE_SIZE``, 1024),
   ``view_length_m`` of road across, rendered offscreen by pygame (no display needed).
-- Metrics: ``resact_bench.backends.metrics.DrivingMetrics`` (episode reward, distance, crash intensity, average
+- Metrics: ``resact_bench.envs.backends.metrics.DrivingMetrics`` (episode reward, distance, crash intensity, average
   steer, average brake), from the per-tick record ``info["driving"]``.
 
 Table kwargs (all optional; defaults in ``DEFAULTS``): see ``envs/highway.toml``.
@@ -49,8 +49,8 @@ from highway_env.envs.highway_env import HighwayEnvFast  # noqa: E402
 from highway_env.vehicle.graphics import VehicleGraphics  # noqa: E402
 from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
-from resact_bench.backends import check_image_size  # noqa: E402
-from resact_bench.backends.metrics import DrivingMetrics  # noqa: E402
+from resact_bench.envs.backends import check_image_size  # noqa: E402
+from resact_bench.envs.backends.metrics import DrivingMetrics  # noqa: E402
 from resact_bench.errors import InvalidOverrideError  # noqa: E402
 
 EXTRA = "highway"

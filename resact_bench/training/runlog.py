@@ -1,7 +1,7 @@
 """Run records: one directory per (agent, task, seed), in the schema of ``docs/run_records.md`` (version 1).
 
-- ``RunLogger``: creates the run directory and locks it for this process (``resact_bench.runlock``); writes
-  ``config.json``, ``provenance.json`` (``resact_bench.provenance``), ``evals.jsonl`` (one line per evaluation,
+- ``RunLogger``: creates the run directory and locks it for this process (``resact_bench.training.runlock``); writes
+  ``config.json``, ``provenance.json`` (``resact_bench.training.provenance``), ``evals.jsonl`` (one line per evaluation,
   appended atomically), ``summary.json`` at the end, and TensorBoard scalars under ``tb/``.
 - ``read_evals``: reads ``evals.jsonl`` back, keeping every valid line and reporting every bad one.
 - ``EvalsProblem``: one bad line (path, line number, what is wrong).
@@ -31,9 +31,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from resact_bench.envs.registry import spec as _registry_spec
 from resact_bench.errors import UnknownTaskError
-from resact_bench.provenance import run_provenance, utc_now
-from resact_bench.records import (  # re-exported: the records' paths and reader live in the torch-free module
+from resact_bench.perf.torch_utils import resolve_device
+from resact_bench.training.provenance import run_provenance, utc_now
+from resact_bench.training.records import (  # re-exported: the records' paths and reader live in the torch-free module
     SCHEMA_VERSION,
     EvalsProblem,
     _task_name,
@@ -43,9 +45,7 @@ from resact_bench.records import (  # re-exported: the records' paths and reader
     read_evals,
     run_dir_for,
 )
-from resact_bench.registry import spec as _registry_spec
-from resact_bench.runlock import lock_run_dir
-from resact_bench.torch_utils import resolve_device
+from resact_bench.training.runlock import lock_run_dir
 
 __all__ = ["SCHEMA_VERSION", "EvalsProblem", "RunLogger", "existing_results", "read_evals", "run_dir_for"]
 
@@ -145,7 +145,7 @@ class RunLogger:
         source: A file in the git checkout whose commit is recorded; by default the ``__main__`` script
             (the agent file), else the working directory.
 
-    The run directory is locked (``run.lock``, ``resact_bench.runlock``) before anything is read or written, and stays
+    The run directory is locked (``run.lock``, ``resact_bench.training.runlock``) before anything is read or written, and stays
     locked until ``close()`` or the death of the process.
 
     Raises:
@@ -157,7 +157,7 @@ class RunLogger:
 
     Example:
         >>> import dataclasses, tempfile
-        >>> from resact_bench.evaluate import EvalResult
+        >>> from resact_bench.training.evaluate import EvalResult
         >>> @dataclasses.dataclass
         ... class Args:
         ...     seed: int = 1

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from resact_bench.replay_storage import Storage
+from resact_bench.replay.storage import Storage
 
 __all__ = ["UndoLog"]
 

@@ -7,7 +7,7 @@
 - ``plan_sweep``: one ``PlannedRun`` per (agent, task, seed), with its run directory (``records.run_dir_for``), log file
   and command, seed-major (every agent's seed 1 first); a finished run (``summary.json`` says so) is skipped, an
   unfinished one resumes (``--resume``), so a sweep can be restarted after an outage and picks up where it stopped.
-  A run whose directory a live process holds (``resact_bench.runlock``: another sweep, or a run started by hand) is
+  A run whose directory a live process holds (``resact_bench.training.runlock``: another sweep, or a run started by hand) is
   ``running``: skipped and never resumed under that process.
 - ``launch_local`` (subprocesses, ``--jobs`` at once), ``launch_ray`` (one Ray task per run with its CPU/GPU request;
   fractional GPUs share a device), ``launch_slurm`` (submitit job array; ``--slurm-cluster local|debug`` runs the same
@@ -36,8 +36,8 @@ from pathlib import Path
 import resact_bench as rb
 from resact_bench.agent_files import AGENTS_DIR
 from resact_bench.errors import UnknownTaskError
-from resact_bench.runlock import describe_holder, run_dir_holder
-from resact_bench.records import run_dir_for
+from resact_bench.training.records import run_dir_for
+from resact_bench.training.runlock import describe_holder, run_dir_holder
 
 __all__ = [
     "PlannedRun",

@@ -24,7 +24,7 @@
 - ``Counters``, ``training_state(...)`` / ``restore_training_state(...)``: what an agent's checkpoint holds besides
   its algorithm's own networks: the loop's counters, every RNG, the replay buffer's and the run log's state.
 - ``resume_checkpoint(run_dir, ...)``: for ``--resume``, the checkpoint to continue from, or None to start afresh; it
-  locks the run directory first (``resact_bench.runlock``), so a run that is still alive is never resumed under it,
+  locks the run directory first (``resact_bench.training.runlock``), so a run that is still alive is never resumed under it,
   and checks everything it can (the checkpoint, its run, the evaluations it counts) before anything is written.
 - ``remove_stale_temp_files(run_dir)``: the temporary files a killed write left (``.checkpoint.pt.tmp``, ...).
 
@@ -56,8 +56,8 @@ import numpy as np
 import torch
 
 from resact_bench.errors import CheckpointError, ResactBenchError
-from resact_bench.records import COMMAND_FLAGS, RESUME_MAY_CHANGE, _task_name
-from resact_bench.runlock import lock_run_dir
+from resact_bench.training.records import COMMAND_FLAGS, RESUME_MAY_CHANGE, _task_name
+from resact_bench.training.runlock import lock_run_dir
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -174,7 +174,7 @@ def _fsync_dir(directory: Path) -> None:
 def flags_digest(args: Mapping[str, Any]) -> str:
     """The sha256 of an agent's learning flags (every field but ``RESUME_MAY_CHANGE``'s and ``COMMAND_FLAGS``'), as
     ``config.json`` holds them: what a resume compares (``records.flag_changes``), in one value."""
-    from resact_bench.runlog import _jsonable  # the form config.json writes
+    from resact_bench.training.runlog import _jsonable  # the form config.json writes
 
     learning = {k: v for k, v in _jsonable(dict(args)).items() if k not in RESUME_MAY_CHANGE | COMMAND_FLAGS}
     return hashlib.sha256(json.dumps(learning, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
@@ -749,7 +749,7 @@ def resume_checkpoint(
 
 
 def _checked_resume(run_dir: Path, agent: str | None, task: str | None, seed: int | None) -> dict[str, Any] | None:
-    from resact_bench.runlog import kept_evals
+    from resact_bench.training.runlog import kept_evals
 
     summary = run_dir / "summary.json"
     if summary.is_file():

@@ -26,14 +26,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from resact_bench.checkpoint import CHECKPOINT_NAME
+from resact_bench.envs.registry import TaskSpec, spec
 from resact_bench.errors import UnknownTaskError
-from resact_bench.evaluate import eval_envs_problems
-from resact_bench.records import flag_changes
-from resact_bench.registry import TaskSpec, spec
-from resact_bench.runlock import describe_holder, lock_file_problem, run_dir_holder
-from resact_bench.runlog import existing_results, run_dir_for
-from resact_bench.torch_utils import resolve_device
+from resact_bench.perf.torch_utils import resolve_device
+from resact_bench.training.checkpoint import CHECKPOINT_NAME
+from resact_bench.training.evaluate import eval_envs_problems
+from resact_bench.training.records import flag_changes
+from resact_bench.training.runlock import describe_holder, lock_file_problem, run_dir_holder
+from resact_bench.training.runlog import existing_results, run_dir_for
 
 __all__ = ["MIN_NETWORK_INPUT", "arg_problems", "check_args", "overwritten_dir"]
 
@@ -147,10 +147,12 @@ def _image_size_bound(task: TaskSpec) -> tuple[int, str] | None:
     """The backend's largest ``image_size`` for ``task`` and why, where it can be told without building an env."""
     try:
         if task.backend == "dmc":
-            from resact_bench.backends.dmc import image_size_bound  # imports dm_control: says which GL it renders with
+            from resact_bench.envs.backends.dmc import (
+                image_size_bound,  # imports dm_control: says which GL it renders with
+            )
 
             return image_size_bound(task)
-        module = importlib.import_module(f"resact_bench.backends.{task.backend}")
+        module = importlib.import_module(f"resact_bench.envs.backends.{task.backend}")
     except Exception:  # a simulator not installed, a user's backend: make() checks when it builds the env
         return None
     limit = getattr(module, "MAX_IMAGE_SIZE", None)

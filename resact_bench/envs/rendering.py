@@ -68,7 +68,7 @@ def ensure_mujoco_gl() -> str:
             raise RenderingBackendError(
                 "mujoco (or dm_control) was imported before resact_bench could choose a headless OpenGL backend, so it "
                 "uses GLFW, which needs a display. Set MUJOCO_GL=egl (or osmesa) in the environment, or call "
-                "resact_bench.rendering.ensure_mujoco_gl() before importing mujoco or dm_control."
+                "resact_bench.envs.rendering.ensure_mujoco_gl() before importing mujoco or dm_control."
             )
         _chosen = "glfw"
         return _chosen

@@ -12,7 +12,7 @@ With ``storage_dir`` the ring lives memory-mapped on disk, so a checkpoint (``st
 never copies the frames; ``docs/run_records.md`` ("Checkpoint and resume") says what that costs.
 
 This module checks what the buffer is fed and puts the parts together, one concern each:
-``resact_bench.replay_timeline`` (which slots form a valid ``(o_{t-1}, o_t, o_{t+1})`` sample: episode starts, the
+``resact_bench.replay.timeline`` (which slots form a valid ``(o_{t-1}, o_t, o_{t+1})`` sample: episode starts, the
 ring's wraparound; the sampling generator), ``replay_storage`` (the slot layout, the in-memory backend),
 ``replay_mapped`` (the memory-mapped backend), ``replay_undo`` (its undo logs, which let a resume undo what a killed
 run overwrote) and ``replay_device`` (the copy of the frames on a GPU).
@@ -29,10 +29,10 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from resact_bench.replay_device import DeviceMirror, resolved
-from resact_bench.replay_mapped import MappedStorage
-from resact_bench.replay_storage import InMemoryStorage, fmt_bytes, slot_layout
-from resact_bench.replay_timeline import Timeline
+from resact_bench.replay.device import DeviceMirror, resolved
+from resact_bench.replay.mapped import MappedStorage
+from resact_bench.replay.storage import InMemoryStorage, fmt_bytes, slot_layout
+from resact_bench.replay.timeline import Timeline
 
 __all__ = ["Batch", "ReplayBuffer", "resume_problem"]
 
@@ -110,7 +110,7 @@ class ReplayBuffer:
     Every call to ``reset()`` or ``add()`` writes one slot of a ring of ``capacity`` slots: the newest frame of the
     observation (its last ``C`` channels), and for ``add()`` the action, reward and termination flag that led to it.
     Each slot also records ``step``, its agent step within the episode (0 for the reset frame). A transition is
-    anchored at the slot of its next frame; ``resact_bench.replay_timeline`` shows which frames it reads and which
+    anchored at the slot of its next frame; ``resact_bench.replay.timeline`` shows which frames it reads and which
     anchors are valid. ``sample()`` never returns any other index, and ``len()`` counts exactly the valid anchors.
 
     ``capacity`` counts frame slots: one per agent step plus one per episode start (for ``dmc/cartpole_swingup``,
@@ -127,13 +127,13 @@ class ReplayBuffer:
             on disk, not in RAM. ``state_dict()`` then holds only counters; see "Checkpoints" below.
         device: If given, the frames are kept on this device too (a GPU: ``torch.device("cuda")``), and
             ``sample(batch_size, device)`` on the same device gathers the batch there
-            (``resact_bench.replay_device``). Costs ``capacity x frame bytes`` of device memory.
+            (``resact_bench.replay.device``). Costs ``capacity x frame bytes`` of device memory.
 
     Checkpoints: ``state_dict()`` returns the counters, the episode bookkeeping and the sampling generator's state
     (plus a copy of the arrays when there is no ``storage_dir``); ``load_state_dict()`` puts the buffer back to that
     moment. With ``storage_dir`` it flushes the ring to disk and starts an undo log, with which ``load_state_dict()``
     undoes what a killed run overwrote since, back to the newest checkpoint or the one before it
-    (``checkpoint.prev.pt``; ``resact_bench.replay_undo``).
+    (``checkpoint.prev.pt``; ``resact_bench.replay.undo``).
 
     Example:
         >>> import numpy as np

@@ -10,14 +10,14 @@ every suite domain but dog's 1920x1080): MuJoCo cannot render a larger frame.
 
 from __future__ import annotations
 
-from resact_bench.rendering import ensure_mujoco_gl
+from resact_bench.envs.rendering import ensure_mujoco_gl
 
 ensure_mujoco_gl()
 
 from dm_control import suite  # noqa: E402
 from shimmy.dm_control_compatibility import DmControlCompatibilityV0  # noqa: E402
 
-from resact_bench.backends import check_image_size, mark_gl_rendered, refuse_fork_after_gl_render  # noqa: E402
+from resact_bench.envs.backends import check_image_size, mark_gl_rendered, refuse_fork_after_gl_render  # noqa: E402
 from resact_bench.errors import InvalidOverrideError  # noqa: E402
 
 EXTRA = None
@@ -52,7 +52,7 @@ def _check_camera(physics, camera, domain: str) -> None:
 
 
 class _DmcPixels(DmControlCompatibilityV0):
-    """Shimmy's env, its frames marked as MuJoCo GL renders (``resact_bench.backends.refuse_fork_after_gl_render``)."""
+    """Shimmy's env, its frames marked as MuJoCo GL renders (``resact_bench.envs.backends.refuse_fork_after_gl_render``)."""
 
     def render(self):
         mark_gl_rendered()
@@ -70,7 +70,7 @@ def _framebuffer_bound(physics, domain: str) -> tuple[int, str]:
 
 def image_size_bound(spec) -> tuple[int, str]:
     """``(largest image_size, why)`` for the task of ``spec``, from its model alone (nothing rendered): for the
-    agents' early checks (``resact_bench.validate``), before any env is built."""
+    agents' early checks (``resact_bench.training.validate``), before any env is built."""
     domain, task = spec.kwargs["domain"], spec.kwargs["task"]
     _check_domain_task(domain, task)
     return _framebuffer_bound(suite.load(domain, task).physics, domain)

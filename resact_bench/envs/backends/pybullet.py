@@ -36,8 +36,8 @@ import pybullet_data
 from gymnasium import spaces
 from pybullet_utils.bullet_client import BulletClient
 
-from resact_bench.backends import check_image_size
-from resact_bench.backends.metrics import SuccessMetric
+from resact_bench.envs.backends import check_image_size
+from resact_bench.envs.backends.metrics import SuccessMetric
 from resact_bench.errors import InvalidOverrideError
 
 EXTRA = "pybullet"

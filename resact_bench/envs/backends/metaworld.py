@@ -31,7 +31,7 @@ import difflib
 import weakref
 from typing import Any
 
-from resact_bench.rendering import ensure_mujoco_gl
+from resact_bench.envs.rendering import ensure_mujoco_gl
 
 ensure_mujoco_gl()
 
@@ -40,8 +40,8 @@ import metaworld  # noqa: E402,F401  (registers the Meta-World/ ids)
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from resact_bench.backends import check_image_size, mark_gl_rendered, refuse_fork_after_gl_render  # noqa: E402
-from resact_bench.backends.metrics import SuccessMetric  # noqa: E402
+from resact_bench.envs.backends import check_image_size, mark_gl_rendered, refuse_fork_after_gl_render  # noqa: E402
+from resact_bench.envs.backends.metrics import SuccessMetric  # noqa: E402
 from resact_bench.errors import InvalidOverrideError  # noqa: E402
 
 EXTRA = "metaworld"
@@ -134,7 +134,7 @@ def _check_kwargs(spec) -> dict[str, Any]:
         hint = f" Did you mean: {', '.join(close)}?" if close else ""
         raise InvalidOverrideError(
             f"task {spec.name}: {name!r} is not a Meta-World v3 task name.{hint} "
-            "All names: resact_bench.backends.metaworld.ENV_NAMES"
+            "All names: resact_bench.envs.backends.metaworld.ENV_NAMES"
         )
     seed = kw["task_set_seed"]
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:

@@ -12,7 +12,7 @@ from.
 
 The policy, one call, at any time before the run's first update (``TrainingRun`` makes it)::
 
-    from resact_bench.allocator import keep_freed_memory
+    from resact_bench.perf.allocator import keep_freed_memory
     print(keep_freed_memory())  # "allocator: glibc malloc keeps freed blocks up to 1024 MiB for reuse ..."
 
 It sets glibc's ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` to 1 GiB (``mallopt``; an mmap threshold of 32 MiB

@@ -94,7 +94,7 @@ def plan(
 ) -> Plan:
     """The runs of ``table``: its agents and tasks (or the given subsets of them), at ``budget`` (default: the largest
     of the tasks' budgets)."""
-    from resact_bench.sweep import expand_envs
+    from resact_bench.experiments.sweep import expand_envs
 
     if table not in TABLES:
         raise ValueError(f"unknown table {table!r}; the tables are {', '.join(TABLES)}")
@@ -138,9 +138,9 @@ def estimate(
 
 def _measure(agents: Sequence[str], device: str, agent_flags: Sequence[str]) -> dict[str, float]:
     """Seconds per update of each agent at its defaults (and the agent flags given), on ``device``."""
-    from resact_bench import presets
     from resact_bench.agent_files import load_agent, seconds_per_update
-    from resact_bench.torch_utils import resolve_device
+    from resact_bench.perf.torch_utils import resolve_device
+    from resact_bench.training import presets
 
     out = {}
     for agent in agents:
@@ -183,7 +183,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from resact_bench import sweep
+    from resact_bench.experiments import sweep
     from resact_bench.leaderboard.cli import main as leaderboard_main
 
     args, passthrough = _parser().parse_known_args(argv)
@@ -235,8 +235,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         str(p.budget),
     ]
     if args.dry_run:
-        from resact_bench import presets
         from resact_bench.agent_files import load_agent
+        from resact_bench.training import presets
 
         modules = {a: load_agent(a) for a in p.agents}  # the warm-up as each run gets it (--preset included)
         starts = {
@@ -268,7 +268,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def agent_flags_of(passthrough: Sequence[str]) -> list[str]:
     """The agent flags among the flags passed through to the sweep (those the sweep's own parser does not take)."""
-    from resact_bench import sweep
+    from resact_bench.experiments import sweep
 
     _, rest = sweep._parser().parse_known_args(["--agents", "-", "--envs", "-", *passthrough])
     return [a for a in rest if a != "--"]

@@ -8,7 +8,7 @@
 - ``CheckAction``: refuses actions of the wrong shape or type, or with NaN or infinity, before the simulator sees them.
 - ``EnforceStepOrder``: refuses ``step()`` before ``reset()``, after the episode ended, and after ``close()``.
 
-The registry composes them (see ``resact_bench.registry.make``); each also works on its own on any Gymnasium env.
+The registry composes them (see ``resact_bench.envs.registry.make``); each also works on its own on any Gymnasium env.
 Frame stacking is Gymnasium's ``FrameStackObservation`` followed by ``ReshapeObservation``.
 """
 
@@ -183,7 +183,7 @@ class PreviousStep(gym.Wrapper):
       ``prev_action`` the action just executed, clipped to the action bounds.
 
     It pairs with a frame stack below it (``FrameStackObservation``), so ``prev_pixels`` is the previous *stack*.
-    The replay buffer (``resact_bench.replay``) rebuilds the same fields by index instead of storing them.
+    The replay buffer (``resact_bench.replay.buffer``) rebuilds the same fields by index instead of storing them.
 
     Example:
         >>> import gymnasium as gym, numpy as np

@@ -1,7 +1,7 @@
 """Simulator backends: one module per simulator, each with ``EXTRA`` and ``make_env(spec)``.
 
 ``make_env`` returns the raw simulator as a Gymnasium env with ``render_mode="rgb_array"`` whose ``render()`` gives an
-upright ``(image_size, image_size, 3)`` uint8 frame from ``spec.camera``; ``resact_bench.registry.make`` adds the
+upright ``(image_size, image_size, 3)`` uint8 frame from ``spec.camera``; ``resact_bench.envs.registry.make`` adds the
 common wrapper stack. ``EXTRA`` names the pip extra that installs the simulator (``None`` for core ones). Every
 ``make_env`` refuses kwargs it does not know and an ``image_size`` above its bound, saying why (``check_image_size``).
 
@@ -46,6 +46,6 @@ def refuse_fork_after_gl_render(spec) -> None:
             f"task {spec.name}: this process ({os.getpid()}) was forked from process {_GL_RENDERED_IN} after that one "
             "had rendered with MuJoCo; its OpenGL (EGL/OSMesa) context does not survive fork(), and the first frame "
             "here would hang forever. Start sub-processes with 'spawn' or 'forkserver' instead, e.g. "
-            "gymnasium.vector.AsyncVectorEnv(env_fns, context='spawn') (resact_bench.evaluate.make_eval_env does), "
+            "gymnasium.vector.AsyncVectorEnv(env_fns, context='spawn') (resact_bench.training.evaluate.make_eval_env does), "
             "or multiprocessing.get_context('spawn')"
         )

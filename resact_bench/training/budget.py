@@ -6,7 +6,7 @@
 Why: an agent step is ``action_repeat`` simulator steps, except where an episode ends inside the repeat (a crash on
 ``highway/carla_highway``, an ``--episode-env-steps`` that the repeat does not divide); after such an episode the
 count is no longer a multiple of the repeat, and a loop that stops at the first count >= the budget would overrun it
-(301 of 300). Budgets themselves must be multiples of the repeat (``resact_bench.validate``), so a run whose
+(301 of 300). Budgets themselves must be multiples of the repeat (``resact_bench.training.validate``), so a run whose
 episodes all end on the repeat never gets here. The shortened step is the run's last, its transition's reward the sum
 over the simulator steps it took.
 """

@@ -6,7 +6,7 @@
 - ``host()``: ``hostname``, ``cpu`` (the model name) and ``python``.
 - ``gpu_names()``: every visible CUDA device; ``device_facts(device)``: torch version, device, its GPU, bf16 support.
 - ``threads()``: torch's thread counts, usable cores, load average, threading variables.
-- ``resact_bench.allocator.applied_policy()`` (in ``run_provenance``): whether freed tensor memory is kept for reuse.
+- ``resact_bench.perf.allocator.applied_policy()`` (in ``run_provenance``): whether freed tensor memory is kept for reuse.
 - ``precision_of(bf16, device)``: the update's precision for a ``--bf16`` choice, and why.
 - ``run_provenance(device, source, bf16)``: the content of a run's ``provenance.json`` (``docs/run_records.md``).
 - ``utc_now()``: the timestamp format of every run record.
@@ -27,8 +27,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from resact_bench.allocator import applied_policy
-from resact_bench.records import SCHEMA_VERSION
+from resact_bench.perf.allocator import applied_policy
+from resact_bench.training.records import SCHEMA_VERSION
 
 if TYPE_CHECKING:
     import torch
@@ -88,7 +88,7 @@ def resact_bench_version() -> str:
 
 def host() -> dict[str, Any]:
     """``hostname``, ``cpu`` (the model name: ``/proc/cpuinfo``, else ``platform``) and ``python``."""
-    from resact_bench.fastpath import cpu_model  # beside the CPU probes fastpath's bf16 choice reads
+    from resact_bench.perf.fastpath import cpu_model  # beside the CPU probes fastpath's bf16 choice reads
 
     return {"hostname": socket.gethostname(), "cpu": cpu_model(), "python": platform.python_version()}
 
@@ -113,10 +113,10 @@ def gpu_names() -> list[str]:
 
 def device_facts(device: str | torch.device) -> dict[str, Any]:
     """``torch_version``, ``device``, ``gpu`` (its name; None on CPU), and what ``--bf16 auto`` would decide there:
-    ``bf16_supported`` and ``bf16_reason`` (``resact_bench.fastpath.bf16_support``)."""
+    ``bf16_supported`` and ``bf16_reason`` (``resact_bench.perf.fastpath.bf16_support``)."""
     import torch
 
-    from resact_bench.fastpath import bf16_support
+    from resact_bench.perf.fastpath import bf16_support
 
     device = torch.device(device)
     supported, reason = bf16_support(device)
@@ -131,8 +131,8 @@ def device_facts(device: str | torch.device) -> dict[str, Any]:
 
 def threads() -> dict[str, Any]:
     """torch's intra- and inter-op threads, the cores this process may use, the load average and the threading
-    environment variables (``resact_bench.fastpath.thread_settings``): what a timing needs beside it."""
-    from resact_bench.fastpath import thread_settings
+    environment variables (``resact_bench.perf.fastpath.thread_settings``): what a timing needs beside it."""
+    from resact_bench.perf.fastpath import thread_settings
 
     return thread_settings()
 
@@ -141,7 +141,7 @@ def precision_of(bf16: str | None, device: str | torch.device) -> tuple[str, str
     """``("fp32" or "bf16", why)`` for a ``--bf16`` choice on ``device``; None: an agent without the flag (fp32)."""
     if bf16 is None:
         return "fp32", "the agent has no --bf16 flag"
-    from resact_bench.fastpath import precision
+    from resact_bench.perf.fastpath import precision
 
     dtype, reason = precision(bf16, device)
     return str(dtype).removeprefix("torch.").replace("bfloat16", "bf16").replace("float32", "fp32"), reason
@@ -159,7 +159,7 @@ def run_provenance(device: str | torch.device, source: str | Path, bf16: str | N
         # the update's precision this run chose (--bf16; fp32 by default), and the threads torch runs with
         **dict(zip(("precision", "precision_reason"), precision_of(bf16, device))),
         "threads": threads(),
-        "allocator": applied_policy(),  # resact_bench.allocator: whether freed tensor memory is kept for reuse
+        "allocator": applied_policy(),  # resact_bench.perf.allocator: whether freed tensor memory is kept for reuse
         "started_at": utc_now(),
         "argv": list(sys.argv),
     }

@@ -1,6 +1,6 @@
 """``resact-bench upgrade-checkpoint RUN_DIR...``: the checkpoints of formats 1 and 2 rewritten in format 3, on request.
 
-Formats 1 and 2 (``resact_bench.checkpoint``) hold NumPy arrays (the RNG key, the replay buffer's last frame stack)
+Formats 1 and 2 (``resact_bench.training.checkpoint``) hold NumPy arrays (the RNG key, the replay buffer's last frame stack)
 and record no run, so ``--resume`` and ``analyze`` refuse them rather than use Python's full unpickler, which runs
 whatever code a file names. For a run directory of one's own (a run started before format 3) this converts them:
 
@@ -13,7 +13,7 @@ whatever code a file names. For a run directory of one's own (a run started befo
   delete once the run has resumed.
 
 ``checkpoint.pt`` and ``checkpoint.prev.pt`` are converted where present; files already in format 3 are left alone.
-The directory is locked meanwhile (``resact_bench.runlock``): a live run's is refused. Exit status: 0 when every
+The directory is locked meanwhile (``resact_bench.training.runlock``): a live run's is refused. Exit status: 0 when every
 directory was converted (or had nothing to convert), 1 otherwise, one line per problem.
 """
 
@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from resact_bench.checkpoint import (
+from resact_bench.errors import ResactBenchError
+from resact_bench.training.checkpoint import (
     _HEADER_BYTES,
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
@@ -43,8 +44,7 @@ from resact_bench.checkpoint import (
     _write_payload,
     verify_checkpoint,
 )
-from resact_bench.errors import ResactBenchError
-from resact_bench.runlock import lock_run_dir
+from resact_bench.training.runlock import lock_run_dir
 
 __all__ = ["NUMPY_GLOBALS", "main", "upgrade_run_dir"]
 

@@ -1,6 +1,6 @@
 """Run directories as files: where a run's directory is, whether it holds results, and its evaluation records read
 back (the schema of ``docs/run_records.md``, version 1). Torch-free, so the leaderboard and the sweep can read
-records without the learning stack; ``resact_bench.runlog`` writes them.
+records without the learning stack; ``resact_bench.training.runlog`` writes them.
 
 - ``run_dir_for(out_dir, agent, task, seed)``: the path of a run's directory.
 - ``existing_results(run_dir)``: ``"finished"``, ``"unfinished"`` or None: what a new run must not overwrite.

@@ -24,7 +24,7 @@ The policy, two calls:
 
 In an agent file or its scaffolding::
 
-    from resact_bench.threads import configure_threads, set_openmp_env
+    from resact_bench.perf.threads import configure_threads, set_openmp_env
     set_openmp_env()                            # before anything imports torch
     import torch
     ...
@@ -130,7 +130,7 @@ def _choose(device: Any, requested: int | None, passive: bool, environ: Mapping[
             "(OMP_WAIT_POLICY=PASSIVE): a job sharing these cores costs a fair share, not a collapse"
         )
     how = (
-        "torch was loaded before resact_bench.threads.set_openmp_env()"
+        "torch was loaded before resact_bench.perf.threads.set_openmp_env()"
         if _set_by_us
         else "OMP_WAIT_POLICY is not PASSIVE"
     )

@@ -30,8 +30,7 @@ from typing import Any
 import gymnasium as gym
 from gymnasium.wrappers import FrameStackObservation, ReshapeObservation, TimeLimit
 
-from resact_bench.errors import DuplicateTaskError, InvalidOverrideError, SimulatorNotInstalledError, UnknownTaskError
-from resact_bench.wrappers import (
+from resact_bench.envs.wrappers import (
     ActionRepeat,
     CheckAction,
     EnforceStepOrder,
@@ -40,6 +39,7 @@ from resact_bench.wrappers import (
     PixelObservation,
     PreviousStep,
 )
+from resact_bench.errors import DuplicateTaskError, InvalidOverrideError, SimulatorNotInstalledError, UnknownTaskError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -133,10 +133,10 @@ _POSITIVE_INTS = ("action_repeat", "image_size", "frame_stack", "episode_env_ste
 
 # Backend name -> module path (imported on first use) or factory. Modules define EXTRA and make_env(spec).
 _BACKENDS: dict[str, str | Callable[[TaskSpec], gym.Env]] = {
-    "dmc": "resact_bench.backends.dmc",
-    "highway": "resact_bench.backends.highway",
-    "metaworld": "resact_bench.backends.metaworld",
-    "pybullet": "resact_bench.backends.pybullet",
+    "dmc": "resact_bench.envs.backends.dmc",
+    "highway": "resact_bench.envs.backends.highway",
+    "metaworld": "resact_bench.envs.backends.metaworld",
+    "pybullet": "resact_bench.envs.backends.pybullet",
 }
 _BACKEND_EXTRAS = {"dmc": None, "highway": "highway", "metaworld": "metaworld", "pybullet": "pybullet"}
 # Backend name -> wrapper class adding info["episode_metrics"] (placed above the TimeLimit, so it sees truncation).
@@ -221,7 +221,7 @@ def register_backend(
     ``factory`` may also be a module path whose module defines ``make_env(spec)`` (and optionally
     ``EPISODE_METRICS``). ``extra`` names the pip extra (or package) that installs the simulator, for the error
     message when its import fails. ``episode_metrics`` is a wrapper class (e.g. a subclass of
-    ``resact_bench.backends.metrics.EpisodeMetrics``) that ``make()`` places directly above the time limit, so it
+    ``resact_bench.envs.backends.metrics.EpisodeMetrics``) that ``make()`` places directly above the time limit, so it
     sees every simulator step and the end of every episode.
     """
     if name in _BACKENDS and not override:
@@ -258,7 +258,7 @@ def register(name: str, *, backend: str, override: bool = False, **fields: Any) 
     _TASKS[name] = task
     gid = gym_id(name)
     gym.registry.pop(gid, None)
-    gym.register(id=gid, entry_point="resact_bench.registry:make", kwargs={"name": name})
+    gym.register(id=gid, entry_point="resact_bench.envs.registry:make", kwargs={"name": name})
     return task
 
 
@@ -307,7 +307,7 @@ def load_table(path: str | os.PathLike, override: bool = False) -> list[str]:
 
 def _load_builtin_tables() -> None:
     # Editable installs and checkouts read envs/ beside the package; wheels ship it as resact_bench.tables.
-    checkout = Path(__file__).resolve().parent.parent / "envs"
+    checkout = Path(__file__).resolve().parents[2] / "envs"
     if checkout.is_dir():
         paths = sorted(checkout.glob("*.toml"))
     else:
@@ -502,3 +502,6 @@ def make(
     env.metadata = {**env.metadata, "render_modes": ["rgb_array"]}  # the backend's other modes are not offered here
     env.task_spec = task  # the resolved spec, overrides applied; read by run records
     return env
+
+
+_load_builtin_tables()  # the built-in suites and $RESACT_BENCH_TABLES, once, when the registry is first imported

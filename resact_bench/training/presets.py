@@ -235,7 +235,7 @@ def source_row(env: str) -> SourceRow:
 
 
 def _action_repeat(env: str) -> int:
-    from resact_bench.registry import spec  # only where a preset counts agent steps: the task tables load lazily
+    from resact_bench.envs.registry import spec  # only where a preset counts agent steps: the task tables load lazily
 
     return spec(env).action_repeat
 
@@ -332,7 +332,7 @@ def cli(args_type: type[T], argv: Sequence[str] | None = None) -> T:
     """
     import tyro
 
-    from resact_bench.argv_errors import parse_or_exit
+    from resact_bench.training.argv_errors import parse_or_exit
 
     argv = list(sys.argv[1:] if argv is None else argv)
     pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)

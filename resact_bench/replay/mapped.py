@@ -1,7 +1,7 @@
 """The memory-mapped backend: every array in ``<storage_dir>/<name>.npy``, so a checkpoint never copies the frames.
 
 A checkpoint then holds only ``storage_id``, which names this set of files (a resume on a ring made anew is
-refused), and starts an undo log (``resact_bench.replay_undo``) that lets a resume undo what a killed run overwrote.
+refused), and starts an undo log (``resact_bench.replay.undo``) that lets a resume undo what a killed run overwrote.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from resact_bench.replay_storage import Storage, fmt_bytes
-from resact_bench.replay_undo import UndoLog
+from resact_bench.replay.storage import Storage, fmt_bytes
+from resact_bench.replay.undo import UndoLog
 
 __all__ = ["MappedStorage"]
 

@@ -4,7 +4,7 @@ Every agent in ``agents/`` does the same things around its algorithm: check its 
 the task, build the training env (on a worker thread) and the evaluation env, open the run directory and its records,
 start wandb, resume from a checkpoint, count environment and agent steps, evaluate on schedule, check the losses,
 log, save checkpoints between episodes (on schedule, every ``--checkpoint-minutes``, and at a stop asked for with
-SIGINT or SIGTERM: ``resact_bench.stopping``), show progress and a time estimate in the first minute.
+SIGINT or SIGTERM: ``resact_bench.training.stopping``), show progress and a time estimate in the first minute.
 ``TrainingRun`` does them, in the order the agents always did them (so a fixed seed draws the same random numbers),
 and the agent's ``while`` loop calls it::
 
@@ -26,7 +26,7 @@ and the agent's ``while`` loop calls it::
             replay_buffer.reset(obs["pixels"])
     run.close()
 
-An agent needs, besides its ``Args`` fields (``resact_bench.validate`` lists the ones read here): ``act(obs,
+An agent needs, besides its ``Args`` fields (``resact_bench.training.validate`` lists the ones read here): ``act(obs,
 deterministic)`` returning one action for one observation, and ``learn(agent_steps)`` returning its losses by name.
 """
 
@@ -50,15 +50,20 @@ import numpy as np
 import torch
 
 import resact_bench as rb
-from resact_bench.allocator import keep_freed_memory
-from resact_bench.budget import fit_to_budget
-from resact_bench.checkpoint import (
+from resact_bench.errors import ResactBenchError, RunDirLockedError
+from resact_bench.perf.allocator import keep_freed_memory
+from resact_bench.perf.fastpath import FastPath, select_fast_path
+from resact_bench.perf.threads import configure_threads
+from resact_bench.perf.torch_utils import resolve_device, seed_everything
+from resact_bench.replay.buffer import ReplayBuffer, resume_problem
+from resact_bench.training.budget import fit_to_budget
+from resact_bench.training.checkpoint import (
     CHECKPOINT_NAME,
+    PREVIOUS_CHECKPOINT_NAME,
     CheckpointError,
     CheckpointSchedule,
     Counters,
     DiskFullError,
-    PREVIOUS_CHECKPOINT_NAME,
     ResumeError,
     check_finite,
     disk_full_message,
@@ -73,18 +78,13 @@ from resact_bench.checkpoint import (
     training_state,
     verify_checkpoint,
 )
-from resact_bench.errors import ResactBenchError, RunDirLockedError
-from resact_bench.evaluate import EvalResult, evaluate, make_eval_env
-from resact_bench.fastpath import FastPath, select_fast_path
-from resact_bench.overlap import BackgroundStepper
-from resact_bench.progress import TrainingProgress, format_duration
-from resact_bench.replay import ReplayBuffer, resume_problem
-from resact_bench.runlock import UnsafeLockFileError
-from resact_bench.runlog import RunLogger, run_dir_for
-from resact_bench.stopping import StopSignals, exit_status, resume_command, signal_name
-from resact_bench.threads import configure_threads
-from resact_bench.torch_utils import resolve_device, seed_everything
-from resact_bench.validate import check_args
+from resact_bench.training.evaluate import EvalResult, evaluate, make_eval_env
+from resact_bench.training.overlap import BackgroundStepper
+from resact_bench.training.progress import TrainingProgress, format_duration
+from resact_bench.training.runlock import UnsafeLockFileError
+from resact_bench.training.runlog import RunLogger, run_dir_for
+from resact_bench.training.stopping import StopSignals, exit_status, resume_command, signal_name
+from resact_bench.training.validate import check_args
 
 __all__ = ["LOG_EVERY_UPDATES", "DeferredLossCheck", "NonFiniteActionError", "RunArgs", "TrainingRun"]
 
@@ -109,7 +109,7 @@ class RunArgs:
     env: str = "dmc/cartpole_swingup"
     """the task id in the resact_bench registry (`rb.list_tasks()` lists them)"""
     preset: str = "sources"
-    """named defaults (resact_bench.presets): sources (per task), cheetah-everywhere, official-script, official-readme"""
+    """named defaults (resact_bench.training.presets): sources (per task), cheetah-everywhere, official-script, official-readme"""
     seed: int = 1
     """seed of the experiment (the evaluation env is seeded with seed + 10_000)"""
     total_timesteps: Optional[int] = None
@@ -119,7 +119,7 @@ class RunArgs:
     eval_episodes: int = 10
     """episodes per evaluation, on a separate env, with the policy mean"""
     eval_envs: int = 1
-    """evaluation episodes run at once, each env in its own process (resact_bench.evaluate.make_eval_env)"""
+    """evaluation episodes run at once, each env in its own process (resact_bench.training.evaluate.make_eval_env)"""
     device: str = "auto"
     """torch device: "auto" (CUDA if available, else CPU), "cpu", "cuda", "cuda:1", ..."""
     overlap: bool = False
@@ -261,8 +261,8 @@ class TrainingRun:
         self._stop = StopSignals(self._stop_requested_text, self._hard_stop_text)
         seed_everything(args.seed, deterministic=True)
         self.device = resolve_device(args.device)
-        print(configure_threads(self.device, args.threads), flush=True)  # resact_bench.threads: the policy and why
-        print(keep_freed_memory(), flush=True)  # resact_bench.allocator: each update reuses the last one's memory
+        print(configure_threads(self.device, args.threads), flush=True)  # resact_bench.perf.threads: the policy and why
+        print(keep_freed_memory(), flush=True)  # resact_bench.perf.allocator: each update reuses the last one's memory
         overrides = {"image_size": args.image_size, "episode_env_steps": args.episode_env_steps}
         overrides = {key: value for key, value in overrides.items() if value is not None}
 
@@ -273,7 +273,7 @@ class TrainingRun:
             rb.spec(args.env)  # a "module:suite/task" id imports its module, which registers its backend (any process)
             return rb.make(task, previous_step=True)
 
-        # the training env lives on a worker thread (resact_bench.overlap), which builds it: EGL contexts are per thread
+        # the training env lives on a worker thread (resact_bench.training.overlap), which builds it: EGL contexts are per thread
         self.env = BackgroundStepper(make_env, name="train-env")
         if not isinstance(self.env.action_space, gym.spaces.Box):
             raise TypeError(

@@ -23,7 +23,7 @@ def test_importing_it_needs_no_torch():
 
 def test_git_state_of_a_checkout_and_of_a_folder_outside_one(tmp_path):
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True)
-    state = provenance.git_state(REPO / "resact_bench" / "provenance.py")  # a file: its folder's checkout
+    state = provenance.git_state(REPO / "resact_bench" / "training" / "provenance.py")  # a file: its folder's checkout
     if head.returncode == 0:
         assert state["git_commit"] == head.stdout.strip() and isinstance(state["git_dirty"], bool)
     outside = subprocess.run(["git", "-C", str(tmp_path), "rev-parse"], capture_output=True).returncode != 0

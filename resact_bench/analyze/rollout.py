@@ -40,9 +40,9 @@ from typing import Any
 import numpy as np
 import torch
 
-import resact_bench as rb
 from resact_bench.agent_files import AGENTS, AGENTS_DIR, load_agent
 from resact_bench.augment import center_crop, center_translate
+from resact_bench.envs import registry as rb
 from resact_bench.envs.registry import OVERRIDABLE_FIELDS
 from resact_bench.errors import ResactBenchError
 from resact_bench.training.checkpoint import CheckpointError, load_checkpoint

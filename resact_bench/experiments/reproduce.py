@@ -24,8 +24,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import resact_bench as rb
 from resact_bench.agent_files import AGENTS
+from resact_bench.envs import registry as rb
 from resact_bench.errors import UnknownTaskError
 
 __all__ = ["PaperTable", "TABLES", "plan", "Plan", "main"]

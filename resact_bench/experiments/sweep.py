@@ -33,8 +33,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import resact_bench as rb
 from resact_bench.agent_files import AGENTS_DIR
+from resact_bench.envs import registry as rb
 from resact_bench.errors import UnknownTaskError
 from resact_bench.training.records import run_dir_for
 from resact_bench.training.runlock import describe_holder, run_dir_holder

@@ -28,7 +28,8 @@ from typing import Any
 
 import numpy as np
 
-import resact_bench as rb
+from resact_bench.envs import registry as rb
+from resact_bench.errors import UnknownTaskError
 from resact_bench.leaderboard.escape import md_text
 from resact_bench.leaderboard.runs import EvalRecord, Run
 
@@ -155,7 +156,7 @@ def _shown(name: str, value: Any) -> str:
 def _registry_facts(task: str) -> TaskFacts:
     try:
         spec = rb.spec(task)
-    except rb.errors.UnknownTaskError:
+    except UnknownTaskError:
         return TaskFacts(task, None, (), None, (), "unknown")
     return TaskFacts(task, spec.group, tuple(spec.budgets), spec.max_score, tuple(spec.paper_tables), "registry")
 

@@ -32,7 +32,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import resact_bench as rb
+from resact_bench.envs import registry as rb
+from resact_bench.errors import UnknownTaskError
 from resact_bench.leaderboard.aggregate import (
     STD_TEXT,
     figure_last,
@@ -87,7 +88,7 @@ def _groups(ctx: Context) -> list[tuple[str, list[str], list[int | None]]]:
         tasks = members[group]
         try:
             registry_order = rb.list_tasks(group=group)
-        except rb.errors.UnknownTaskError:
+        except UnknownTaskError:
             registry_order = []
         tasks = sorted(
             tasks, key=lambda t: (registry_order.index(t) if t in registry_order else len(registry_order), t)

@@ -8,8 +8,8 @@
 
 from __future__ import annotations
 
-import resact_bench as rb
 from resact_bench.agent_files import BASELINES
+from resact_bench.envs import registry as rb
 from resact_bench.leaderboard.aggregate import format_budget, make_cell, provenance_line, resolve_budget, task_facts
 from resact_bench.leaderboard.layout import (
     DRIVING_BUDGET,

@@ -81,9 +81,9 @@ def package_version(name: str) -> str | None:
 
 def resact_bench_version() -> str:
     """This package's version: the installed distribution's, else (a checkout on ``sys.path``) ``__version__``."""
-    import resact_bench
+    root = sys.modules["resact_bench"]  # imported before any of its submodules, this one included
 
-    return package_version("resact-bench") or getattr(resact_bench, "__version__", "unknown")
+    return package_version("resact-bench") or getattr(root, "__version__", "unknown")
 
 
 def host() -> dict[str, Any]:

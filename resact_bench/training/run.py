@@ -49,7 +49,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-import resact_bench as rb
+from resact_bench.envs import registry as rb
 from resact_bench.errors import ResactBenchError, RunDirLockedError
 from resact_bench.perf.allocator import keep_freed_memory
 from resact_bench.perf.fastpath import FastPath, select_fast_path

@@ -13,9 +13,9 @@ never copies the frames; ``docs/run_records.md`` ("Checkpoint and resume") says 
 
 This module checks what the buffer is fed and puts the parts together, one concern each:
 ``resact_bench.replay.timeline`` (which slots form a valid ``(o_{t-1}, o_t, o_{t+1})`` sample: episode starts, the
-ring's wraparound; the sampling generator), ``replay_storage`` (the slot layout, the in-memory backend),
-``replay_mapped`` (the memory-mapped backend), ``replay_undo`` (its undo logs, which let a resume undo what a killed
-run overwrote) and ``replay_device`` (the copy of the frames on a GPU).
+ring's wraparound; the sampling generator), ``storage`` (the slot layout, the in-memory backend),
+``mapped`` (the memory-mapped backend), ``undo`` (its undo logs, which let a resume undo what a killed
+run overwrote) and ``device`` (the copy of the frames on a GPU).
 """
 
 from __future__ import annotations

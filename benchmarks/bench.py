@@ -148,7 +148,7 @@ class torch_threads:
 
 
 def loadavg() -> list[float] | None:
-    from resact_bench.training.provenance import load_average
+    from resact_bench.perf.hardware import load_average
 
     return load_average()
 
@@ -160,14 +160,15 @@ def loadavg() -> list[float] | None:
 def machine() -> dict[str, Any]:
     """What the figures were measured on: ``resact_bench.training.provenance``'s facts (those a run's provenance.json states),
     and what a timing needs beside them."""
-    from resact_bench.perf.fastpath import bf16_support
+    from resact_bench.perf import hardware
+    from resact_bench.perf.precision import bf16_support
     from resact_bench.training import provenance
 
     bf16, bf16_reason = bf16_support("cpu")
     threads = provenance.threads()
     return {
         **provenance.host(),
-        "logical_cores": os.cpu_count(),
+        "logical_cores": hardware.logical_cores(),
         "available_cores": threads["available_cores"],
         "torch_version": torch.__version__,
         "torch_threads": threads["torch_threads"],
@@ -178,7 +179,7 @@ def machine() -> dict[str, Any]:
         "mkldnn": torch.backends.mkldnn.is_available(),
         "bf16": bf16,
         "bf16_reason": bf16_reason,
-        "gpu": provenance.gpu_names() or None,
+        "gpu": hardware.gpu_names() or None,
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
         "platform": platform.platform(),
         "packages": {
@@ -644,7 +645,7 @@ def check_agent_fast_path(
     """``check_against_fp32`` on an agent's losses: ``updates`` updates (the first critic-only, the second with the
     actor and temperature: RAD's delayed actor) from the same weights on the same fixed batches, fp32 against
     ``fast``; every loss of every update is compared."""
-    from resact_bench.perf.fastpath import check_against_fp32
+    from resact_bench.perf.fp32_check import check_against_fp32
 
     learner = make_agent_learner(module, agent_args, seed)
     buffer = synthetic_replay(agent_args.image_size or 84, seed=seed)
@@ -1103,7 +1104,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
         show(args.show)
         return None
     if args.threads is not None:
-        from resact_bench.perf.fastpath import set_threads
+        from resact_bench.perf.threads import set_threads
 
         set_threads(args.threads)
     print(keep_freed_memory(), flush=True)  # as a training run does (TrainingRun): the updates timed are a run's

@@ -52,7 +52,7 @@ LOADED_AGENT = "deeprad_resact"
 
 
 def cores() -> int:
-    from resact_bench.perf.threads import available_cores
+    from resact_bench.perf.hardware import available_cores
 
     return available_cores()
 
@@ -85,7 +85,7 @@ def policy_environ(name: str) -> dict[str, str]:
 
 
 def loadavg() -> list[float] | None:
-    from resact_bench.training.provenance import load_average
+    from resact_bench.perf.hardware import load_average
 
     return load_average()
 

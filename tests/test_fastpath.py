@@ -1,4 +1,5 @@
-"""Tests of the CPU fast path: channels_last, autocast, bf16 detection, thread settings and check_against_fp32."""
+"""The CPU fast path (resact_bench.perf: fastpath, precision, threads, fp32_check): channels_last, autocast, bf16
+detection, thread settings and the check against fp32."""
 
 from __future__ import annotations
 
@@ -8,15 +9,11 @@ import pytest
 import torch
 import torch.nn as nn
 
-from resact_bench.perf import fastpath
-from resact_bench.perf.fastpath import (
-    autocast,
-    bf16_support,
-    check_against_fp32,
-    select_fast_path,
-    set_threads,
-    to_channels_last,
-)
+from resact_bench.perf import hardware, precision
+from resact_bench.perf.fastpath import select_fast_path, to_channels_last
+from resact_bench.perf.fp32_check import TOLERANCES, check_against_fp32, compare_outputs, tolerance
+from resact_bench.perf.precision import autocast, bf16_support
+from resact_bench.perf.threads import set_threads
 
 
 def small_net() -> nn.Module:
@@ -58,16 +55,16 @@ def test_bf16_support_reasons(monkeypatch):
     assert isinstance(supported, bool) and reason
     if not torch.backends.mkldnn.is_available():
         pytest.skip("this torch has no oneDNN")
-    monkeypatch.setattr(fastpath, "cpu_flags", lambda: frozenset({"avx2", "amx_bf16"}))
-    monkeypatch.setattr(fastpath, "_mkldnn_bf16_supported", lambda: True)
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx2", "amx_bf16"}))
+    monkeypatch.setattr(precision, "_mkldnn_bf16_supported", lambda: True)
     assert bf16_support("cpu") == (
         True,
         f"the CPU has bf16 in hardware (amx_bf16; torch CPU capability {torch.backends.cpu.get_cpu_capability()})",
     )
-    monkeypatch.setattr(fastpath, "cpu_flags", lambda: frozenset({"avx512f"}))
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: frozenset({"avx512f"}))
     supported, reason = bf16_support("cpu")
     assert not supported and "emulate bf16 with AVX-512, no faster than fp32" in reason
-    monkeypatch.setattr(fastpath, "_mkldnn_bf16_supported", lambda: False)
+    monkeypatch.setattr(precision, "_mkldnn_bf16_supported", lambda: False)
     supported, reason = bf16_support("cpu")
     assert not supported and "reference kernels, several times slower than fp32" in reason
 
@@ -91,7 +88,7 @@ def test_select_fast_path():
 
 def test_default_is_fp32_with_tf32_on_a_bf16_gpu(monkeypatch):
     """On a (mocked) CUDA device with bf16 hardware the default stays fp32, as the official code; TF32 is allowed."""
-    monkeypatch.setattr(fastpath, "bf16_support", lambda device="cpu": (True, "Mock H100 supports bf16"))
+    monkeypatch.setattr(precision, "bf16_support", lambda device="cpu": (True, "Mock H100 supports bf16"))
     before = torch.get_float32_matmul_precision()
     try:
         torch.set_float32_matmul_precision("highest")
@@ -101,8 +98,8 @@ def test_default_is_fp32_with_tf32_on_a_bf16_gpu(monkeypatch):
     finally:
         torch.set_float32_matmul_precision(before)
     assert select_fast_path("cuda", bf16="auto").dtype == torch.bfloat16  # opt-in only
-    assert fastpath.precision("off", "cuda")[0] == torch.float32
-    assert not fastpath.allow_tf32("cpu")
+    assert precision.precision("off", "cuda")[0] == torch.float32
+    assert not precision.allow_tf32("cpu")
 
 
 def test_set_threads():
@@ -165,3 +162,16 @@ def test_check_errors_and_nan():
         check_against_fp32(lambda: next(flip), (), rtol=0, atol=0, fast=fast)
     with pytest.raises(ValueError, match=re.escape("rtol must be a number >= 0, got -1")):
         check_against_fp32(lambda: 1.0, (), rtol=-1, atol=0, fast=fast)
+
+
+def test_compare_outputs_judges_results_computed_apart():
+    """The comparison gpu_check.py makes between devices: two results computed elsewhere, same names, same rules."""
+    ref = {"[1].critic_loss": 1.0, "[2].actor_loss": -2.0}
+    close = compare_outputs(ref, {"[1].critic_loss": 1.0 + 1e-6, "[2].actor_loss": -2.0}, *TOLERANCES["fp32"], "cuda")
+    assert close.passed and close.setting == "cuda" and set(close.outputs) == set(ref)
+    assert close.outputs["[2].actor_loss"]["max_abs_diff"] == 0.0
+    far = compare_outputs(ref, {"[1].critic_loss": 1.1, "[2].actor_loss": float("nan")}, *TOLERANCES["tf32"])
+    assert not far.passed and far.max_rel_diff == float("inf")
+    assert tolerance(torch.float32) == TOLERANCES["fp32"] and tolerance(torch.bfloat16) == TOLERANCES["bf16"]
+    with pytest.raises(ValueError, match=re.escape("fn returned ['a'] in fp32 but ['b'] in the fast setting")):
+        compare_outputs({"a": 1.0}, {"b": 1.0}, 0, 0)

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import resact_bench as rb
+from resact_bench.perf import hardware
 from resact_bench.training import provenance
 
 REPO = Path(__file__).resolve().parents[1]
@@ -36,6 +37,7 @@ def test_versions_and_host():
     assert provenance.package_version("gymnasium") and provenance.package_version("no-such-distribution-xyz") is None
     facts = provenance.host()
     assert set(facts) == {"hostname", "cpu", "python"} and facts["cpu"] and facts["python"].startswith("3.")
+    assert facts["cpu"] == hardware.cpu_model()  # the one probe of the machine, as the bf16 choice reads it
 
 
 def test_device_facts_and_precision_on_cpu():
@@ -44,3 +46,4 @@ def test_device_facts_and_precision_on_cpu():
     assert provenance.precision_of(None, "cpu") == ("fp32", "the agent has no --bf16 flag")
     assert provenance.precision_of("on", "cpu")[0] == "bf16" and provenance.precision_of("off", "cpu")[0] == "fp32"
     assert set(provenance.threads()) >= {"torch_threads", "torch_interop_threads", "available_cores", "env"}
+    assert provenance.threads()["available_cores"] == hardware.available_cores()

@@ -27,14 +27,14 @@ def fresh(code: str, **env: str) -> dict:
 
 REPORT = textwrap.dedent("""
     import json, os, torch
-    from resact_bench.perf import threads
+    from resact_bench.perf import hardware, threads
     calls = []
     for device, requested in CALLS:  # configure_threads may be called again: each call sets the count anew
         reason = threads.configure_threads(device, requested)
         calls.append({"reason": reason, "threads": torch.get_num_threads(),
                       "policy_env": threads.policy_env(device, requested, {})})
     print(json.dumps({"calls": calls, "passive": threads.openmp_waits_passively(),
-                      "env": os.environ.get("OMP_WAIT_POLICY"), "cores": threads.available_cores()}))
+                      "env": os.environ.get("OMP_WAIT_POLICY"), "cores": hardware.available_cores()}))
 """)
 EARLY = "from resact_bench.perf.threads import set_openmp_env; assert set_openmp_env()"
 

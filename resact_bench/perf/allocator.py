@@ -4,11 +4,9 @@ torch's CPU tensors come from ``malloc``. glibc serves an allocation above its m
 only up to 32 MiB as large blocks are freed) with a fresh ``mmap`` and unmaps it when freed, and it returns a free
 heap top above its trim threshold to the OS. An update of the paper's size allocates and frees the same activation
 and gradient tensors every time (a batch-128 feature map of the first conv layer is 27.5 MB at 84 px, 46 MB at
-108 px), so each update faulted its memory in afresh, page by page, zeroed by the kernel: on the 2-core VM, one
-thread, batch 128, ``rad`` (108 px) took 404,410 page faults and 5.1 s an update; with the thresholds raised, none and
-2.4 s (``sac_pixel_resact``, 84 px: 94,538 faults, 3.4 s against 2.8 s; ``benchmarks/README.md``, "Allocator"). At
-64 px, batch 64 (the tensors under 32 MiB) it gains nothing. The numbers are unchanged: only where the memory comes
-from.
+108 px), so each update faulted its memory in afresh, page by page, zeroed by the kernel. Keeping freed blocks removes
+those faults; at small sizes (tensors under 32 MiB) it gains nothing (``benchmarks/README.md``, "Allocator", has the
+page faults and seconds per update). The numbers are unchanged: only where the memory comes from.
 
 The policy, one call, at any time before the run's first update (``TrainingRun`` makes it)::
 

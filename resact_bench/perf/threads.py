@@ -2,12 +2,9 @@
 do not collapse.
 
 torch's CPU ops run on OpenMP (libgomp), whose idle threads spin by default. When another process holds a core, every
-parallel region waits for a descheduled thread while its partner spins out the scheduler slice. On a 2-core VM
-(``benchmarks/README.md``, "Shared cores"): two short training runs started together took 3.6x the wall time of one
-alone with torch's default (9.9x on the machine otherwise idle; fair sharing costs 2x), 2.3x with one thread each and
-1.6x with ``OMP_WAIT_POLICY=PASSIVE`` and both threads; a lone batch-128 update took the same time passive as spinning
-at the lowest load measured (1.89 s), 1.7x that with one thread, and beside other jobs passive was the fastest of the
-three; the batch-1 policy forward beside a busy process took 8.5x its one-thread time spinning, 1.0x passive.
+parallel region waits for a descheduled thread while its partner spins out the scheduler slice: runs sharing cores
+then take several times their fair share, and passive waiting avoids it (``benchmarks/README.md``, "Shared cores",
+has the measurements behind this policy).
 
 The policy, two calls:
 
@@ -31,7 +28,8 @@ In an agent file or its scaffolding::
     print(configure_threads(device, requested))  # once the device is known, before building the networks
 
 ``policy_env(device)`` gives the environment variables that reproduce the policy in a subprocess that does not call
-these functions (the benchmarks use it on agents).
+these functions (the benchmarks use it on agents). ``set_threads(num_threads, interop_threads)`` sets torch's counts
+with clear errors; ``thread_settings()`` records what is in force (a run's ``provenance.json``, the benchmarks).
 """
 
 from __future__ import annotations
@@ -41,7 +39,17 @@ import sys
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["WAIT_ENV", "available_cores", "configure_threads", "openmp_waits_passively", "policy_env", "set_openmp_env"]
+from resact_bench.perf.hardware import available_cores, load_average
+
+__all__ = [
+    "WAIT_ENV",
+    "configure_threads",
+    "openmp_waits_passively",
+    "policy_env",
+    "set_openmp_env",
+    "set_threads",
+    "thread_settings",
+]
 
 WAIT_ENV = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
 """Environment variables that decide how libgomp's idle threads wait; read once, when libgomp loads."""
@@ -49,14 +57,6 @@ WAIT_ENV = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
 # Whether set_openmp_env() put OMP_WAIT_POLICY=PASSIVE in the environment, and whether libgomp was loaded then.
 _set_by_us: bool = False
 _set_too_late: bool = False
-
-
-def available_cores() -> int:
-    """CPU cores this process may run on (its affinity mask where the OS has one)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover (macOS, Windows)
-        return os.cpu_count() or 1
 
 
 def _libgomp_loaded() -> bool:
@@ -183,3 +183,61 @@ def policy_env(
     threads, _ = _choose(device, requested, passive, merged)
     out["OMP_NUM_THREADS"] = str(threads)
     return out
+
+
+def set_threads(num_threads: int | None = None, interop_threads: int | None = None) -> tuple[int, int]:
+    """Set torch's intra-op (``torch.set_num_threads``) and inter-op thread counts; None leaves one as it is.
+
+    Returns the counts in force afterwards. torch fixes the inter-op pool at its first parallel op: asking for another
+    count after that raises ``RuntimeError`` saying so (asking for the current count is fine). Which counts: at most
+    the cores this process may use; on shared cores, with passive OpenMP waiting (the module's docstring).
+    """
+    import torch
+
+    for name, value in (("num_threads", num_threads), ("interop_threads", interop_threads)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise ValueError(f"set_threads: {name} must be an int >= 1 or None, got {value!r}")
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
+    if interop_threads is not None and interop_threads != torch.get_num_interop_threads():
+        try:
+            torch.set_num_interop_threads(interop_threads)
+        except RuntimeError as err:
+            raise RuntimeError(
+                f"set_threads: cannot change torch's inter-op threads from {torch.get_num_interop_threads()} to "
+                f"{interop_threads}: torch fixes them at the first parallel op; call set_threads before any torch work "
+                f"({err})"
+            ) from None
+    return torch.get_num_threads(), torch.get_num_interop_threads()
+
+
+# Environment variables that steer CPU threads, read by libraries at load time (OpenMP, MKL, Mesa's llvmpipe).
+_THREAD_ENV = (
+    "OMP_NUM_THREADS",
+    "OMP_WAIT_POLICY",
+    "GOMP_SPINCOUNT",
+    "KMP_BLOCKTIME",
+    "MKL_NUM_THREADS",
+    "LP_NUM_THREADS",
+)
+
+
+def thread_settings() -> dict[str, Any]:
+    """torch's thread counts, the cores this process may use, the load average, and the threading environment
+    variables (None where unset): what a timing needs beside it.
+
+    Example:
+        >>> import torch
+        >>> settings = thread_settings()
+        >>> settings["torch_threads"] == torch.get_num_threads(), "OMP_WAIT_POLICY" in settings["env"]
+        (True, True)
+    """
+    import torch
+
+    return {
+        "torch_threads": torch.get_num_threads(),
+        "torch_interop_threads": torch.get_num_interop_threads(),
+        "available_cores": available_cores(),
+        "loadavg": load_average(),
+        "env": {name: os.environ.get(name) for name in _THREAD_ENV},
+    }

@@ -4,22 +4,22 @@
 - ``git_state(directory)``: ``git_commit`` and ``git_dirty`` of the checkout holding ``directory``.
 - ``package_version(name)`` / ``resact_bench_version()``: installed distribution versions.
 - ``host()``: ``hostname``, ``cpu`` (the model name) and ``python``.
-- ``gpu_names()``: every visible CUDA device; ``device_facts(device)``: torch version, device, its GPU, bf16 support.
+- ``device_facts(device)``: torch version, device, its GPU, bf16 support.
 - ``threads()``: torch's thread counts, usable cores, load average, threading variables.
 - ``resact_bench.perf.allocator.applied_policy()`` (in ``run_provenance``): whether freed tensor memory is kept for reuse.
 - ``precision_of(bf16, device)``: the update's precision for a ``--bf16`` choice, and why.
 - ``run_provenance(device, source, bf16)``: the content of a run's ``provenance.json`` (``docs/run_records.md``).
 - ``utc_now()``: the timestamp format of every run record.
 
-torch (and ``fastpath``, which holds the CPU and bf16 probes) is imported only inside the functions that report
-machine facts, so importing this module needs no learning stack: ``records`` and the leaderboard stay torch-free.
+The machine itself is probed by ``resact_bench.perf.hardware``, as the thread policy and the bf16 choice probe it.
+torch (and ``resact_bench.perf.precision``) is imported only inside the functions that report device facts, so
+importing this module needs no learning stack: ``records`` and the leaderboard stay torch-free.
 """
 
 from __future__ import annotations
 
 import datetime
 import importlib.metadata
-import os
 import platform
 import socket
 import subprocess
@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from resact_bench.perf.allocator import applied_policy
+from resact_bench.perf.hardware import cpu_model
 from resact_bench.training.records import SCHEMA_VERSION
 
 if TYPE_CHECKING:
@@ -38,7 +39,6 @@ __all__ = [
     "package_version",
     "resact_bench_version",
     "host",
-    "gpu_names",
     "device_facts",
     "threads",
     "precision_of",
@@ -88,35 +88,15 @@ def resact_bench_version() -> str:
 
 def host() -> dict[str, Any]:
     """``hostname``, ``cpu`` (the model name: ``/proc/cpuinfo``, else ``platform``) and ``python``."""
-    from resact_bench.perf.fastpath import cpu_model  # beside the CPU probes fastpath's bf16 choice reads
-
     return {"hostname": socket.gethostname(), "cpu": cpu_model(), "python": platform.python_version()}
-
-
-def load_average() -> list[float] | None:
-    """The 1, 5 and 15 minute load averages, rounded (None where the OS has none): beside every timing, since on
-    shared cores a figure is only as good as the load it was taken under."""
-    try:
-        return [round(x, 2) for x in os.getloadavg()]
-    except OSError:  # pragma: no cover
-        return None
-
-
-def gpu_names() -> list[str]:
-    """The names of the CUDA devices torch sees (empty without CUDA)."""
-    import torch
-
-    return (
-        [torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count())] if torch.cuda.is_available() else []
-    )
 
 
 def device_facts(device: str | torch.device) -> dict[str, Any]:
     """``torch_version``, ``device``, ``gpu`` (its name; None on CPU), and what ``--bf16 auto`` would decide there:
-    ``bf16_supported`` and ``bf16_reason`` (``resact_bench.perf.fastpath.bf16_support``)."""
+    ``bf16_supported`` and ``bf16_reason`` (``resact_bench.perf.precision.bf16_support``)."""
     import torch
 
-    from resact_bench.perf.fastpath import bf16_support
+    from resact_bench.perf.precision import bf16_support
 
     device = torch.device(device)
     supported, reason = bf16_support(device)
@@ -131,8 +111,8 @@ def device_facts(device: str | torch.device) -> dict[str, Any]:
 
 def threads() -> dict[str, Any]:
     """torch's intra- and inter-op threads, the cores this process may use, the load average and the threading
-    environment variables (``resact_bench.perf.fastpath.thread_settings``): what a timing needs beside it."""
-    from resact_bench.perf.fastpath import thread_settings
+    environment variables (``resact_bench.perf.threads.thread_settings``): what a timing needs beside it."""
+    from resact_bench.perf.threads import thread_settings
 
     return thread_settings()
 
@@ -141,7 +121,7 @@ def precision_of(bf16: str | None, device: str | torch.device) -> tuple[str, str
     """``("fp32" or "bf16", why)`` for a ``--bf16`` choice on ``device``; None: an agent without the flag (fp32)."""
     if bf16 is None:
         return "fp32", "the agent has no --bf16 flag"
-    from resact_bench.perf.fastpath import precision
+    from resact_bench.perf.precision import precision
 
     dtype, reason = precision(bf16, device)
     return str(dtype).removeprefix("torch.").replace("bfloat16", "bf16").replace("float32", "fp32"), reason

@@ -24,160 +24,41 @@ Parts, each a table in ``<out>/gpu_check.md`` and a key of ``<out>/gpu_check.jso
 - ``concurrency``: 1, 2, 4, 8 such runs started together on the one GPU: each one's learning speed against the solo
   run's.
 
-Subprocess runs get the thread policy of ``resact_bench.perf.threads`` (``policy_env``) for their device.
+Subprocess runs get the thread policy of ``resact_bench.perf.threads`` (``policy_env``) for their device. The parts
+live beside this file: the numerics harness in ``agent_numerics.py`` (its comparisons are
+``resact_bench.perf.fp32_check``'s, as the library's fast-path check), the timed parts in ``gpu_runs.py``.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import datetime
-import functools
 import json
 import math
-import os
 import platform
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
-from resact_bench.agent_files import (
-    AGENTS,
-    FRAME_STACK,
-    load_agent,
-    make_agent_learner,
-    prepared_learner,
-    synthetic_replay,
-)
+from resact_bench.agent_files import AGENTS, FRAME_STACK, load_agent
+from resact_bench.perf import hardware
 from resact_bench.perf.allocator import keep_freed_memory
+from resact_bench.perf.fp32_check import TOLERANCES
+
+# beside this file (a script's folder is first on sys.path)
+from agent_numerics import compare_losses, fill, fixed_batches, small_args, update_losses
+from gpu_runs import NO_CUDA, Budget, end_to_end, time_compiled, time_updates
+from report import parse_names, result_header
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1
 PARTS = ("numerics", "updates", "end_to_end", "concurrency")
-NO_CUDA = "skipped: no CUDA"
-E2E_TASK = "dmc/cheetah_run"
-TOLERANCES = {  # (rtol, atol) of allclose on each loss
-    "fp32": (1e-3, 1e-5),  # summation order only, grown by two Adam steps (the fast-path check's fp32 tolerance)
-    "tf32": (2e-2, 1e-3),  # 10-bit mantissa in matmuls and convolutions
-    "bf16": (5e-2, 1e-2),  # the fast-path check's bf16 tolerance; reported, not required
-}
-
-
-class Budget:
-    """The wall-clock budget of the whole check; parts ask before they start something long."""
-
-    def __init__(self, seconds: float) -> None:
-        self.seconds, self.start = seconds, time.perf_counter()
-
-    def left(self) -> float:
-        return self.seconds - (time.perf_counter() - self.start)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# Shared randomness and precision
-
-
-@contextlib.contextmanager
-def cpu_randomness(module: Any, seed: int):
-    """Draw the update's random numbers on the CPU, whatever the device: SAC's reparameterised noise
-    (``torch.distributions.Normal.rsample``) and the agent file's augmentations (their offsets, from a CPU
-    generator). Runs on different devices then see the same numbers."""
-    import torch.distributions.normal as normal_module
-
-    noise = torch.Generator().manual_seed(seed)
-    offsets = torch.Generator().manual_seed(seed + 1)
-    original = normal_module._standard_normal
-
-    def standard_normal(shape, dtype, device):
-        return torch.randn(shape, generator=noise, dtype=torch.float32).to(device=device, dtype=dtype)
-
-    patched = {}
-    for name in ("random_translate", "random_crop", "random_shift"):
-        fn = getattr(module, name, None)
-        if fn is not None:
-            patched[name] = fn
-            setattr(module, name, functools.partial(fn, generator=offsets))
-    normal_module._standard_normal = standard_normal
-    try:
-        yield
-    finally:
-        normal_module._standard_normal = original
-        for name, fn in patched.items():
-            setattr(module, name, fn)
-
-
-@contextlib.contextmanager
-def precision(kind: str):
-    """``fp32``: strict fp32 (no TF32 anywhere); ``tf32``: TF32 matmuls and convolutions (the agents' CUDA setting);
-    ``bf16``: fp32 outside the autocast. The previous switches are restored."""
-    before = (torch.get_float32_matmul_precision(), torch.backends.cudnn.allow_tf32)
-    torch.set_float32_matmul_precision("high" if kind == "tf32" else "highest")
-    torch.backends.cudnn.allow_tf32 = kind == "tf32"
-    try:
-        yield
-    finally:
-        torch.set_float32_matmul_precision(before[0])
-        torch.backends.cudnn.allow_tf32 = before[1]
-
-
-def small_args(module: Any, quick: bool, batch: int) -> Any:
-    """The agent's defaults at ``batch``; in --quick 32 px inputs (RAD's translate: 32 px in a 40 px canvas)."""
-    fields = module.Args.__dataclass_fields__
-    if not quick:
-        return module.Args(batch_size=batch)
-    sizes = dict(image_size=40, crop_size=32, translate_size=40) if "translate_size" in fields else dict(image_size=32)
-    return module.Args(batch_size=batch, **sizes)
-
-
-def fixed_batches(agent_args: Any, count: int, seed: int = 0) -> list[Any]:
-    buffer = synthetic_replay(agent_args.image_size or 84, seed=seed)
-    return [buffer.sample(agent_args.batch_size) for _ in range(count)]
-
-
-def to_device(batch: Any, device: str) -> Any:
-    return type(batch)(*[t.to(device) for t in batch])
-
-
-def update_losses(
-    module: Any, agent_args: Any, batches: list[Any], device: str, kind: str, channels_last: bool, seed: int = 0
-) -> dict[str, float]:
-    """Every loss of ``len(batches)`` updates from the weights of ``seed``, on ``device`` in precision ``kind``."""
-    from resact_bench.perf.fastpath import select_fast_path
-
-    with precision("tf32" if kind == "tf32" else "fp32"):
-        fast = select_fast_path(device, bf16="on" if kind == "bf16" else "off", channels_last=channels_last)
-        with precision("tf32" if kind == "tf32" else "fp32"):  # select_fast_path allowed TF32 on CUDA: undo for fp32
-            learner = make_agent_learner(module, agent_args, seed=seed, device=device)
-            fast.prepare(*[m for m in learner.values() if isinstance(m, torch.nn.Module)])
-            out = {}
-            with cpu_randomness(module, seed):
-                for step, batch in enumerate(batches, start=1):
-                    with fast.autocast():
-                        losses = module.update(to_device(batch, device), step, agent_args, **learner)
-                    out.update({f"[{step}].{k}": float(v) for k, v in losses.items()})
-    return out
-
-
-def compare(ref: dict[str, float], got: dict[str, float], rtol: float, atol: float) -> dict[str, Any]:
-    if ref.keys() != got.keys():
-        return {"status": f"failed: losses {sorted(ref)} against {sorted(got)}"}
-    diffs = {k: abs(got[k] - ref[k]) for k in ref}
-    rels = {k: (0.0 if diffs[k] == 0 else diffs[k] / abs(ref[k]) if ref[k] else math.inf) for k in ref}
-    ok = all(math.isfinite(got[k]) and diffs[k] <= atol + rtol * abs(ref[k]) for k in ref)
-    return {
-        "status": "passed" if ok else "failed",
-        "max_abs_diff": max(diffs.values()),
-        "max_rel_diff": max(rels.values()),
-        "rtol": rtol,
-        "atol": atol,
-        "losses": {k: {"ref": ref[k], "got": got[k], "rel_diff": rels[k]} for k in ref},
-    }
+# numerics
 
 
 def _row(agent: str, comparison: str, required: bool, **fields: Any) -> dict[str, Any]:
@@ -195,10 +76,12 @@ def check_numerics(args: argparse.Namespace, budget: Budget) -> dict[str, Any]:
         if cuda:
             for kind in ("fp32", "tf32"):
                 got = update_losses(module, agent_args, batches, "cuda", kind, channels_last=kind == "tf32")
-                rows.append(_row(agent, f"cuda {kind} vs cpu fp32", True, **compare(cpu_ref, got, *TOLERANCES[kind])))
+                rows.append(
+                    _row(agent, f"cuda {kind} vs cpu fp32", True, **compare_losses(cpu_ref, got, kind, f"cuda {kind}"))
+                )
             ref = update_losses(module, agent_args, batches, "cuda", "fp32", channels_last=True)
             got = update_losses(module, agent_args, batches, "cuda", "bf16", channels_last=True)
-            rows.append(_row(agent, "cuda bf16 vs cuda fp32", False, **compare(ref, got, *TOLERANCES["bf16"])))
+            rows.append(_row(agent, "cuda bf16 vs cuda fp32", False, **compare_losses(ref, got, "bf16", "cuda bf16")))
         else:
             for comparison, required in (
                 ("cuda fp32 vs cpu fp32", True),
@@ -212,7 +95,7 @@ def check_numerics(args: argparse.Namespace, budget: Budget) -> dict[str, Any]:
                     agent,
                     "cpu channels_last vs cpu fp32 (substitute)",
                     True,
-                    **compare(cpu_ref, got, *TOLERANCES["fp32"]),
+                    **compare_losses(cpu_ref, got, "fp32", "cpu channels_last"),
                 )
             )
         if budget.left() < args.reserve_s:
@@ -228,21 +111,6 @@ def check_numerics(args: argparse.Namespace, budget: Budget) -> dict[str, Any]:
         "rows": rows,
         "passed": all(r["status"] == "passed" for r in required),
     }
-
-
-def fill(buffer: Any, image_size: int, steps: int = 120, episode: int = 40, seed: int = 0) -> Any:
-    """``synthetic_replay``'s content, into ``buffer``."""
-    rng = np.random.default_rng(seed)
-    frame = (3, image_size, image_size)
-    for t in range(steps):
-        if t % episode == 0:
-            stack = np.concatenate([rng.integers(0, 256, frame, dtype=np.uint8)] * FRAME_STACK)
-            buffer.reset(stack)
-        stack = np.concatenate([stack[3:], rng.integers(0, 256, frame, dtype=np.uint8)])
-        buffer.add(
-            rng.uniform(-1, 1, 6).astype(np.float32), float(rng.standard_normal()), stack, False, (t + 1) % episode == 0
-        )
-    return buffer
 
 
 def check_replay_on_device(args: argparse.Namespace) -> dict[str, Any]:
@@ -288,264 +156,6 @@ def check_augment_on_device() -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# updates: eager and compiled
-
-
-def _sync(device: str) -> None:
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-
-
-def _time_updates(fn, buffer, agent_args, device, first_step: int, n: int) -> float:
-    batches = [buffer.sample(agent_args.batch_size, device) for _ in range(n)]
-    _sync(device)
-    start = time.perf_counter()
-    for i, batch in enumerate(batches):
-        fn(batch, first_step + i)
-    _sync(device)
-    return (time.perf_counter() - start) / n
-
-
-def sync_free(module, agent_args, learner, buffer, fast, device) -> str:
-    """Whether one eager update (its batch already on the device) makes no host sync."""
-    if not device.startswith("cuda"):
-        return NO_CUDA
-    batch = buffer.sample(agent_args.batch_size, device)
-    _sync(device)
-    torch.cuda.set_sync_debug_mode("error")
-    try:
-        with fast.autocast():
-            module.update(batch, 2, agent_args, **learner)
-    except RuntimeError as err:
-        return f"failed: {str(err).splitlines()[0][:200]}"
-    finally:
-        torch.cuda.set_sync_debug_mode("default")
-    return "passed"
-
-
-def time_updates(args: argparse.Namespace, budget: Budget) -> dict[str, Any]:
-    from resact_bench.replay.buffer import ReplayBuffer
-
-    device = "cuda" if torch.cuda.is_available() else "cpu"
-    rows, compiled_fns = [], {}
-    for agent in args.agents:
-        module = load_agent(agent)
-        agent_args = small_args(module, args.quick, args.update_batch)
-        size = agent_args.image_size or 84
-        learner, fast = prepared_learner(module, agent_args, device=device, bf16="off")
-        buffer = fill(
-            ReplayBuffer(400, (3, size, size), FRAME_STACK, 6, seed=0, device=device if device != "cpu" else None),
-            size,
-            steps=300,
-            episode=50,
-        )
-
-        def eager(batch, step, module=module, agent_args=agent_args, learner=learner, fast=fast):
-            with fast.autocast():
-                return module.update(batch, step, agent_args, **learner)
-
-        _time_updates(eager, buffer, agent_args, device, 1, args.warmup)
-        eager_s = _time_updates(eager, buffer, agent_args, device, 1 + args.warmup, args.timed_updates)
-        row = {
-            "agent": agent,
-            "device": device,
-            "batch": agent_args.batch_size,
-            "image_size": size,
-            "eager_ms": 1e3 * eager_s,
-            "sync_free": sync_free(module, agent_args, learner, buffer, fast, device),
-        }
-        rows.append(row)
-        compiled_fns[agent] = (module, agent_args, learner, fast, buffer)
-    return {"device": device, "rows": rows, "_compile_inputs": compiled_fns}
-
-
-def time_compiled(args: argparse.Namespace, budget: Budget, updates: dict[str, Any]) -> None:
-    """``torch.compile`` of each agent's ``update``, timed after its compilation; in the ``updates`` rows."""
-    inputs = updates.pop("_compile_inputs")
-    device = updates["device"]
-    if device == "cpu" and not args.compile_on_cpu:
-        for row in updates["rows"]:
-            row["compile_status"] = f"{NO_CUDA} (torch.compile is timed on CUDA; --compile-on-cpu to force)"
-        return
-    import torch._dynamo
-
-    for row in updates["rows"]:
-        if budget.left() < args.compile_reserve_s:
-            row["compile_status"] = "skipped: time budget"
-            continue
-        module, agent_args, learner, fast, buffer = inputs[row["agent"]]
-        torch._dynamo.reset()
-        compiled = torch.compile(module.update, backend=args.compile_backend)
-
-        def step_fn(batch, step, compiled=compiled, agent_args=agent_args, learner=learner, fast=fast):
-            with fast.autocast():
-                return compiled(batch, step, agent_args, **learner)
-
-        try:
-            start = time.perf_counter()
-            _time_updates(step_fn, buffer, agent_args, device, 1, 4)  # compiles: critic-only and actor steps
-            row["compile_s"] = time.perf_counter() - start
-            row["compiled_ms"] = 1e3 * _time_updates(step_fn, buffer, agent_args, device, 5, args.timed_updates)
-            row["speedup"] = row["eager_ms"] / row["compiled_ms"]
-            counters = torch._dynamo.utils.counters
-            row["graphs"] = int(counters["stats"].get("unique_graphs", 0))
-            row["graph_breaks"] = int(sum(counters["graph_break"].values()))
-            row["compile_status"] = f"compiled ({args.compile_backend})"
-        except Exception as err:  # noqa: BLE001 (a compiler failure is a result, recorded)
-            row["compile_status"] = (
-                f"failed: {type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}"
-            )
-
-
-# ---------------------------------------------------------------------------------------------------------------------
-# end to end and concurrency: agent processes
-
-
-def run_flags(args: argparse.Namespace, device: str, seed: int, out_dir: Path) -> list[str]:
-    """A short run: ``L`` env steps of random actions, then ``L`` of learning, evaluated (1 short episode) at ``L`` and
-    ``2 L``: the learning phase's speed is the env steps between the two records over their wall times."""
-    steps = args.e2e_learning_env_steps
-    if args.quick:
-        sizes = ["--batch-size", "8"]
-        if args.e2e_agent.startswith(("rad", "deeprad")):
-            sizes += ["--image-size", "36", "--crop-size", "32", "--translate-size", "36"]
-        else:
-            sizes += ["--image-size", "32"]
-        episode = 40
-    else:
-        sizes, episode = [], 200
-    return [
-        "--env",
-        E2E_TASK,
-        "--device",
-        device,
-        "--seed",
-        str(seed),
-        "--total-timesteps",
-        str(2 * steps),
-        "--learning-starts",
-        str(steps),
-        "--eval-every",
-        str(steps),
-        "--eval-episodes",
-        "1",
-        "--episode-env-steps",
-        str(episode),
-        "--buffer-size",
-        "10000",
-        "--checkpoint-every",
-        "0",
-        "--out-dir",
-        str(out_dir),
-        *sizes,
-    ]
-
-
-def start_runs(args: argparse.Namespace, device: str, n: int, base: Path) -> list[dict[str, Any]]:
-    from resact_bench.perf.threads import policy_env
-
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
-    env.update(policy_env(device, environ={}))
-    env.setdefault("MUJOCO_GL", "egl")
-    runs = []
-    for seed in range(1, n + 1):
-        out_dir = base / f"n{n}-seed{seed}"
-        log = open(base / f"n{n}-seed{seed}.log", "w")  # noqa: SIM115 (closed in wait_runs)
-        cmd = [sys.executable, str(REPO / "agents" / f"{args.e2e_agent}.py"), *run_flags(args, device, seed, out_dir)]
-        runs.append(
-            {
-                "proc": subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT),
-                "log": log,
-                "out_dir": out_dir,
-                "seed": seed,
-                "start": time.perf_counter(),
-            }
-        )
-    return runs
-
-
-def wait_runs(args: argparse.Namespace, runs: list[dict[str, Any]], timeout: float) -> list[dict[str, Any]]:
-    results = []
-    deadline = time.perf_counter() + timeout
-    for run in runs:
-        try:
-            run["proc"].wait(timeout=max(1.0, deadline - time.perf_counter()))
-        except subprocess.TimeoutExpired:
-            run["proc"].kill()
-            run["proc"].wait()
-        wall = time.perf_counter() - run["start"]
-        run["log"].close()
-        result = {"seed": run["seed"], "returncode": run["proc"].returncode, "wall_s": wall}
-        evals = run["out_dir"] / args.e2e_agent / E2E_TASK.replace("/", "__") / f"seed{run['seed']}" / "evals.jsonl"
-        if run["proc"].returncode != 0 or not evals.is_file():
-            result["status"] = f"failed: exit {run['proc'].returncode}: " + Path(run["log"].name).read_text()[
-                -600:
-            ].replace("\n", " | ")
-        else:
-            records = [json.loads(line) for line in evals.read_text().splitlines()]
-            learn = [r for r in records if r["env_steps"] >= args.e2e_learning_env_steps]
-            first, last = learn[0], learn[-1]
-            result.update(
-                status="passed",
-                evals=[(r["env_steps"], r["wall_time_s"]) for r in records],
-                learning_env_steps=last["env_steps"] - first["env_steps"],
-                learning_s=last["wall_time_s"] - first["wall_time_s"],
-            )
-            result["sps"] = result["learning_env_steps"] / result["learning_s"] if result["learning_s"] > 0 else None
-        results.append(result)
-    return results
-
-
-def end_to_end(args: argparse.Namespace, budget: Budget, counts: tuple[int, ...]) -> tuple[dict, dict]:
-    device = "cuda" if torch.cuda.is_available() else "cpu"
-    substitute = None if device == "cuda" else "substitute: cpu (no CUDA)"
-    rows = []
-    with tempfile.TemporaryDirectory(prefix="resact-gpu-check-") as tmp:
-        for n in counts:
-            if budget.left() < (args.reserve_s if n == 1 else args.concurrency_reserve_s * math.log2(2 * n)):
-                rows.append({"processes": n, "status": "skipped: time budget"})
-                continue
-            results = wait_runs(args, start_runs(args, device, n, Path(tmp)), timeout=max(30.0, budget.left()))
-            sps = [r.get("sps") for r in results]
-            ok = all(r["status"] == "passed" and r.get("sps") for r in results)
-            rows.append(
-                {
-                    "processes": n,
-                    "status": "passed" if ok else "failed",
-                    "runs": results,
-                    "sps": sps,
-                    "mean_sps": float(np.mean(sps)) if ok else None,
-                    "wall_s": [r["wall_s"] for r in results],
-                }
-            )
-    solo = rows[0].get("mean_sps") if rows and rows[0].get("processes") == 1 else None
-    for row in rows:
-        if row.get("mean_sps") and solo:
-            row["each_over_solo"] = [s / solo for s in row["sps"]]
-            row["worst_over_solo"] = min(row["each_over_solo"])
-            row["total_over_solo"] = sum(row["sps"]) / solo
-    flags = run_flags(args, device, 1, Path("OUT"))
-    e2e = {
-        "agent": args.e2e_agent,
-        "task": E2E_TASK,
-        "device": device,
-        "flags": flags,
-        "mujoco_gl": "egl",
-        **({"substitute": substitute} if substitute else {}),
-        "row": rows[0] if rows else None,
-    }
-    concurrency = {
-        "agent": args.e2e_agent,
-        "device": device,
-        "flags": flags,
-        "counts": list(counts),
-        **({"substitute": substitute} if substitute else {}),
-        "rows": rows,
-    }
-    return e2e, concurrency
-
-
-# ---------------------------------------------------------------------------------------------------------------------
 # Output
 
 
@@ -555,7 +165,7 @@ def machine() -> dict[str, Any]:
         "cuda": torch.cuda.is_available(),
         "python": platform.python_version(),
         "platform": platform.platform(),
-        "cpu_cores": os.cpu_count(),
+        "cpu_cores": hardware.logical_cores(),
         "torch_cuda_version": torch.version.cuda,
         "cudnn": torch.backends.cudnn.version() if torch.backends.cudnn.is_available() else None,
     }
@@ -695,10 +305,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--compile-backend", default="inductor", help="torch.compile backend (default inductor)")
     p.add_argument("--compile-on-cpu", action="store_true", help="also compile without CUDA (slow)")
     args = p.parse_args(argv)
-    args.parts = [s.strip() for s in args.parts.split(",") if s.strip()]
-    unknown = [s for s in args.parts if s not in PARTS]
-    if unknown:
-        p.error(f"--parts: unknown {unknown}; choose from {', '.join(PARTS)}")
+    args.parts = parse_names(p, args.parts, PARTS, "--parts")
     args.agents = [a.strip() for a in args.agents.split(",") if a.strip()]
     args.counts = (1, 2) if args.quick and args.counts == "1,2,4,8" else tuple(int(c) for c in args.counts.split(","))
     if args.e2e_learning_env_steps is None:
@@ -725,20 +332,17 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     print(keep_freed_memory(), flush=True)  # as a training run does (TrainingRun): the CPU updates timed are a run's
     budget = Budget(args.budget_s)
-    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     skipped = {"rows": [], "status": "skipped: not in --parts"}
-    result: dict[str, Any] = {
-        "schema": SCHEMA,
-        "command": [Path(sys.executable).name, *sys.argv],
-        "started_at": started,
-        "quick": args.quick,
-        "machine": machine(),
-        "complete": False,
-        "numerics": {**skipped, "passed": True},
-        "updates": dict(skipped),
-        "end_to_end": {"row": None, **skipped},
-        "concurrency": dict(skipped),
-    }
+    result: dict[str, Any] = result_header(
+        SCHEMA,
+        args.quick,
+        machine=machine(),
+        complete=False,
+        numerics={**skipped, "passed": True},
+        updates=dict(skipped),
+        end_to_end={"row": None, **skipped},
+        concurrency=dict(skipped),
+    )
     if "numerics" in args.parts:
         result["numerics"] = check_numerics(args, budget)
         write(args, result, budget)

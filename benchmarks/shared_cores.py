@@ -23,7 +23,6 @@ then ``configure_threads("cpu")``), ``as-is`` no thread variable at all (whateve
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
 import platform
@@ -36,6 +35,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from resact_bench.perf.hardware import available_cores, load_average
+
+# beside this file (a script's folder is first on sys.path)
+from report import format_table as section_table
+from report import parse_names, result_header, run_sections, write_json
+from shared_cores_workers import WORKERS
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1
@@ -51,15 +57,9 @@ LOADED_AGENT = "deeprad_resact"
 # Thread policies: environment variables for a subprocess
 
 
-def cores() -> int:
-    from resact_bench.perf.hardware import available_cores
-
-    return available_cores()
-
-
 def policy_vars(name: str) -> dict[str, str]:
     """The thread variables of policy ``name`` (the module's docstring); every other thread variable is unset."""
-    n = str(cores())
+    n = str(available_cores())
     if name == "spin":
         return {"OMP_NUM_THREADS": n, "GOMP_SPINCOUNT": "300000"}
     if name == "passive":
@@ -82,12 +82,6 @@ def policy_environ(name: str) -> dict[str, str]:
     env.update(policy_vars(name))
     env.setdefault("MUJOCO_GL", os.environ.get("MUJOCO_GL", "egl"))
     return env
-
-
-def loadavg() -> list[float] | None:
-    from resact_bench.perf.hardware import load_average
-
-    return load_average()
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -192,136 +186,6 @@ def _worker(kind: str, policy: str, config: dict[str, Any], timeout: float = 900
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _timings(fn, repeats: int, number: int) -> dict[str, Any]:
-    """Seconds per call of ``fn`` over ``repeats`` blocks of ``number`` calls (one warm-up call first)."""
-    fn()
-    blocks, cpu = [], []
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        for _ in range(number):
-            fn()
-        blocks.append((time.perf_counter() - start) / number)
-        cpu.append((time.process_time() - start_cpu) / number)
-    return {
-        "median_s": float(np.median(blocks)),
-        "best_s": float(min(blocks)),
-        "blocks_s": blocks,
-        "cores_used": float(np.sum(cpu) / np.sum(blocks)),
-        "number": number,
-    }
-
-
-def worker_lone(config: dict[str, Any]) -> dict[str, Any]:
-    import torch
-
-    from resact_bench.agent_files import load_agent, seconds_per_update
-    from resact_bench.perf.allocator import keep_freed_memory
-
-    keep_freed_memory()  # as a training run does (TrainingRun): the update timed is a run's
-    module = load_agent(config["agent"])
-    agent_args = module.Args(
-        batch_size=config["batch"], **({"image_size": config["image_size"]} if config.get("image_size") else {})
-    )
-    seconds = [
-        seconds_per_update(module, agent_args, "cpu", updates=config["updates"]) for _ in range(config["repeats"])
-    ]
-    return {
-        "seconds": seconds,
-        "median_s": float(np.median(seconds)),
-        "best_s": min(seconds),
-        "torch_threads": torch.get_num_threads(),
-    }
-
-
-# REFERENCE: the official code's translate (RAD's data_augs.random_translate, which ResAct's code uses), numpy, one
-# Python iteration per sample, called on o_t, o_{t+1} (and o_{t-1}) with the same offsets. Written here in our words.
-def reference_translate_loop(imgs: list[np.ndarray], size: int, rng: np.random.Generator) -> list[np.ndarray]:
-    """REFERENCE: each sample of each array pasted at one random offset per sample in a zero ``size`` canvas."""
-    n, c, h, w = imgs[0].shape
-    tops, lefts = rng.integers(0, size - h + 1, n), rng.integers(0, size - w + 1, n)
-    outs = [np.zeros((n, c, size, size), dtype=x.dtype) for x in imgs]
-    for out, x in zip(outs, imgs):
-        for i in range(n):
-            out[i, :, tops[i] : tops[i] + h, lefts[i] : lefts[i] + w] = x[i]
-    return outs
-
-
-# PREVIOUS: resact_bench.augment.random_translate before it had a host path: a zero pad, then one index_select over an
-# as_strided view of all windows, which copies the windows one sample at a time, each copy a parallel region.
-def previous_translate(imgs, size: int, generator):
-    import torch
-    import torch.nn.functional as F
-
-    b, _, h, w = imgs[0].shape
-    ph, pw = size - h, size - w
-    top = ph - torch.randint(0, ph + 1, (b,), generator=generator)
-    left = pw - torch.randint(0, pw + 1, (b,), generator=generator)
-    outs = []
-    for x in imgs:
-        x = F.pad(x, (pw, pw, ph, ph)).contiguous()
-        _, c, hh, ww = x.shape
-        extent = (c - 1) * hh * ww + (size - 1) * ww + size
-        windows = x.view(-1).as_strided((x.numel() - extent + 1, c, size, size), (1, hh * ww, ww, 1))
-        outs.append(windows.index_select(0, torch.arange(b) * (c * hh * ww) + top * ww + left))
-    return outs
-
-
-def worker_loaded(config: dict[str, Any]) -> dict[str, Any]:
-    import torch
-
-    from resact_bench.agent_files import load_agent, prepared_learner, synthetic_replay
-    from resact_bench.augment import center_crop, center_translate, random_translate
-
-    module = load_agent(config["agent"])
-    agent_args = module.Args(batch_size=config["batch"])
-    size, crop, canvas = agent_args.image_size, agent_args.crop_size, agent_args.translate_size
-    buffer = synthetic_replay(size, steps=200)
-    gen = torch.Generator().manual_seed(0)
-    rng = np.random.default_rng(0)
-    batch = buffer.sample(config["batch"])
-    frames = center_crop(batch.prev_obs, batch.obs, batch.next_obs, out_size=crop)
-    arrays = [f.numpy() for f in frames]
-    learner, fast = prepared_learner(module, agent_args, bf16="off")
-    actor = learner["actor"]
-    obs = {
-        "pixels": batch.obs[0].numpy(),
-        "prev_pixels": batch.prev_obs[0].numpy(),
-        "prev_action": batch.prev_action[0].numpy(),
-    }
-
-    def sample_augment():
-        b = buffer.sample(config["batch"])
-        cropped = center_crop(b.prev_obs, b.obs, b.next_obs, out_size=crop)
-        return random_translate(*cropped, out_size=canvas, generator=gen)
-
-    def act():  # the agent's act(obs, deterministic=True)
-        pixels = torch.as_tensor(obs["pixels"]).unsqueeze(0)
-        prev_pixels = torch.as_tensor(obs["prev_pixels"]).unsqueeze(0)
-        prev_action = torch.as_tensor(obs["prev_action"]).unsqueeze(0)
-        pixels, prev_pixels = center_crop(pixels, prev_pixels, out_size=crop)
-        pixels, prev_pixels = center_translate(pixels, prev_pixels, out_size=canvas)
-        with torch.no_grad():
-            return torch.tanh(actor(pixels, prev_pixels, prev_action)[0])[0].numpy()
-
-    ops = {
-        "sample": lambda: buffer.sample(config["batch"]),
-        "augment": lambda: random_translate(*frames, out_size=canvas, generator=gen),
-        "sample+augment": sample_augment,
-        "batch-1 forward": act,
-    }
-    if config.get("references"):
-        ops["numpy translate loop (REFERENCE)"] = lambda: reference_translate_loop(arrays, canvas, rng)
-        ops["previous augment"] = lambda: previous_translate(frames, canvas, gen)
-    repeats, number = config["repeats"], config["number"]
-    out = {"torch_threads": torch.get_num_threads(), "ops": {}}
-    for name, fn in ops.items():  # previous augment: a few calls only, it can take seconds each under load
-        out["ops"][name] = _timings(fn, repeats, max(1, number // 4) if name == "previous augment" else number)
-    return out
-
-
-WORKERS = {"lone": worker_lone, "loaded": worker_loaded}
-
-
 # ---------------------------------------------------------------------------------------------------------------------
 # lone and loaded
 
@@ -401,7 +265,7 @@ def bench_loaded(args: argparse.Namespace) -> dict[str, Any]:
     }
     policies = args.loaded_policies
     results = {}
-    with BusyHelper(cores()) as helper:
+    with BusyHelper(available_cores()) as helper:
         for policy in policies:
             results[policy] = _worker("loaded", policy, {**config, "references": True})
         busy = [p.poll() is None for p in helper.procs]
@@ -429,7 +293,7 @@ def bench_loaded(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "reference": "the same op with 1 torch thread (over 1 thread), and the numpy translate loop (over loop), "
         "under the same load",
-        "notes": f"{cores()} busy-loop processes (one per core, started by the bench, still busy at the end: "
+        "notes": f"{available_cores()} busy-loop processes (one per core, started by the bench, still busy at the end: "
         f"{all(busy)}) beside {LOADED_AGENT}'s host work: sample = ReplayBuffer.sample({batch}) of 108 px "
         f"frame stacks; augment = RAD's translate 100->108 of o_(t-1), o_t, o_(t+1) (after the central "
         f"crop); batch-1 forward = the agent's act(): crop, canvas, actor mean (channels_last); medians of "
@@ -476,37 +340,8 @@ COLUMNS = {
 }
 
 
-def _cell(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, dict):
-        return " ".join(f"{k}={v}" for k, v in value.items()) or "(none)"
-    if isinstance(value, list):
-        return ", ".join(_cell(v) for v in value)
-    if isinstance(value, float):
-        if value >= 1000:
-            return f"{value:,.0f}"
-        if value >= 100:
-            return f"{value:.1f}"
-        return f"{value:.2f}" if value >= 10 else f"{value:.3g}"
-    return str(value)
-
-
 def format_table(name: str, section: dict[str, Any]) -> str:
-    columns = COLUMNS[name]
-    header = [label for _, label in columns]
-    body = [[_cell(row.get(key)) for key, _ in columns] for row in section["rows"]]
-    widths = [max(len(h), *(len(r[i]) for r in body)) if body else len(h) for i, h in enumerate(header)]
-    lines = [
-        f"## {name}",
-        f"reference: {section['reference']}",
-        f"notes: {section['notes']}",
-        "",
-        "| " + " | ".join(h.ljust(w) for h, w in zip(header, widths)) + " |",
-        "|" + "|".join("-" * (w + 2) for w in widths) + "|",
-    ]
-    lines += ["| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |" for r in body]
-    return "\n".join(lines)
+    return section_table(name, section, COLUMNS[name])
 
 
 RUNNERS = {"pair": bench_pair, "lone": bench_lone, "loaded": bench_loaded}
@@ -520,12 +355,12 @@ def machine() -> dict[str, Any]:
 
     return {
         "cpu": provenance.host()["cpu"],
-        "cores": cores(),
+        "cores": available_cores(),
         "torch_version": torch.__version__,
         "python": platform.python_version(),
         "thread_env": {k: os.environ.get(k) for k in THREAD_VARS},
         "git_commit": provenance.git_state(REPO)["git_commit"],
-        "loadavg_at_start": loadavg(),
+        "loadavg_at_start": load_average(),
     }
 
 
@@ -562,11 +397,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
     parser.add_argument("--worker-config", default="{}", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    sections = [s.strip() for s in args.sections.split(",") if s.strip()]
-    unknown = [s for s in sections if s not in SECTIONS]
-    if unknown or not sections:
-        parser.error(f"--sections: unknown {unknown}; choose from {', '.join(SECTIONS)}")
-    args.sections = sections
+    args.sections = parse_names(parser, args.sections, SECTIONS, "--sections")
     args.rounds = args.rounds or (1 if args.quick else 2)
     args.policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     args.loaded_policies = [p.strip() for p in args.loaded_policies.split(",") if p.strip()]
@@ -596,25 +427,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
         for name, section in result["sections"].items():
             print(format_table(name, section) + "\n")
         return None
-    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    result = {
-        "schema": SCHEMA,
-        "command": [Path(sys.executable).name, *sys.argv],
-        "started_at": started,
-        "quick": args.quick,
-        "machine": machine(),
-        "sections": {},
-    }
-    for name in args.sections:
-        start, before = time.perf_counter(), loadavg()
-        section = RUNNERS[name](args)
-        section.update(wall_s=time.perf_counter() - start, loadavg_before=before, loadavg_after=loadavg())
-        result["sections"][name] = section
-        print(format_table(name, section) + "\n", flush=True)
+    result = result_header(SCHEMA, args.quick, machine=machine(), sections={})
+    run_sections(result, args.sections, lambda name: RUNNERS[name](args), format_table)
     if str(args.out) != "-":
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=1, allow_nan=False, default=float) + "\n")
-        print(f"wrote {args.out}")
+        write_json(args.out, result)
     return result
 
 

@@ -99,8 +99,9 @@ def test_the_compile_harness_runs_on_cpu(tmp_path):
     assert row["compile_status"] == "compiled (eager)" and row["compiled_ms"] > 0 and row["graphs"] >= 1
 
 
-def _load_check():
-    spec = importlib.util.spec_from_file_location("gpu_check_for_tests", CHECK)
+def _load_numerics():
+    """``benchmarks/agent_numerics.py``, the check's inputs (it imports only the library)."""
+    spec = importlib.util.spec_from_file_location("agent_numerics_for_tests", CHECK.parent / "agent_numerics.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -115,7 +116,7 @@ def test_an_update_on_cuda_makes_no_host_sync(name):
     from resact_bench.perf.fastpath import select_fast_path
     from resact_bench.replay.buffer import ReplayBuffer
 
-    check = _load_check()
+    check = _load_numerics()
     module = load_agent(name)
     args = check.small_args(module, True, 8)
     size = args.image_size

@@ -1,6 +1,6 @@
 """The learner's fast path (--channels-last, --bf16) against plain fp32, on every agent's own update.
 
-``benchmarks/bench.py``'s ``check_agent_fast_path`` builds an agent's learner (``make_learner``), runs two updates
+``benchmarks/agent_numerics.py``'s ``check_agent_fast_path`` builds an agent's learner (``make_learner``), runs two updates
 (critic only, then with the delayed actor) from the same weights on the same fixed batches in fp32 and in the fast
 setting, and compares every loss (``resact_bench.perf.fp32_check.check_against_fp32``). The benchmark's learner section runs
 the same check at batch 128 beside its timings.
@@ -14,21 +14,20 @@ import pytest
 import torch
 
 from resact_bench.perf.fastpath import select_fast_path
+from resact_bench.perf.fp32_check import TOLERANCES
 
 from .conftest import AGENTS, REPO, load_agent
 
-_spec = importlib.util.spec_from_file_location("bench_for_tests", REPO / "benchmarks" / "bench.py")
-bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench)
+_spec = importlib.util.spec_from_file_location("agent_numerics_for_tests", REPO / "benchmarks" / "agent_numerics.py")
+numerics = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(numerics)
 
 BATCH = 4
 
 
 def small_args(module):
     """The agent's defaults at batch 4 on 32 px inputs (RAD's translate: a 32 px window in a 40 px canvas)."""
-    fields = module.Args.__dataclass_fields__
-    sizes = dict(image_size=40, crop_size=32, translate_size=40) if "translate_size" in fields else dict(image_size=32)
-    return module.Args(batch_size=BATCH, **sizes)
+    return numerics.small_args(module, True, BATCH)
 
 
 @pytest.mark.parametrize("name", AGENTS)
@@ -39,7 +38,7 @@ def test_fast_path_losses_match_fp32(name):
     # fp32 by more than this tolerance (next test); the benchmark's learner section measures it.
     fast = select_fast_path("cpu", bf16="off")
     assert fast.channels_last and fast.dtype == torch.float32
-    check = bench.check_agent_fast_path(module, small_args(module), fast, BATCH)
+    check = numerics.check_agent_fast_path(module, small_args(module), fast, BATCH)
     assert check.passed, str(check)
     assert check.outputs and all(key.startswith(("[0].losses/", "[1].losses/")) for key in check.outputs)
     assert "[1].losses/actor_loss" in check.outputs and "[0].losses/actor_loss" not in check.outputs  # delayed actor
@@ -52,8 +51,8 @@ def test_the_check_catches_a_lower_precision():
     module = load_agent("sac_pixel")
     fast = select_fast_path("cpu", bf16="on")
     assert fast.dtype == torch.bfloat16
-    check = bench.check_agent_fast_path(module, small_args(module), fast, BATCH)
-    rtol, atol = bench.fast_path_tolerance(select_fast_path("cpu", bf16="off"))
+    check = numerics.check_agent_fast_path(module, small_args(module), fast, BATCH)
+    rtol, atol = TOLERANCES["fp32"]
     assert check.max_rel_diff > rtol and check.max_abs_diff > atol, str(check)
 
 
@@ -61,5 +60,5 @@ def test_update_is_deterministic_given_the_seed():
     """The same learner seed and batches give bit-identical losses (the check's reference is reproducible)."""
     module = load_agent("rad_resact")
     plain = select_fast_path("cpu", bf16="off", channels_last=False)
-    check = bench.check_agent_fast_path(module, small_args(module), plain, BATCH)
+    check = numerics.check_agent_fast_path(module, small_args(module), plain, BATCH)
     assert check.passed and check.max_abs_diff == 0.0, str(check)

@@ -14,9 +14,8 @@ cut at once, with no per-sample Python loop:
 - **On the host** (CPU tensors of a dtype numpy holds, without grad: the agents' uint8 frames), by numpy, in one
   thread: one fancy-index gather (crop, shift) or scatter (translate, straight into the zero canvas, no padded copy)
   over a strided view of all windows. Host-side batch work stays off torch's OpenMP pool, whose parallel regions
-  each wait for a descheduled thread when another process holds a core: the torch gather below, which copies window
-  by window, took 1.5 s instead of 19 ms for a batch-128 translate on a shared 2-core machine
-  (``benchmarks/README.md``, "Shared cores").
+  each wait for a descheduled thread when another process holds a core: there the torch gather below, which copies
+  window by window, collapsed (``benchmarks/README.md``, "Shared cores", has the figures).
 - **On a device** (and for dtypes numpy lacks, e.g. bfloat16), by one ``index_select`` over a strided view of all
   windows: one kernel on a GPU.
 

@@ -7,8 +7,9 @@ the autocast context.
 - ``autocast(dtype, device)``: ``torch.autocast`` for bf16/fp16, a no-op context for fp32.
 
 Why per machine: bf16 is fast only with bf16 arithmetic in hardware; elsewhere oneDNN emulates it or falls back to
-reference kernels, slower than fp32 (``benchmarks/README.md``, "What these say", has the measurements). So the choice
-is made from the CPU's flags (``resact_bench.perf.hardware``) and recorded with its reason.
+reference kernels, slower than fp32 (``benchmarks/README.md``, "Figures behind the code's choices", has the
+measurements). So the choice is made from the CPU's flags (``resact_bench.perf.hardware``) and recorded with its
+reason.
 """
 
 from __future__ import annotations

@@ -73,8 +73,9 @@ DEFAULTS: dict[str, Any] = {
 }
 
 MAX_IMAGE_SIZE = 1024
-"""Largest ``image_size``: pygame draws every frame on the CPU (0.2 s a step at 1024 px, 1 s at 2048), and the view
-spans ``view_length_m`` of road whatever the size, so larger frames only cost time."""
+"""Largest ``image_size``: pygame draws every frame on the CPU (``benchmarks/README.md``, "Figures behind the code's
+choices", has the costs), and the view spans ``view_length_m`` of road whatever the size, so larger frames only cost
+time."""
 
 CAMERAS = (0, "top_down")
 """The one camera: highway-env's top-down view centred on the ego car (id 0)."""

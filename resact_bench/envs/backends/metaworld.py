@@ -18,7 +18,7 @@ it, small wrappers fix what pixel RL needs:
 
 Table kwargs: ``env_name`` (a v3 name, e.g. ``"reach-v3"``), ``task_set_seed`` (seed of the 50 MT1 variants: part of
 the task definition, not of the run; default 0) and ``fast_render`` (default false: shadows off and no multisampling,
-4-6x faster frames that differ from the default look; an explicit, recorded choice, for smoke tests). Actions are
+faster frames that differ from the default look; an explicit, recorded choice, for smoke tests). Actions are
 Meta-World's ``[dx, dy, dz, gripper]`` in [-1, 1] (hand moves up to 1 cm per step). Reward: Meta-World's v2 shaped
 reward, in [0, 10] per step. Episodes are ``max_path_length = 500`` steps at most (the table's
 ``episode_env_steps``); Meta-World never terminates. ``image_size`` is at most ``MAX_IMAGE_SIZE`` (1024).
@@ -56,8 +56,9 @@ MAX_PATH_LENGTH = 500
 """Meta-World's episode length; its envs refuse to step past it."""
 
 MAX_IMAGE_SIZE = 1024
-"""Largest ``image_size``: MuJoCo renders larger frames, but at seconds per step (2 s at 1024 px, 19 s at 4096 px
-on a CPU renderer), far past what pixel RL uses (64-128 px)."""
+"""Largest ``image_size``: MuJoCo renders larger frames, but at seconds per step on a CPU renderer, far past what pixel
+RL uses (64-128 px). ``benchmarks/README.md``, "Figures behind the code's choices", has the costs (and
+``fast_render``'s)."""
 
 _KWARGS = {"env_name": None, "task_set_seed": 0, "fast_render": False}
 

@@ -56,8 +56,8 @@ __all__ = [
 
 
 MAX_IMAGE_SIZE = 512
-"""Largest ``image_size``: the tiny renderer draws on the CPU, 0.3 s a frame at 512 px and 2.6 s at 1024 (the cost
-grows with the pixels), and a frame is drawn every agent step."""
+"""Largest ``image_size``: the tiny renderer draws on the CPU, at a cost that grows with the pixels, and a frame is
+drawn every agent step (``benchmarks/README.md``, "Figures behind the code's choices", has the costs)."""
 
 
 class BulletPixelEnv(gym.Env):

@@ -1,4 +1,4 @@
-"""Speed without changing the numerics by default: one probe of the machine (``hardware``), the thread policy
-(``threads``, read before torch loads), precision (``precision``: bf16, TF32, autocast), the CPU/GPU fast path
-(``fastpath``) and the one check that judges a fast path against fp32 (``fp32_check``), the CUDA allocator policy
+"""Speed without changing the numerics by default: what the machine is (``hardware``), the thread policy
+(``threads``, read before torch loads), the update's precision (``precision``), the CPU/GPU fast setting
+(``fastpath``) and the check that it computes what fp32 computes (``fp32_check``), the C allocator policy
 (``allocator``) and small torch helpers (``torch_utils``)."""

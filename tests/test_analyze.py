@@ -26,9 +26,10 @@ from resact_bench.agent_files import AGENTS as AGENT_FILES
 from resact_bench.analyze.attention import attention, attention_map
 from resact_bench.analyze.mad import mad
 from resact_bench.analyze.residuals import residuals
-from resact_bench.analyze.rollout import AnalysisError, load_policy, rollout
+from resact_bench.analyze.rollout import load_policy, rollout
 from resact_bench.analyze.tsne import embed, tsne
 from resact_bench.cli import main as cli_main
+from resact_bench.errors import AnalysisError
 from resact_bench.training.runlog import read_evals, run_dir_for
 
 REPO = Path(__file__).resolve().parent.parent

@@ -10,13 +10,11 @@ import numpy as np
 import pytest
 import torch
 
+from resact_bench.errors import CheckpointError, NonFiniteLossError, ResumeError
 from resact_bench.training.checkpoint import (
     CHECKPOINT_FORMAT,
-    CheckpointError,
     CheckpointSchedule,
     Counters,
-    NonFiniteLossError,
-    ResumeError,
     check_finite,
     episode_seed,
     load_checkpoint,
@@ -364,7 +362,7 @@ def test_a_resume_refuses_a_checkpoint_whose_evaluations_are_missing(tmp_path):
 def test_a_full_disk_names_the_folder_and_the_resume_step_and_leaves_no_temporary_file(tmp_path, monkeypatch, how):
     import errno
 
-    from resact_bench.training.checkpoint import DiskFullError
+    from resact_bench.errors import DiskFullError
 
     save_checkpoint(tmp_path, {"env_steps": 10, "w": torch.ones(3)})
     before = (tmp_path / "checkpoint.pt").read_bytes()

@@ -6,9 +6,9 @@ import dataclasses
 
 import pytest
 
-from resact_bench.errors import UnknownTaskError
+from resact_bench.errors import UnknownPresetError, UnknownTaskError
 from resact_bench.training import presets
-from resact_bench.training.presets import PRESETS, UnknownPresetError, cli, preset_args, resolve
+from resact_bench.training.presets import PRESETS, cli, preset_args, resolve
 
 
 @dataclasses.dataclass

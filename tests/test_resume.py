@@ -25,7 +25,8 @@ from pathlib import Path
 
 import pytest
 
-from resact_bench.training.checkpoint import CheckpointError, load_checkpoint, verify_checkpoint
+from resact_bench.errors import CheckpointError
+from resact_bench.training.checkpoint import load_checkpoint, verify_checkpoint
 from resact_bench.training.runlog import read_evals, run_dir_for
 
 REPO = Path(__file__).resolve().parent.parent
@@ -330,10 +331,7 @@ def test_a_nan_loss_stops_the_run_and_the_last_checkpoint_still_loads(tmp_path):
     output, _ = proc.communicate(timeout=300)
     run_dir = run_dir_for(out_dir, "sac_pixel", "mine/nan_after", 1)
     assert proc.returncode != 0, output[-3000:]
-    assert (
-        "resact_bench.training.checkpoint.NonFiniteLossError: training stopped: loss losses/qf_loss=nan at env step"
-        in output
-    )
+    assert "resact_bench.errors.NonFiniteLossError: training stopped: loss losses/qf_loss=nan at env step" in output
     checkpoint = load_checkpoint(run_dir)  # the last good checkpoint: untouched, and complete
     assert f"The last good checkpoint is {run_dir / 'checkpoint.pt'} (env step {checkpoint['env_steps']})" in output
     assert checkpoint["env_steps"] >= 16

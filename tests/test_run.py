@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from resact_bench.training.checkpoint import NonFiniteLossError, verify_checkpoint
+from resact_bench.errors import NonFiniteLossError
+from resact_bench.training.checkpoint import verify_checkpoint
 from resact_bench.training.run import DeferredLossCheck, RunArgs, TrainingRun
 
 

@@ -143,7 +143,8 @@ def test_one_process_shares_its_lock_and_releases_it_with_the_last_user(tmp_path
 
 
 def test_a_symlinked_lock_is_refused_and_its_target_untouched(tmp_path):
-    from resact_bench.training.runlock import UnsafeLockFileError, lock_file_problem
+    from resact_bench.errors import UnsafeLockFileError
+    from resact_bench.training.runlock import lock_file_problem
 
     target = tmp_path / "precious.txt"
     target.write_text("the user's data\n")
@@ -163,7 +164,7 @@ def test_a_symlinked_lock_is_refused_and_its_target_untouched(tmp_path):
 
 @pytest.mark.parametrize("kind", ["fifo", "hard link"])
 def test_a_lock_that_is_no_regular_file_of_its_own_is_refused_without_waiting(tmp_path, kind):
-    from resact_bench.training.runlock import UnsafeLockFileError
+    from resact_bench.errors import UnsafeLockFileError
 
     run_dir = tmp_path / "run"
     run_dir.mkdir()

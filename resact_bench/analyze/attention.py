@@ -28,7 +28,8 @@ import torch
 import torch.nn.functional as F
 
 from resact_bench.analyze.output import labels, plt, save_figure, write_json
-from resact_bench.analyze.rollout import AnalysisError, Policy, load_policies, rollout
+from resact_bench.analyze.rollout import Policy, load_policies, rollout
+from resact_bench.errors import AnalysisError
 
 __all__ = ["PANELS", "attention", "attention_map"]
 

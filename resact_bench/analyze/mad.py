@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from resact_bench.analyze.output import plt, save_figure, write_json
-from resact_bench.analyze.rollout import AnalysisError
+from resact_bench.errors import AnalysisError
 from resact_bench.leaderboard.aggregate import format_budget, task_facts
 from resact_bench.leaderboard.plots import agent_colors
 from resact_bench.leaderboard.runs import Run, load_runs

@@ -1,6 +1,5 @@
 """A run's trained policy, rebuilt from its run directory, and rollouts of it: what the policy analyses share.
 
-- ``AnalysisError``: input an analysis cannot use (no checkpoint, an agent without the part it needs); one line.
 - ``Policy`` / ``load_policy(run_dir, agent_file=None, env=None)``: the run's actor, built by the agent file's own
   ``make_learner`` from the ``Args`` in ``config.json`` and loaded from ``checkpoint.pt``, on the run's own task. The
   agent file is the roster's (``agent_files.AGENTS``) of the recorded name, or the user's ``--agent-file``; the task
@@ -44,17 +43,13 @@ import resact_bench as rb
 from resact_bench.agent_files import AGENTS, AGENTS_DIR, load_agent
 from resact_bench.augment import center_crop, center_translate
 from resact_bench.envs.registry import OVERRIDABLE_FIELDS
-from resact_bench.errors import ResactBenchError
-from resact_bench.training.checkpoint import CheckpointError, load_checkpoint
+from resact_bench.errors import AnalysisError, CheckpointError
+from resact_bench.training.checkpoint import load_checkpoint
 from resact_bench.training.evaluate import mean_action_distance
 from resact_bench.training.progress import TrainingProgress
 from resact_bench.training.records import _task_name
 
-__all__ = ["AnalysisError", "Policy", "Rollout", "capture", "load_policies", "load_policy", "read_config", "rollout"]
-
-
-class AnalysisError(ResactBenchError, ValueError):
-    """A run directory or agent that an analysis cannot use; the message is one line saying what would work."""
+__all__ = ["Policy", "Rollout", "capture", "load_policies", "load_policy", "read_config", "rollout"]
 
 
 def read_config(run_dir: Path) -> dict[str, Any]:

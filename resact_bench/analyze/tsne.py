@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from resact_bench.analyze.output import labels, plt, save_figure, write_csv, write_json
-from resact_bench.analyze.rollout import AnalysisError, load_policies, rollout
+from resact_bench.analyze.rollout import load_policies, rollout
+from resact_bench.errors import AnalysisError
 
 __all__ = ["embed", "tsne"]
 

@@ -33,6 +33,7 @@ import os
 from pathlib import Path
 
 import resact_bench as rb
+from resact_bench.errors import InputError
 from resact_bench.leaderboard.aggregate import (
     STD_TEXT,
     figure_last,
@@ -59,7 +60,7 @@ from resact_bench.leaderboard.layout import (
 )
 from resact_bench.leaderboard.paper import PaperTables
 from resact_bench.leaderboard.protocols import Protocol
-from resact_bench.leaderboard.runs import InputError, Problem, Run, parse_json, read_input
+from resact_bench.leaderboard.runs import Problem, Run, parse_json, read_input
 from resact_bench.leaderboard.sections import aggregate_section, curves_section, figures_line
 from resact_bench.leaderboard.tables import driving_table, driving_tasks, pair_tables, peer_tables
 

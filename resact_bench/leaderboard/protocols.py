@@ -32,12 +32,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from resact_bench.errors import InputError
 from resact_bench.leaderboard.aggregate import FIGURES, figure_last
 from resact_bench.leaderboard.runs import (
     MAX_STEPS,
     PROTOCOL_FILE,
     SLUG,
-    InputError,
     Problem,
     Run,
     parse_json,

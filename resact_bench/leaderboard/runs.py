@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from resact_bench.errors import InputError
 from resact_bench.training import records
 
 __all__ = [
@@ -44,7 +45,6 @@ __all__ = [
     "write_evals_csv",
     "SCHEMA",
     "PROTOCOL_FILE",
-    "InputError",
     "read_input",
     "parse_json",
     "MAX_BYTES",
@@ -82,10 +82,6 @@ MAX_SEED = 2**32
 """Seeds are in [0, 2**32), the range numpy's seeding takes."""
 MAX_STEPS = 10**12
 """No budget or step count of a record is larger (a run of 10**12 environment steps would take centuries)."""
-
-
-class InputError(ValueError):
-    """A file of the input tree that is not read: why, in words (the caller names the file)."""
 
 
 def _inside(path: str, root: str) -> bool:

@@ -11,8 +11,8 @@
   saying what is wrong and what to do (for a damaged one: whether ``checkpoint.prev.pt`` is intact to fall back to).
 - ``run_identity(config)``: what a checkpoint records of its run (agent, task, seed, ``flags_digest`` of the learning
   flags), from a ``config.json``.
-- ``DiskFullError``: the disk filled up while a checkpoint was written; says which folder and the ``--resume`` step
-  (``disk_full_message(run_dir)``); ``is_disk_full(err)``: whether an error is, or was raised over, a full disk.
+- ``disk_full_message(run_dir)``: the line a run whose disk filled up ends with (``DiskFullError``): which folder and
+  the ``--resume`` step; ``is_disk_full(err)``: whether an error is, or was raised over, a full disk.
 - ``verify_checkpoint(path)``: the header of an intact checkpoint (format, size, sha256, env step), without loading it.
 - ``CheckpointSchedule``: when to take one: at the first episode boundary at or after each multiple of
   ``every_env_steps``, and after every ``every_s`` seconds of wall time (``--checkpoint-minutes``). At a boundary
@@ -55,7 +55,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from resact_bench.errors import CheckpointError, ResactBenchError
+from resact_bench.errors import CheckpointError, DiskFullError, NonFiniteLossError, ResumeError
 from resact_bench.training.records import COMMAND_FLAGS, RESUME_MAY_CHANGE, _task_name
 from resact_bench.training.runlock import lock_run_dir
 
@@ -63,12 +63,8 @@ __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_NAME",
     "PREVIOUS_CHECKPOINT_NAME",
-    "CheckpointError",
     "CheckpointSchedule",
     "Counters",
-    "DiskFullError",
-    "NonFiniteLossError",
-    "ResumeError",
     "check_finite",
     "disk_full_message",
     "episode_seed",
@@ -99,19 +95,6 @@ _MAGIC = b"resact-bench checkpoint "
 _HEADER_BYTES = 256  # the magic, a JSON object padded with spaces, a newline
 _ZIP_MAGIC = b"PK\x03\x04"  # format 1: torch.save's zip archive
 _TEMP_FILES = (f".{CHECKPOINT_NAME}.tmp", f".{PREVIOUS_CHECKPOINT_NAME}.tmp")
-
-
-class NonFiniteLossError(ResactBenchError, FloatingPointError):
-    """A training loss became NaN or infinite."""
-
-
-class ResumeError(ResactBenchError, FileExistsError):
-    """``--resume`` found a run directory that cannot be continued (results but no checkpoint, or a finished run)."""
-
-
-class DiskFullError(ResactBenchError, OSError):
-    """No space was left on the device while a checkpoint or a record was written; the message names the folder and
-    the env step ``--resume`` continues from."""
 
 
 def rng_state() -> dict[str, Any]:

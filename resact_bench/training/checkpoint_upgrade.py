@@ -31,13 +31,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from resact_bench.errors import ResactBenchError
+from resact_bench.errors import CheckpointError, ResactBenchError
 from resact_bench.training.checkpoint import (
     _HEADER_BYTES,
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
     PREVIOUS_CHECKPOINT_NAME,
-    CheckpointError,
     _fsync_dir,
     _plain,
     _read_identity,

@@ -43,7 +43,7 @@ from collections.abc import Mapping, Sequence
 from types import MappingProxyType
 from typing import Any, TypeVar
 
-from resact_bench.errors import ResactBenchError, UnknownTaskError
+from resact_bench.errors import UnknownPresetError, UnknownTaskError
 
 __all__ = [
     "PRESETS",
@@ -51,7 +51,6 @@ __all__ = [
     "Preset",
     "Setting",
     "SourceRow",
-    "UnknownPresetError",
     "cli",
     "describe",
     "preset_args",
@@ -61,10 +60,6 @@ __all__ = [
 ]
 
 T = TypeVar("T")
-
-
-class UnknownPresetError(ResactBenchError, ValueError):
-    """A ``--preset`` name that is not in ``PRESETS``."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -50,7 +50,14 @@ import numpy as np
 import torch
 
 import resact_bench as rb
-from resact_bench.errors import ResactBenchError, RunDirLockedError
+from resact_bench.errors import (
+    CheckpointError,
+    DiskFullError,
+    NonFiniteActionError,
+    ResumeError,
+    RunDirLockedError,
+    UnsafeLockFileError,
+)
 from resact_bench.perf.allocator import keep_freed_memory
 from resact_bench.perf.fastpath import FastPath, select_fast_path
 from resact_bench.perf.threads import configure_threads
@@ -60,11 +67,8 @@ from resact_bench.training.budget import fit_to_budget
 from resact_bench.training.checkpoint import (
     CHECKPOINT_NAME,
     PREVIOUS_CHECKPOINT_NAME,
-    CheckpointError,
     CheckpointSchedule,
     Counters,
-    DiskFullError,
-    ResumeError,
     check_finite,
     disk_full_message,
     episode_seed,
@@ -81,19 +85,14 @@ from resact_bench.training.checkpoint import (
 from resact_bench.training.evaluate import EvalResult, evaluate, make_eval_env
 from resact_bench.training.overlap import BackgroundStepper
 from resact_bench.training.progress import TrainingProgress, format_duration
-from resact_bench.training.runlock import UnsafeLockFileError
 from resact_bench.training.runlog import RunLogger, run_dir_for
 from resact_bench.training.stopping import StopSignals, exit_status, resume_command, signal_name
 from resact_bench.training.validate import check_args
 
-__all__ = ["LOG_EVERY_UPDATES", "DeferredLossCheck", "NonFiniteActionError", "RunArgs", "TrainingRun"]
+__all__ = ["LOG_EVERY_UPDATES", "DeferredLossCheck", "RunArgs", "TrainingRun"]
 
 LOG_EVERY_UPDATES = 100
 """Losses are read (checked finite, sent to TensorBoard) at the first update and then every this many."""
-
-
-class NonFiniteActionError(ResactBenchError, FloatingPointError):
-    """The policy gave a NaN or infinite action while its losses were still finite."""
 
 
 Act = Callable[[Any, bool], np.ndarray]

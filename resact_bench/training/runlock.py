@@ -32,12 +32,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from resact_bench.errors import ResactBenchError, RunDirLockedError
+from resact_bench.errors import RunDirLockedError, UnsafeLockFileError
 
 __all__ = [
     "LOCK_NAME",
     "RunDirLock",
-    "UnsafeLockFileError",
     "describe_holder",
     "lock_file_problem",
     "lock_run_dir",
@@ -48,10 +47,6 @@ LOCK_NAME = "run.lock"
 
 _WAIT_S = 1.0  # how long to retry a lock held briefly (a sweep probing it) before giving up
 _HELD: dict[Path, RunDirLock] = {}  # the locks this process holds, by resolved run directory
-
-
-class UnsafeLockFileError(ResactBenchError, OSError):
-    """``run.lock`` is not a regular file of its own (a symlink, a FIFO, a device, a hard link): never opened."""
 
 
 def _unsafe(path: Path, what: str) -> UnsafeLockFileError:

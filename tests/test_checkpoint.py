@@ -394,16 +394,6 @@ def test_a_full_disk_names_the_folder_and_the_resume_step_and_leaves_no_temporar
     assert (tmp_path / "checkpoint.pt").read_bytes() == before
 
 
-def test_stale_temporary_files_of_a_killed_write_are_removed(tmp_path):
-    from resact_bench.training.checkpoint import remove_stale_temp_files
-
-    for name in (".checkpoint.pt.tmp", ".checkpoint.prev.pt.tmp", ".evals.jsonl.tmp", "keep.tmp"):
-        (tmp_path / name).write_bytes(b"half")
-    removed = remove_stale_temp_files(tmp_path)
-    assert sorted(p.name for p in removed) == [".checkpoint.prev.pt.tmp", ".checkpoint.pt.tmp", ".evals.jsonl.tmp"]
-    assert [p.name for p in tmp_path.iterdir()] == ["keep.tmp"]
-
-
 def test_a_state_the_safe_loader_would_refuse_fails_at_the_save(tmp_path):
     with pytest.raises(TypeError, match=re.escape("checkpoint state ['log']['when'] is a datetime.datetime")):
         import datetime

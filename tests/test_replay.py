@@ -224,7 +224,7 @@ def test_memory_report(capsys, monkeypatch):
     assert buf.bytes_per_transition == 3 * 84 * 84 + 2 * 4 + 4 + 1 + 8  # frame, action, reward, terminated, step
     assert buf.nbytes == 1000 * buf.bytes_per_transition
     assert "ReplayBuffer: 1,000 slots x 21,189 B = 21.19 MB" in capsys.readouterr().err
-    monkeypatch.setattr(replay_storage, "_available_ram_bytes", lambda: 10**6)
+    monkeypatch.setattr(storage, "_available_ram_bytes", lambda: 10**6)
     with pytest.warns(UserWarning, match=re.escape("ReplayBuffer needs 21.19 MB when full, but only 1.00 MB of RAM")):
         ReplayBuffer(capacity=1000, frame_shape=(3, 84, 84), frame_stack=3, action_dim=2)
 

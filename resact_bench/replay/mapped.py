@@ -6,7 +6,6 @@ refused), and starts an undo log (``resact_bench.replay.undo``) that lets a resu
 
 from __future__ import annotations
 
-import os
 import shutil
 import uuid
 import warnings
@@ -16,19 +15,11 @@ from typing import Any
 
 import numpy as np
 
+from resact_bench.atomic_files import atomic_write_text
 from resact_bench.replay.storage import Storage, fmt_bytes
 from resact_bench.replay.undo import UndoLog
 
 __all__ = ["MappedStorage"]
-
-
-def _write_text_durably(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 class MappedStorage(Storage):
@@ -58,7 +49,7 @@ class MappedStorage(Storage):
         id_path = directory / "storage_id"
         if created or not id_path.is_file():
             # Names these files, so that load_state_dict() can tell a checkpoint's ring from one made since.
-            _write_text_durably(id_path, uuid.uuid4().hex)
+            atomic_write_text(id_path, uuid.uuid4().hex)
         self.storage_id = id_path.read_text().strip()
         self.undo = UndoLog(directory, self)
         self.where = f", memory-mapped in {directory}"

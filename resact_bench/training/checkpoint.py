@@ -26,7 +26,6 @@
 - ``resume_checkpoint(run_dir, ...)``: for ``--resume``, the checkpoint to continue from, or None to start afresh; it
   locks the run directory first (``resact_bench.training.runlock``), so a run that is still alive is never resumed under it,
   and checks everything it can (the checkpoint, its run, the evaluations it counts) before anything is written.
-- ``remove_stale_temp_files(run_dir)``: the temporary files a killed write left (``.checkpoint.pt.tmp``, ...).
 
 The replay buffer is not in ``checkpoint.pt``: it lives memory-mapped in the run directory (``ReplayBuffer(...,
 storage_dir=...)``), and the checkpoint holds only its counters (``buffer.state_dict()``), so a checkpoint costs
@@ -55,6 +54,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from resact_bench.atomic_files import atomic_replace
 from resact_bench.errors import CheckpointError, DiskFullError, NonFiniteLossError, ResumeError
 from resact_bench.training.records import COMMAND_FLAGS, RESUME_MAY_CHANGE, _task_name
 from resact_bench.training.runlock import lock_run_dir
@@ -71,7 +71,6 @@ __all__ = [
     "flags_digest",
     "is_disk_full",
     "load_checkpoint",
-    "remove_stale_temp_files",
     "restore_training_state",
     "resume_checkpoint",
     "rng_state",
@@ -94,7 +93,6 @@ arrays inside and no run) needed the full unpickler, which runs whatever code a 
 _MAGIC = b"resact-bench checkpoint "
 _HEADER_BYTES = 256  # the magic, a JSON object padded with spaces, a newline
 _ZIP_MAGIC = b"PK\x03\x04"  # format 1: torch.save's zip archive
-_TEMP_FILES = (f".{CHECKPOINT_NAME}.tmp", f".{PREVIOUS_CHECKPOINT_NAME}.tmp")
 
 
 def rng_state() -> dict[str, Any]:
@@ -146,20 +144,12 @@ def _header(meta: Mapping[str, Any]) -> bytes:
     return _MAGIC + body.ljust(_HEADER_BYTES - len(_MAGIC) - 1) + b"\n"
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)  # make the renames themselves durable
-    finally:
-        os.close(fd)
-
-
 def flags_digest(args: Mapping[str, Any]) -> str:
     """The sha256 of an agent's learning flags (every field but ``RESUME_MAY_CHANGE``'s and ``COMMAND_FLAGS``'), as
     ``config.json`` holds them: what a resume compares (``records.flag_changes``), in one value."""
-    from resact_bench.training.runlog import _jsonable  # the form config.json writes
+    from resact_bench.training.runlog import jsonable  # the form config.json writes
 
-    learning = {k: v for k, v in _jsonable(dict(args)).items() if k not in RESUME_MAY_CHANGE | COMMAND_FLAGS}
+    learning = {k: v for k, v in jsonable(dict(args)).items() if k not in RESUME_MAY_CHANGE | COMMAND_FLAGS}
     return hashlib.sha256(json.dumps(learning, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
@@ -263,8 +253,8 @@ def disk_full_message(run_dir: str | os.PathLike, what: str = "a file") -> str:
 
 
 def _write_payload(tmp: Path, payload: Any, env_steps: Any) -> None:
-    """``payload`` (``_plain`` already) to ``tmp`` behind its header, fsynced. An OSError torch reported as its own
-    RuntimeError (a full disk) is raised as itself, with torch's error as its cause."""
+    """``payload`` (``_plain`` already) to ``tmp`` behind its header (``atomic_replace`` syncs it). An OSError torch
+    reported as its own RuntimeError (a full disk) is raised as itself, with torch's error as its cause."""
     with open(tmp, "wb") as f:
         f.write(_header({}))  # rewritten below, once the payload's size and hash are known
         writer = _HashingWriter(f)
@@ -277,8 +267,6 @@ def _write_payload(tmp: Path, payload: Any, env_steps: Any) -> None:
         f.seek(0)
         meta = {"format": CHECKPOINT_FORMAT, "bytes": writer.bytes, "sha256": writer.sha256.hexdigest()}
         f.write(_header({**meta, "env_steps": env_steps}))
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Path:
@@ -296,22 +284,14 @@ def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Pat
     """
     run_dir = Path(run_dir)
     path, previous = run_dir / CHECKPOINT_NAME, run_dir / PREVIOUS_CHECKPOINT_NAME
-    tmp, kept = run_dir / _TEMP_FILES[0], run_dir / _TEMP_FILES[1]
     payload = _plain({"run": _read_identity(run_dir)[0], **state}, "")
     try:
-        _write_payload(tmp, payload, state.get("env_steps"))
-        if path.is_file() and _problem(path) is None:
-            kept.unlink(missing_ok=True)
-            try:
-                os.link(path, kept)  # a second name for the old checkpoint: checkpoint.pt never goes missing
-            except OSError:  # a filesystem without hard links
-                shutil.copyfile(path, kept)
-            os.replace(kept, previous)
-        os.replace(tmp, path)
-        _fsync_dir(run_dir)
+        with atomic_replace(path) as tmp:
+            _write_payload(tmp, payload, state.get("env_steps"))
+            if path.is_file() and _problem(path) is None:
+                with atomic_replace(previous) as kept:
+                    _second_name(path, kept)  # checkpoint.pt never goes missing meanwhile
     except BaseException as err:
-        tmp.unlink(missing_ok=True)
-        kept.unlink(missing_ok=True)
         if is_disk_full(err):
             raise DiskFullError(
                 disk_full_message(run_dir, f"the checkpoint at env step {state.get('env_steps')}")
@@ -320,16 +300,12 @@ def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Pat
     return path
 
 
-def remove_stale_temp_files(run_dir: str | os.PathLike) -> list[Path]:
-    """Delete the temporary files a write killed midway left in ``run_dir``: every atomic write of a run's files
-    (checkpoints, records) goes through ``.<name>.tmp`` beside its target; return them. Only for a directory this
-    process holds the lock of (no write of another is under way)."""
-    removed = []
-    for path in sorted(Path(run_dir).glob(".*.tmp")):
-        if path.is_file() and not path.is_symlink():
-            path.unlink()
-            removed.append(path)
-    return removed
+def _second_name(path: Path, name: Path) -> None:
+    """Give the file at ``path`` a second name (a hard link; a copy on a filesystem without them)."""
+    try:
+        os.link(path, name)
+    except OSError:
+        shutil.copyfile(path, name)
 
 
 def _read_header(path: Path, file: Any) -> dict[str, Any] | None:

@@ -23,7 +23,6 @@ import argparse
 import io
 import os
 import pickle
-import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -31,15 +30,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from resact_bench.atomic_files import atomic_replace
 from resact_bench.errors import CheckpointError, ResactBenchError
 from resact_bench.training.checkpoint import (
     _HEADER_BYTES,
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
     PREVIOUS_CHECKPOINT_NAME,
-    _fsync_dir,
     _plain,
     _read_identity,
+    _second_name,
     _write_payload,
     verify_checkpoint,
 )
@@ -115,18 +115,11 @@ def upgrade_run_dir(run_dir: str | os.PathLike) -> list[str]:
             state = _read_old(path, version)
             _numpy_rng_as_lists(state)
             payload = _plain({**state, "run": identity}, "")
-            tmp, kept = path.with_name(f".{name}.upgrade.tmp"), path.with_name(f"{name}.format{version}")
-            try:
+            kept = path.with_name(f"{name}.format{version}")
+            with atomic_replace(path) as tmp:
                 _write_payload(tmp, payload, state["env_steps"])
                 kept.unlink(missing_ok=True)
-                try:
-                    os.link(path, kept)  # the original keeps a name until the new file has replaced it
-                except OSError:
-                    shutil.copyfile(path, kept)
-                os.replace(tmp, path)
-                _fsync_dir(run_dir)
-            finally:
-                tmp.unlink(missing_ok=True)
+                _second_name(path, kept)  # the original keeps a name until the new file has replaced it
             done.append(
                 f"{path}: format {version} -> {CHECKPOINT_FORMAT} (env step {state['env_steps']}, run of "
                 f"{run_dir / 'config.json'}); the original is kept as {kept}"

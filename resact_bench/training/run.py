@@ -50,6 +50,7 @@ import numpy as np
 import torch
 
 import resact_bench as rb
+from resact_bench.atomic_files import remove_stale_temp_files
 from resact_bench.errors import (
     CheckpointError,
     DiskFullError,
@@ -73,7 +74,6 @@ from resact_bench.training.checkpoint import (
     disk_full_message,
     episode_seed,
     is_disk_full,
-    remove_stale_temp_files,
     restore_training_state,
     resume_checkpoint,
     rng_state,

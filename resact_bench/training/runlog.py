@@ -5,6 +5,7 @@
   appended atomically), ``summary.json`` at the end, and TensorBoard scalars under ``tb/``.
 - ``read_evals``: reads ``evals.jsonl`` back, keeping every valid line and reporting every bad one.
 - ``EvalsProblem``: one bad line (path, line number, what is wrong).
+- ``jsonable(obj)``: ``obj`` in the types JSON holds (NumPy values as numbers and lists, NaN as null).
 - ``run_dir_for``: the directory of a run, ``<out_dir>/<agent>/<task with "/" as "__">/seed<seed>``.
 - ``existing_results``: whether a run directory holds results (of a finished or an unfinished run) or none.
 - ``SCHEMA_VERSION``: the ``"schema"`` value of every file written.
@@ -31,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from resact_bench.atomic_files import atomic_write_bytes, atomic_write_text
 from resact_bench.envs.registry import spec as _registry_spec
 from resact_bench.errors import UnknownTaskError
 from resact_bench.perf.torch_utils import resolve_device
@@ -47,21 +49,22 @@ from resact_bench.training.records import (  # re-exported: the records' paths a
 )
 from resact_bench.training.runlock import lock_run_dir
 
-__all__ = ["SCHEMA_VERSION", "EvalsProblem", "RunLogger", "existing_results", "read_evals", "run_dir_for"]
+__all__ = ["SCHEMA_VERSION", "EvalsProblem", "RunLogger", "existing_results", "jsonable", "read_evals", "run_dir_for"]
 
 
-def _jsonable(obj: Any) -> Any:
-    """A copy of ``obj`` that ``json.dumps(..., allow_nan=False)`` accepts; NaN and infinities become None."""
+def jsonable(obj: Any) -> Any:
+    """A copy of ``obj`` that ``json.dumps(..., allow_nan=False)`` accepts; NaN and infinities become None: the form
+    every record (and ``checkpoint.flags_digest``) holds values in."""
     if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple, set, frozenset)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return jsonable(obj.tolist())
     if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
+        return jsonable(obj.item())
     if isinstance(obj, enum.Enum):
-        return _jsonable(obj.value)
+        return jsonable(obj.value)
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if obj is None or isinstance(obj, (bool, int, str)):
@@ -70,18 +73,8 @@ def _jsonable(obj: Any) -> Any:
 
 
 def _write_json_atomic(path: Path, obj: Any) -> None:
-    """Write to a temporary file, fsync, rename over ``path``: a reader sees the old file or the new, never half."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with open(tmp, "w") as f:
-            json.dump(_jsonable(obj), f, indent=2, allow_nan=False)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)  # a full disk, a kill: no half file left behind
-        raise
+    """``obj`` as indented JSON, replacing ``path`` atomically: a reader sees the old file or the new, never half."""
+    atomic_write_text(path, json.dumps(jsonable(obj), indent=2, allow_nan=False) + "\n")
 
 
 def _as_dict(name: str, obj: Any) -> dict[str, Any]:
@@ -258,7 +251,7 @@ class RunLogger:
         # A resumed run: TensorBoard hides the events of earlier files at steps past the checkpoint's (purge_step).
         purge_step = None if resume_state is None else int(resume_state["env_steps"]) + 1
         self._writer = SummaryWriter(log_dir=str(self.run_dir / "tb"), purge_step=purge_step)
-        rows = "\n".join(f"|{k}|{v}|" for k, v in _jsonable(args_dict).items())
+        rows = "\n".join(f"|{k}|{v}|" for k, v in jsonable(args_dict).items())
         self._writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{rows}")  # CleanRL's table
         self._t0 = time.monotonic() - (0.0 if resume_state is None else float(resume_state["wall_time_s"]))
         self._env_steps = 0 if resume_state is None else int(resume_state["env_steps"])
@@ -303,21 +296,7 @@ class RunLogger:
         the file atomically; return ``keep``."""
         kept, data = kept_evals(self._evals_path, keep)
         if kept != data:
-            tmp = self._evals_path.with_name(f".{self._evals_path.name}.tmp")
-            try:
-                with open(tmp, "wb") as f:
-                    f.write(kept)
-                    f.flush()
-                    os.fsync(f.fileno())
-                os.replace(tmp, self._evals_path)
-            except BaseException:
-                tmp.unlink(missing_ok=True)
-                raise
-            directory = os.open(self.run_dir, os.O_RDONLY)
-            try:
-                os.fsync(directory)  # the rename is durable before anything is appended
-            finally:
-                os.close(directory)
+            atomic_write_bytes(self._evals_path, kept)  # durable before anything is appended
         return keep
 
     @property
@@ -365,7 +344,7 @@ class RunLogger:
             "metrics": {str(k): float(v) for k, v in result.metrics.items()},
             "time": utc_now(),
         }
-        record = _jsonable(record)  # NaN (e.g. MAD of one-step episodes) -> null
+        record = jsonable(record)  # NaN (e.g. MAD of one-step episodes) -> null
         data = (json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n").encode()
         written = os.write(self._evals_fd, data)
         while written < len(data):  # a regular file takes it all at once; finish the line if the kernel did not

@@ -37,8 +37,8 @@ __all__ = [
     "SimulatorNotInstalledError",
     "RenderingBackendError",
     "InvalidActionError",
-    "ResetNeededError",
-    "ClosedEnvError",
+    "ResetNeededError",  # noqa: F822 (made on first use, __getattr__)
+    "ClosedEnvError",  # noqa: F822
     "UnknownPresetError",
     "RunDirLockedError",
     "UnsafeLockFileError",

@@ -13,19 +13,15 @@ import torch
 from resact_bench.errors import CheckpointError, NonFiniteLossError, ResumeError
 from resact_bench.training.checkpoint import (
     CHECKPOINT_FORMAT,
-    CheckpointSchedule,
-    Counters,
-    check_finite,
-    episode_seed,
     load_checkpoint,
-    restore_training_state,
     resume_checkpoint,
-    rng_state,
     save_checkpoint,
-    set_rng_state,
-    training_state,
     verify_checkpoint,
 )
+from resact_bench.training.finite import check_finite
+from resact_bench.training.rng_state import rng_state, set_rng_state
+from resact_bench.training.schedule import CheckpointSchedule, episode_seed
+from resact_bench.training.training_state import Counters, restore_training_state, training_state
 
 
 def test_save_load_round_trip_and_atomic_replace(tmp_path, monkeypatch):

@@ -25,7 +25,8 @@ from pathlib import Path
 
 import pytest
 
-from resact_bench.training.checkpoint import CheckpointSchedule, verify_checkpoint
+from resact_bench.training.checkpoint import verify_checkpoint
+from resact_bench.training.schedule import CheckpointSchedule
 from resact_bench.training.presets import cli
 from resact_bench.training.run import RunArgs
 from resact_bench.training.runlog import read_evals, run_dir_for

@@ -81,7 +81,7 @@ def _read_old(path: Path, version: int) -> dict:
 
 
 def _numpy_rng_as_lists(state: dict) -> None:
-    """NumPy's global RNG state as ``checkpoint.rng_state()`` keeps it now: its key a list of ints."""
+    """NumPy's global RNG state as ``rng_state.rng_state()`` keeps it now: its key a list of ints."""
     rng = state.get("rng")
     if isinstance(rng, dict) and isinstance(rng.get("numpy"), tuple) and len(rng["numpy"]) == 5:
         kind, key, pos, has_gauss, cached = rng["numpy"]

@@ -68,25 +68,21 @@ from resact_bench.training.budget import fit_to_budget
 from resact_bench.training.checkpoint import (
     CHECKPOINT_NAME,
     PREVIOUS_CHECKPOINT_NAME,
-    CheckpointSchedule,
-    Counters,
-    check_finite,
     disk_full_message,
-    episode_seed,
     is_disk_full,
-    restore_training_state,
     resume_checkpoint,
-    rng_state,
     save_checkpoint,
-    set_rng_state,
-    training_state,
     verify_checkpoint,
 )
 from resact_bench.training.evaluate import EvalResult, evaluate, make_eval_env
+from resact_bench.training.finite import check_finite
 from resact_bench.training.overlap import BackgroundStepper
 from resact_bench.training.progress import TrainingProgress, format_duration
+from resact_bench.training.rng_state import rng_state, set_rng_state
 from resact_bench.training.runlog import RunLogger, run_dir_for
+from resact_bench.training.schedule import CheckpointSchedule, episode_seed
 from resact_bench.training.stopping import StopSignals, exit_status, resume_command, signal_name
+from resact_bench.training.training_state import Counters, restore_training_state, training_state
 from resact_bench.training.validate import check_args
 
 __all__ = ["LOG_EVERY_UPDATES", "DeferredLossCheck", "RunArgs", "TrainingRun"]

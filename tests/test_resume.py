@@ -15,6 +15,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -25,8 +26,9 @@ from pathlib import Path
 
 import pytest
 
-from resact_bench.errors import CheckpointError
-from resact_bench.training.checkpoint import load_checkpoint, verify_checkpoint
+from resact_bench.errors import CheckpointError, ResumeError
+from resact_bench.training.checkpoint import load_checkpoint, resume_checkpoint, verify_checkpoint
+from resact_bench.training.records import run_status
 from resact_bench.training.runlog import read_evals, run_dir_for
 
 REPO = Path(__file__).resolve().parent.parent
@@ -403,6 +405,27 @@ def test_a_refused_resume_leaves_the_run_directory_byte_for_byte(runs, tmp_path,
     assert f".py: error: --resume: checkpoint {run_dir / 'checkpoint.pt'}" in output and "Traceback" not in output
     assert file_hashes(out_dir) == before  # no record cut, no resume entry, no replay file, no lock details
     assert not marker.exists()
+
+
+def test_a_run_whose_summary_cannot_be_read_is_broken_never_resumed_nor_taken_as_finished(runs, tmp_path):
+    agent = AGENTS[0]
+    out_dir = tmp_path / "runs"
+    run_dir = run_dir_for(out_dir, agent, TASK, SEED)
+    shutil.copytree(runs[agent]["resumed"]["killed_copy"], run_dir, symlinks=True)
+    assert run_status(run_dir).state == "resumable"
+    (run_dir / "summary.json").write_bytes(b'{"schema": 1, "finished": tr')  # cut short (a full disk, a copy)
+    status = run_status(run_dir)
+    assert status.state == "broken" and status.has_results
+    assert status.reason.startswith(f"{run_dir / 'summary.json'} cannot be read (JSONDecodeError: ")
+    before = file_hashes(out_dir)
+    code, output = run(agent, flags(agent, out_dir, "--resume"))
+    assert code == 2 and f".py: error: --resume: {status.reason}; to run it again, use another --seed" in output
+    assert "Traceback" not in output, output[-3000:]
+    with pytest.raises(ResumeError, match=re.escape(f"--resume: {status.reason}. Move the directory away")):
+        resume_checkpoint(run_dir)  # past the flag check, the resume itself gives the same answer
+    code, output = run(agent, flags(agent, out_dir))
+    assert code == 2 and f".py: error: --seed {SEED}: {status.reason}; to run it again" in output, output[-3000:]
+    assert file_hashes(out_dir) == before
 
 
 # A run whose disk fills up at its second checkpoint (torch.save fails as on a full disk), started as an agent is.

@@ -7,6 +7,8 @@ import textwrap
 import pytest
 
 from resact_bench.experiments import sweep
+from resact_bench.training.records import run_status
+from resact_bench.training.runlock import lock_run_dir
 from resact_bench.training.runlog import run_dir_for
 
 # A stand-in agent with the agents' command line: it writes the run files the sweep reads, and fails on request.
@@ -90,6 +92,89 @@ def test_failure_is_reported_and_rerun_resumes_only_the_unfinished(agents_dir, t
     assert result.failed == [] and list(result.returncodes) == ["fake dmc/finger_spin seed 2"]
     assert "resumed dmc/finger_spin 2" in rerun[1].log_path.read_text()
     assert json.loads((rerun[1].run_dir / "summary.json").read_text())["finished"]
+
+
+def run_dirs_in_every_state(out):
+    """One run directory of fake's per seed, in each state ``records.run_status`` tells (seed 1: none at all)."""
+    dirs = {seed: run_dir_for(out.resolve(), "fake", "dmc/finger_spin", seed) for seed in range(1, 8)}
+    for seed in range(2, 8):
+        dirs[seed].mkdir(parents=True)
+        (dirs[seed] / "config.json").write_text("{}")
+    for seed in (3, 4, 5, 6):
+        (dirs[seed] / "evals.jsonl").write_text('{"env_steps": 0}\n')
+    for seed in (3, 4, 5):
+        (dirs[seed] / "checkpoint.pt").write_bytes(b"a checkpoint")  # its checks are the resume's
+    (dirs[4] / "summary.json").write_text(json.dumps({"finished": True}))
+    (dirs[5] / "summary.json").write_text('{"finished": tr')  # cut short: a full disk, a copy stopped midway
+    return dirs
+
+
+def test_run_status_tells_each_state_with_its_reason(tmp_path):
+    dirs = run_dirs_in_every_state(tmp_path / "runs")
+    lock = lock_run_dir(dirs[7])  # as a live run holds it
+    try:
+        found = {seed: run_status(d) for seed, d in dirs.items()}
+        assert run_status(dirs[7], locked=True).state == "resumable"  # its own lock says nothing to its holder
+    finally:
+        lock.release()
+    assert {seed: (s.state, s.has_results) for seed, s in found.items()} == {
+        1: ("new", False),
+        2: ("resumable", False),  # stopped before its first checkpoint and evaluation: --resume starts it afresh
+        3: ("resumable", True),
+        4: ("finished", True),
+        5: ("broken", True),
+        6: ("broken", True),
+        7: ("running", False),
+    }
+    assert found[2].reason.endswith("stopped before its first checkpoint and evaluation: --resume starts it afresh")
+    assert found[3].reason == f"{dirs[3]} holds an unfinished run: --resume continues it from its checkpoint.pt"
+    assert found[4].reason == f"{dirs[4]} holds a finished run"
+    assert found[5].reason.startswith(f"{dirs[5] / 'summary.json'} cannot be read (JSONDecodeError: ")
+    assert found[5].reason.endswith(": whether the run finished is unknown")
+    assert found[6].reason.startswith(f"{dirs[6]} holds evaluations but no checkpoint.pt (the run stopped before")
+    assert found[7].reason.startswith(f"{dirs[7]} is being written by a live run (pid ")
+
+
+@pytest.mark.parametrize(
+    "summary, why",
+    [
+        ("[]", "is not a run's summary (expected a JSON object, got list)"),
+        ('{"finished": "yes"}', "is not a run's summary (finished must be a bool, got 'yes')"),
+        ('{"env_steps": 10}', "is not a run's summary (field 'finished' is missing)"),
+        (b"\xff", "cannot be read (UnicodeDecodeError: "),
+    ],
+)
+def test_a_malformed_summary_is_broken_never_finished(tmp_path, summary, why):
+    (tmp_path / "summary.json").write_bytes(summary if isinstance(summary, bytes) else summary.encode())
+    status = run_status(tmp_path)
+    assert status.state == "broken" and status.has_results
+    assert status.reason.startswith(f"{tmp_path / 'summary.json'} {why}"), status.reason
+
+
+def test_a_sweep_resumes_the_resumable_and_skips_the_finished_running_and_broken(agents_dir, tmp_path, capsys):
+    out = tmp_path / "runs"
+    dirs = run_dirs_in_every_state(out)
+    lock = lock_run_dir(dirs[7])
+    try:
+        runs = sweep.plan_sweep(["fake"], ["dmc/finger_spin"], range(1, 8), out, agents_dir=agents_dir)
+        code = sweep.main(
+            ["--agents", "fake", "--envs", "dmc/finger_spin", "--seeds", "7", "--out-dir", str(out)]
+            + ["--agents-dir", str(agents_dir), "--dry-run"]
+        )
+    finally:
+        lock.release()
+    assert [r.status for r in runs] == ["new", "resume", "resume", "finished", "broken", "broken", "running"]
+    assert [r.command[-1] == "--resume" for r in runs] == [False, True, True, False, False, False, False]
+    printed = capsys.readouterr().out
+    assert (
+        code == 0
+        and "1 new, 2 to resume, 1 finished (skipped), 1 running in another process (skipped), 2 broken" in printed
+    )
+    assert f"[sweep] skipped, broken: fake dmc/finger_spin seed 5: {dirs[5] / 'summary.json'} cannot be read" in printed
+    assert f"[sweep] skipped, broken: fake dmc/finger_spin seed 6: {dirs[6]} holds evaluations but no" in printed
+    launched = []
+    sweep.run_sweep(runs, "local", launch=lambda todo, progress: launched.extend(todo) or {r.label: 0 for r in todo})
+    assert [r.seed for r in launched] == [1, 2, 3]
 
 
 def test_slurm_launcher_through_submitit_local_executor(agents_dir, tmp_path):

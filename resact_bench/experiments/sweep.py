@@ -5,10 +5,11 @@
 
 - ``expand_envs``: task names and groups (``dmc/common6`` -> its six tasks, ``dmc`` -> the whole suite).
 - ``plan_sweep``: one ``PlannedRun`` per (agent, task, seed), with its run directory (``records.run_dir_for``), log file
-  and command, seed-major (every agent's seed 1 first); a finished run (``summary.json`` says so) is skipped, an
-  unfinished one resumes (``--resume``), so a sweep can be restarted after an outage and picks up where it stopped.
-  A run whose directory a live process holds (``resact_bench.training.runlock``: another sweep, or a run started by hand) is
-  ``running``: skipped and never resumed under that process.
+  and command, seed-major (every agent's seed 1 first), by what ``records.run_status`` says of its directory: a
+  finished run is skipped, an unfinished one resumes (``--resume``), so a sweep can be restarted after an outage and
+  picks up where it stopped. A run whose directory a live process holds (another sweep, or a run started by hand) is
+  ``running``: skipped and never resumed under that process; a ``broken`` one (a ``summary.json`` that cannot be read,
+  evaluations without a checkpoint) is skipped and reported with the reason.
 - ``launch_local`` (subprocesses, ``--jobs`` at once), ``launch_ray`` (one Ray task per run with its CPU/GPU request;
   fractional GPUs share a device), ``launch_slurm`` (submitit job array; ``--slurm-cluster local|debug`` runs the same
   path without a cluster).
@@ -22,7 +23,6 @@ the agents' ``Args`` (CleanRL's ``benchmark/`` convention): a sweep chooses agen
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -36,8 +36,7 @@ from pathlib import Path
 import resact_bench as rb
 from resact_bench.agent_files import AGENTS_DIR
 from resact_bench.errors import UnknownTaskError
-from resact_bench.training.records import run_dir_for
-from resact_bench.training.runlock import describe_holder, run_dir_holder
+from resact_bench.training.records import run_dir_for, run_status
 
 __all__ = [
     "PlannedRun",
@@ -62,8 +61,10 @@ class PlannedRun:
     log_path: Path
     command: tuple[str, ...]
     status: str
-    """``new``, ``resume`` (an unfinished run directory exists), ``finished`` or ``running`` (a live process holds
-    its directory); the last two are skipped."""
+    """``new``, ``resume`` (an unfinished run directory exists), ``finished``, ``running`` (a live process holds its
+    directory) or ``broken``; the last three are skipped."""
+    reason: str = ""
+    """What ``records.run_status`` said of the run directory, in words (who holds it, why it is ``broken``)."""
 
     @property
     def label(self) -> str:
@@ -117,21 +118,11 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-SKIPPED = ("finished", "running")
+SKIPPED = ("finished", "running", "broken")
 """Statuses of runs a sweep does not launch."""
 
-
-def _status(run_dir: Path) -> str:
-    if run_dir_holder(run_dir) is not None:
-        return "running"
-    summary = run_dir / "summary.json"
-    if summary.is_file():
-        try:
-            if json.loads(summary.read_text()).get("finished"):
-                return "finished"
-        except (json.JSONDecodeError, OSError, AttributeError):
-            pass
-    return "resume" if (run_dir / "config.json").is_file() else "new"
+_STATUS = {"new": "new", "resumable": "resume", "running": "running", "finished": "finished", "broken": "broken"}
+"""A sweep's status for each ``records.run_status`` state."""
 
 
 def plan_sweep(
@@ -159,7 +150,8 @@ def plan_sweep(
         for task in tasks:
             for agent in agents:
                 run_dir = run_dir_for(out_dir, agent, task, seed)
-                status = _status(run_dir)
+                found = run_status(run_dir)
+                status = _STATUS[found.state]
                 command = [
                     python,
                     str(agents_dir / f"{agent}.py"),
@@ -175,7 +167,14 @@ def plan_sweep(
                     command.append("--resume")
                 runs.append(
                     PlannedRun(
-                        agent, task, seed, run_dir, run_dir.parent / f"{run_dir.name}.log", tuple(command), status
+                        agent,
+                        task,
+                        seed,
+                        run_dir,
+                        run_dir.parent / f"{run_dir.name}.log",
+                        tuple(command),
+                        status,
+                        found.reason,
                     )
                 )
     return runs
@@ -204,8 +203,8 @@ class _Progress:
         pending = self.total - self.running - self.done - self.failed
         print(
             f"[sweep {time.time() - self._t0:7.0f}s] {self.done}/{self.total} done, {self.running} running, "
-            f"{self.failed} failed, {pending} pending ({self.skipped} skipped: finished earlier or running "
-            f"elsewhere) | {event}",
+            f"{self.failed} failed, {pending} pending ({self.skipped} skipped: finished earlier, running "
+            f"elsewhere or broken) | {event}",
             flush=True,
         )
 
@@ -397,19 +396,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, UnknownTaskError) as err:
         print(f"resact-bench sweep: {err}", file=sys.stderr)
         return 2
-    counts = {s: sum(r.status == s for r in runs) for s in ("new", "resume", "finished", "running")}
+    counts = {s: sum(r.status == s for r in runs) for s in _STATUS.values()}
     print(
         f"[sweep] {len(runs)} runs: {counts['new']} new, {counts['resume']} to resume, {counts['finished']} finished "
-        f"(skipped), {counts['running']} running in another process (skipped); launcher {args.launcher}"
-        + (f"; agent flags: {' '.join(agent_args)}" if agent_args else "")
+        f"(skipped), {counts['running']} running in another process (skipped), {counts['broken']} broken (skipped); "
+        f"launcher {args.launcher}" + (f"; agent flags: {' '.join(agent_args)}" if agent_args else "")
     )
     for run in runs:
-        if run.status == "running":
-            holder = run_dir_holder(run.run_dir)
-            print(
-                f"[sweep] skipped, running: {run.label} in {run.run_dir}, held by "
-                f"{describe_holder(holder) if holder is not None else 'a process that has just ended'}"
-            )
+        if run.status in ("running", "broken"):
+            print(f"[sweep] skipped, {run.status}: {run.label}: {run.reason}")
     if args.dry_run:
         for run in runs:
             print(f"  [{run.status}] {' '.join(run.command)}")
@@ -442,7 +437,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     print(
         f"[sweep] done: {len(result.returncodes) - len(result.failed)} ok, {len(result.failed)} failed, "
-        f"{counts['finished']} finished earlier, {counts['running']} running elsewhere. Leaderboard:\n"
+        f"{counts['finished']} finished earlier, {counts['running']} running elsewhere, {counts['broken']} broken. "
+        "Leaderboard:\n"
         f"  resact-bench leaderboard {args.out_dir} --out {Path(args.out_dir) / 'leaderboard.md'}"
     )
     return 1 if result.failed else 0

@@ -116,7 +116,7 @@ def _impossible(run: Run) -> list[Problem]:
     if budget is not None and isinstance(steps, int) and not isinstance(steps, bool):
         if steps > budget:
             why = f"env_steps {steps:,} beyond the run's budget of {budget:,} ({where} in config.json)"
-        elif summary.get("finished") is True and steps < budget:
+        elif run.finished and steps < budget:
             why = f"finished: true at {steps:,} environment steps, short of the run's budget of {budget:,} ({where})"
         else:
             why = None

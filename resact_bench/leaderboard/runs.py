@@ -243,7 +243,9 @@ class Run:
 
     @property
     def finished(self) -> bool:
-        return bool(self.summary and self.summary.get("finished"))
+        """Whether its ``summary.json`` says it finished (``records.is_finished``: the rule the sweep and ``--resume``
+        go by)."""
+        return records.is_finished(self.summary)
 
     def at_budget(self, budget: int) -> EvalRecord | None:
         """The evaluation at ``budget`` environment steps, or the last one before it; None if all come later."""
@@ -590,17 +592,6 @@ def _provenance_problem(provenance: dict[str, Any]) -> str | None:
     return None
 
 
-def _summary_problem(summary: dict[str, Any]) -> str | None:
-    for key, what, ok in (
-        ("finished", "a bool", lambda v: isinstance(v, bool)),
-        ("env_steps", "an int >= 0", lambda v: _is_int(v) and v >= 0),
-        ("wall_time_s", "a number >= 0", lambda v: _is_number(v) and v >= 0),
-    ):
-        if key in summary and not ok(summary[key]):
-            return f"{key} must be {what}, got {show(summary[key])}"
-    return None
-
-
 def load_run(run_dir: str | Path, root: str | Path | None = None) -> tuple[Run | None, list[Problem]]:
     """One run directory, its files read inside ``root`` (the input folder it was found under; default: itself);
     None (with the reason among the problems) when its config.json is unusable or a file is of the wrong types."""
@@ -617,10 +608,17 @@ def load_run(run_dir: str | Path, root: str | Path | None = None) -> tuple[Run |
     provenance = _read_json(run_dir / "provenance.json", problems, required=False, root=root)
     if provenance is None and not os.path.lexists(run_dir / "provenance.json"):
         problems.append(Problem(run_dir / "provenance.json", None, "missing: hardware and commit of this run unknown"))
-    summary = _read_json(run_dir / "summary.json", problems, required=False, root=root)
+    path = run_dir / "summary.json"
+    found: list[Problem] = []
+    summary = _read_json(path, found, required=False, root=root)
+    if summary is None and os.path.lexists(path):  # a broken run (records.run_status): never scored
+        why = found.pop().message if found else "cannot be read"
+        problems += [*found, Problem(path, None, f"{why}: whether the run finished is unknown (run ignored)")]
+        return None, problems
+    problems.extend(found)
     for name, data, check in (
         ("provenance.json", provenance, _provenance_problem),
-        ("summary.json", summary, _summary_problem),
+        ("summary.json", summary, records.summary_problem),
     ):
         if data is not None and (wrong := check(data)) is not None:
             problems.append(Problem(run_dir / name, None, f"{wrong} (run ignored)"))

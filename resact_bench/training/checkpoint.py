@@ -46,14 +46,19 @@ import torch
 
 from resact_bench.atomic_files import atomic_replace
 from resact_bench.errors import CheckpointError, DiskFullError, ResumeError
-from resact_bench.training.records import COMMAND_FLAGS, RESUME_MAY_CHANGE, _task_name
+from resact_bench.training.records import (
+    CHECKPOINT_NAME,
+    COMMAND_FLAGS,
+    PREVIOUS_CHECKPOINT_NAME,
+    RESUME_MAY_CHANGE,
+    _task_name,
+    run_status,
+)
 from resact_bench.training.runlock import lock_run_dir
 from resact_bench.training.training_state import training_state_problem
 
 __all__ = [
     "CHECKPOINT_FORMAT",
-    "CHECKPOINT_NAME",
-    "PREVIOUS_CHECKPOINT_NAME",
     "disk_full_message",
     "flags_digest",
     "is_disk_full",
@@ -65,9 +70,6 @@ __all__ = [
     "verify_checkpoint",
 ]
 
-CHECKPOINT_NAME = "checkpoint.pt"
-PREVIOUS_CHECKPOINT_NAME = "checkpoint.prev.pt"
-"""The checkpoint before the last, kept when ``save_checkpoint`` replaces an intact ``checkpoint.pt``."""
 CHECKPOINT_FORMAT = 3
 """Format 3: a header line (format, payload bytes, sha256, env step), then the ``torch.save`` payload, which holds only
 what torch's safe loader reads (tensors, dicts, lists, tuples, str, numbers, None) and the run it belongs to
@@ -463,8 +465,9 @@ def resume_checkpoint(
 
     Raises:
         RunDirLockedError: the run is still alive (another process holds the directory's lock): pid, host, start.
-        ResumeError: the run finished (nothing to resume), or it has evaluations but no checkpoint (it was killed
-            before its first one: its results cannot be continued, and starting afresh would overwrite them).
+        ResumeError: the run finished (nothing to resume), or it is broken (``records.run_status``: its
+            ``summary.json`` cannot be read, or it has evaluations but no checkpoint, being killed before its first
+            one: its results cannot be continued, and starting afresh would overwrite them).
         CheckpointError: the checkpoint is damaged (the message says whether the previous one is intact), unsafe,
             of an old format, or another run's, or ``evals.jsonl`` lacks evaluations it counts.
     """
@@ -483,23 +486,15 @@ def resume_checkpoint(
 def _checked_resume(run_dir: Path, agent: str | None, task: str | None, seed: int | None) -> dict[str, Any] | None:
     from resact_bench.training.runlog import kept_evals
 
-    summary = run_dir / "summary.json"
-    if summary.is_file():
-        try:
-            finished = json.loads(summary.read_text()).get("finished")
-        except (OSError, ValueError, AttributeError, RecursionError):
-            finished = True  # unreadable: treated as results (records.existing_results)
-        if finished:
-            raise ResumeError(f"{run_dir} holds a finished run: there is nothing to resume")
+    status = run_status(run_dir, locked=True)  # the lock is this process': only the files tell
+    if status.state == "finished":
+        raise ResumeError(f"{run_dir} holds a finished run: there is nothing to resume")
+    if status.state == "broken":
+        raise ResumeError(f"--resume: {status.reason}. Move the directory away to run it again.")
     checkpoint = load_checkpoint(run_dir)
-    evals = run_dir / "evals.jsonl"
-    if checkpoint is None and evals.is_file() and evals.stat().st_size > 0:
-        raise ResumeError(
-            f"--resume: {run_dir} holds evaluations but no {CHECKPOINT_NAME} (the run stopped before its first "
-            "checkpoint, see --checkpoint-every), so it cannot be continued. Move the directory away to run it again."
-        )
     if checkpoint is None:
-        return None
+        return None  # a run that stopped before its first checkpoint and evaluation: it starts afresh
+    evals = run_dir / "evals.jsonl"
     path = run_dir / CHECKPOINT_NAME
     recorded = checkpoint.get("run") or {}
     given = {"agent": agent, "task": None if task is None else _task_name(task), "seed": seed}

@@ -35,14 +35,13 @@ from resact_bench.errors import CheckpointError, ResactBenchError
 from resact_bench.training.checkpoint import (
     _HEADER_BYTES,
     CHECKPOINT_FORMAT,
-    CHECKPOINT_NAME,
-    PREVIOUS_CHECKPOINT_NAME,
     _plain,
     _read_identity,
     _second_name,
     _write_payload,
     verify_checkpoint,
 )
+from resact_bench.training.records import CHECKPOINT_NAME, PREVIOUS_CHECKPOINT_NAME
 from resact_bench.training.runlock import lock_run_dir
 
 __all__ = ["NUMPY_GLOBALS", "main", "upgrade_run_dir"]

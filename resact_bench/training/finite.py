@@ -15,7 +15,8 @@ from typing import Any
 import torch
 
 from resact_bench.errors import NonFiniteLossError
-from resact_bench.training.checkpoint import CHECKPOINT_NAME, saved_env_steps
+from resact_bench.training.checkpoint import saved_env_steps
+from resact_bench.training.records import CHECKPOINT_NAME
 
 __all__ = ["check_finite"]
 

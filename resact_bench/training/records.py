@@ -1,9 +1,14 @@
-"""Run directories as files: where a run's directory is, whether it holds results, and its evaluation records read
-back (the schema of ``docs/run_records.md``, version 1). Torch-free, so the leaderboard and the sweep can read
-records without the learning stack; ``resact_bench.training.runlog`` writes them.
+"""Run directories as files: where a run's directory is, what state its run is in, and its records read back (the
+schema of ``docs/run_records.md``, version 1). Torch-free, so the leaderboard and the sweep can read records without
+the learning stack; ``resact_bench.training.runlog`` writes them.
 
 - ``run_dir_for(out_dir, agent, task, seed)``: the path of a run's directory.
-- ``existing_results(run_dir)``: ``"finished"``, ``"unfinished"`` or None: what a new run must not overwrite.
+- ``run_status(run_dir)``: ``new``, ``resumable``, ``running``, ``finished`` or ``broken`` (with the reason), and
+  whether a fresh start would overwrite results: the one answer the sweep, ``--resume``, the flag check and the run
+  logger go by.
+- ``summary_problem(summary)``, ``is_finished(summary)``: what ``run_status`` (and the leaderboard, reading files of
+  a results folder its own way) decides a ``summary.json`` by: a malformed one never says finished.
+- ``CHECKPOINT_NAME``, ``PREVIOUS_CHECKPOINT_NAME``: the checkpoints' file names (``resact_bench.training.checkpoint``).
 - ``read_evals(run_dir)``: the valid lines of ``evals.jsonl``, and an ``EvalsProblem`` per line skipped.
 - ``flag_changes(run_dir, args)``: the flags a resumed run gives differently from its ``config.json``, split into
   those that change only how it runs (``RESUME_MAY_CHANGE``) and those that change what it learns.
@@ -12,24 +17,38 @@ records without the learning stack; ``resact_bench.training.runlog`` writes them
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from resact_bench.training.runlock import describe_holder, lock_file_problem, run_dir_holder
+
 __all__ = [
+    "CHECKPOINT_NAME",
     "COMMAND_FLAGS",
+    "PREVIOUS_CHECKPOINT_NAME",
     "RESUME_MAY_CHANGE",
+    "RUN_STATES",
     "SCHEMA_VERSION",
     "EvalsProblem",
     "FlagChanges",
+    "RunStatus",
     "check_record",
-    "existing_results",
     "flag_changes",
+    "is_finished",
     "read_evals",
     "run_dir_for",
+    "run_status",
+    "summary_problem",
 ]
 
 SCHEMA_VERSION = 1
+
+CHECKPOINT_NAME = "checkpoint.pt"
+"""A run's last checkpoint, what ``--resume`` continues from."""
+PREVIOUS_CHECKPOINT_NAME = "checkpoint.prev.pt"
+"""The checkpoint before the last, kept when ``save_checkpoint`` replaces an intact ``checkpoint.pt``."""
 
 RESUME_MAY_CHANGE = frozenset(
     {
@@ -67,19 +86,124 @@ def run_dir_for(out_dir: str | os.PathLike, agent: str, task: str, seed: int) ->
     return Path(out_dir) / agent / _task_name(task).replace("/", "__") / f"seed{seed}"
 
 
-def existing_results(run_dir: str | os.PathLike) -> str | None:
-    """``"finished"`` (a finished ``summary.json``, or one unreadable), ``"unfinished"`` (evaluations but no finished
-    summary) or None (no results: a new run may start there). What ``RunLogger`` refuses to overwrite."""
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:79] + "…"
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def summary_problem(summary: Any) -> str | None:
+    """What is wrong with a parsed ``summary.json``, or None: it must be an object with a bool ``finished`` (as
+    ``RunLogger.close`` writes it), and an int ``env_steps`` >= 0 and a number ``wall_time_s`` >= 0 where present."""
+    if not isinstance(summary, dict):
+        return f"expected a JSON object, got {type(summary).__name__}"
+    if "finished" not in summary:
+        return "field 'finished' is missing"
+    for key, what, ok in (
+        ("finished", "a bool", lambda v: isinstance(v, bool)),
+        ("env_steps", "an int >= 0", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0),
+        ("wall_time_s", "a number >= 0", lambda v: _is_number(v) and v >= 0),
+    ):
+        if key in summary and not ok(summary[key]):
+            return f"{key} must be {what}, got {_show(summary[key])}"
+    return None
+
+
+def is_finished(summary: Any) -> bool:
+    """Whether a parsed ``summary.json`` says its run finished: a well-formed one (``summary_problem``) whose
+    ``finished`` is true. A malformed one never does: its run is ``broken``, not finished."""
+    return summary_problem(summary) is None and summary["finished"]
+
+
+def _read_summary(run_dir: Path) -> tuple[Any, str | None]:
+    """``run_dir/summary.json`` parsed (None if there is none) and None; or None and why it cannot be used."""
+    path = run_dir / "summary.json"
+    if not os.path.lexists(path):
+        return None, None
+    if not path.is_file():
+        return None, f"{path} is not a regular file"
+    try:
+        summary = json.loads(path.read_bytes())
+    except (OSError, ValueError, RecursionError) as err:  # ValueError: not UTF-8, not JSON
+        return None, f"{path} cannot be read ({type(err).__name__}: {err})"
+    problem = summary_problem(summary)
+    return (summary, None) if problem is None else (None, f"{path} is not a run's summary ({problem})")
+
+
+RUN_STATES = ("new", "resumable", "running", "finished", "broken")
+"""The states of a run directory, as ``run_status`` tells them."""
+
+
+class RunStatus(NamedTuple):
+    """What a run directory holds: ``run_status``'s answer."""
+
+    state: str
+    """``new``: no run there yet. ``resumable``: an unfinished run; ``--resume`` continues it from its checkpoint, or
+    starts it afresh if it stopped before its first checkpoint and evaluation. ``running``: a live process holds its
+    lock. ``finished``: its ``summary.json`` says so. ``broken``: neither resumable nor known to be finished (a
+    ``summary.json`` that cannot be read or is malformed, evaluations without a checkpoint, an unsafe ``run.lock``)."""
+    reason: str
+    """The state in words, naming the directory: for ``broken`` and ``running``, what is wrong and who holds it."""
+    has_results: bool
+    """Whether a fresh start there would overwrite results: evaluations, or a summary that says finished or cannot be
+    read (a run that stopped before its first evaluation has none)."""
+
+
+def run_status(run_dir: str | os.PathLike, *, locked: bool = False) -> RunStatus:
+    """The state of the run in ``run_dir`` (``RunStatus``; ``RUN_STATES``). Reads only; never raises for what the
+    directory holds.
+
+    Args:
+        run_dir: A run's directory (``run_dir_for``); it need not exist.
+        locked: This process holds the directory's lock (``--resume`` and ``RunLogger`` look under it): the lock then
+            says nothing about another run, and only the files are read.
+    """
     run_dir = Path(run_dir)
-    summary_path = run_dir / "summary.json"
-    if summary_path.exists():
-        try:
-            if json.loads(summary_path.read_text()).get("finished"):
-                return "finished"
-        except (OSError, ValueError, AttributeError):
-            return "finished"  # unreadable: treat as results, never overwrite
+    files = _files_status(run_dir)
+    if not locked:
+        unsafe = lock_file_problem(run_dir)
+        if unsafe is not None:
+            return RunStatus("broken", unsafe, files.has_results)
+        holder = run_dir_holder(run_dir)
+        if holder is not None:
+            return RunStatus(
+                "running", f"{run_dir} is being written by a live run ({describe_holder(holder)})", files.has_results
+            )
+    return files
+
+
+def _files_status(run_dir: Path) -> RunStatus:
+    summary, problem = _read_summary(run_dir)
     evals = run_dir / "evals.jsonl"
-    return "unfinished" if evals.exists() and evals.stat().st_size > 0 else None
+    evaluated = evals.is_file() and evals.stat().st_size > 0
+    if problem is not None:
+        return RunStatus("broken", f"{problem}: whether the run finished is unknown", True)
+    if summary is not None and summary["finished"]:
+        return RunStatus("finished", f"{run_dir} holds a finished run", True)
+    checkpoint = run_dir / CHECKPOINT_NAME
+    if checkpoint.exists() or checkpoint.is_symlink():  # a damaged one too: the resume says what is wrong with it
+        return RunStatus(
+            "resumable",
+            f"{run_dir} holds an unfinished run: --resume continues it from its {CHECKPOINT_NAME}",
+            evaluated,
+        )
+    if evaluated:
+        return RunStatus(
+            "broken",
+            f"{run_dir} holds evaluations but no {CHECKPOINT_NAME} (the run stopped before its first checkpoint, see "
+            "--checkpoint-every), so it cannot be continued",
+            True,
+        )
+    if summary is not None or evals.exists() or (run_dir / "config.json").exists():
+        return RunStatus(
+            "resumable",
+            f"{run_dir} holds a run that stopped before its first checkpoint and evaluation: --resume starts it afresh",
+            False,
+        )
+    return RunStatus("new", f"{run_dir} holds no run yet", False)
 
 
 class EvalsProblem(NamedTuple):

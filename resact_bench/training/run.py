@@ -66,8 +66,6 @@ from resact_bench.perf.torch_utils import resolve_device, seed_everything
 from resact_bench.replay.buffer import ReplayBuffer, resume_problem
 from resact_bench.training.budget import fit_to_budget
 from resact_bench.training.checkpoint import (
-    CHECKPOINT_NAME,
-    PREVIOUS_CHECKPOINT_NAME,
     disk_full_message,
     is_disk_full,
     resume_checkpoint,
@@ -78,6 +76,7 @@ from resact_bench.training.evaluate import EvalResult, evaluate, make_eval_env
 from resact_bench.training.finite import check_finite
 from resact_bench.training.overlap import BackgroundStepper
 from resact_bench.training.progress import TrainingProgress, format_duration
+from resact_bench.training.records import CHECKPOINT_NAME, PREVIOUS_CHECKPOINT_NAME
 from resact_bench.training.rng_state import rng_state, set_rng_state
 from resact_bench.training.runlog import RunLogger, run_dir_for
 from resact_bench.training.schedule import CheckpointSchedule, episode_seed

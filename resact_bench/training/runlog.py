@@ -7,7 +7,6 @@
 - ``EvalsProblem``: one bad line (path, line number, what is wrong).
 - ``jsonable(obj)``: ``obj`` in the types JSON holds (NumPy values as numbers and lists, NaN as null).
 - ``run_dir_for``: the directory of a run, ``<out_dir>/<agent>/<task with "/" as "__">/seed<seed>``.
-- ``existing_results``: whether a run directory holds results (of a finished or an unfinished run) or none.
 - ``SCHEMA_VERSION``: the ``"schema"`` value of every file written.
 
 Why: the leaderboard is built from these files alone, so they carry everything a result needs (task, agent, seed,
@@ -42,14 +41,14 @@ from resact_bench.training.records import (  # re-exported: the records' paths a
     EvalsProblem,
     _task_name,
     check_record,
-    existing_results,
     flag_changes,
     read_evals,
     run_dir_for,
+    run_status,
 )
 from resact_bench.training.runlock import lock_run_dir
 
-__all__ = ["SCHEMA_VERSION", "EvalsProblem", "RunLogger", "existing_results", "jsonable", "read_evals", "run_dir_for"]
+__all__ = ["SCHEMA_VERSION", "EvalsProblem", "RunLogger", "jsonable", "read_evals", "run_dir_for"]
 
 
 def jsonable(obj: Any) -> Any:
@@ -144,8 +143,9 @@ class RunLogger:
     Raises:
         RunDirLockedError: another live process writes the run directory (a ``FileExistsError``); its pid, host and
             start time are in the message. Nothing is written then.
-        FileExistsError: the run directory holds results (a non-empty ``evals.jsonl``, or a finished
-            ``summary.json``) and ``resume`` is False. Nothing but the lock file is written then.
+        FileExistsError: the run directory holds results (``records.run_status``: a non-empty ``evals.jsonl``, or a
+            ``summary.json`` that says finished or cannot be read) and ``resume`` is False. Nothing but the lock file
+            is written then.
         ValueError: ``resume_state`` counts more evaluations than ``evals.jsonl`` holds (the file is not this run's).
 
     Example:
@@ -278,18 +278,19 @@ class RunLogger:
         _write_json_atomic(path, recorded)
 
     def _refuse_existing_results(self) -> None:
-        results = existing_results(self.run_dir)
-        if results is not None:
-            state = (
-                "a finished run"
-                if results == "finished"
-                else ("an unfinished run (no summary.json: it crashed or still runs)")
-            )
-            raise FileExistsError(
-                f"{self.run_dir} already holds the results of {state}; refusing to overwrite them. "
-                "Use another --out-dir or --seed, an agent's --overwrite (moves the old run aside), or resume the run "
-                "(an agent's --resume continues it from its checkpoint.pt)."
-            )
+        status = run_status(self.run_dir, locked=True)  # the lock is this process': only the files tell
+        if not status.has_results:
+            return
+        if status.state == "finished":
+            what = "a finished run"
+        else:
+            what = f"an unfinished run ({status.reason})"
+        ways = "another --out-dir or --seed, or an agent's --overwrite (moves the old run aside)"
+        if status.state == "resumable":
+            ways += ", or resume the run (an agent's --resume continues it from its checkpoint.pt)"
+        raise FileExistsError(
+            f"{self.run_dir} already holds the results of {what}; refusing to overwrite them. Use {ways}."
+        )
 
     def _cut_evals_back(self, keep: int) -> int:
         """Keep the first ``keep`` records of ``evals.jsonl`` (``kept_evals``) and drop every later line, rewriting

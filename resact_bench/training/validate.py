@@ -29,11 +29,9 @@ from typing import Any
 from resact_bench.envs.registry import TaskSpec, spec
 from resact_bench.errors import UnknownTaskError
 from resact_bench.perf.torch_utils import resolve_device
-from resact_bench.training.checkpoint import CHECKPOINT_NAME
 from resact_bench.training.evaluate import eval_envs_problems
-from resact_bench.training.records import flag_changes
-from resact_bench.training.runlock import describe_holder, lock_file_problem, run_dir_holder
-from resact_bench.training.runlog import existing_results, run_dir_for
+from resact_bench.training.records import flag_changes, run_dir_for, run_status
+from resact_bench.training.runlock import lock_file_problem
 
 __all__ = ["MIN_NETWORK_INPUT", "arg_problems", "check_args", "overwritten_dir"]
 
@@ -88,6 +86,7 @@ def arg_problems(args: Any) -> list[str]:
     are large enough for the encoder (and RAD's crop and canvas); ``--device`` is valid and available; ``--out-dir``
     is writable; the run directory holds no results (unless ``--resume`` or ``--overwrite``) and no live run; a
     ``--resume`` gives the flags the run started with (``records.flag_changes``), unless ``--resume-with-changes``.
+    What the run directory holds is ``records.run_status``'s answer.
     """
     fields = vars(args)
     problems: list[str] = []
@@ -211,36 +210,32 @@ def _run_dir_problems(fields: dict[str, Any]) -> list[str]:
     resume, overwrite = fields.get("resume", False), fields.get("overwrite", False)
     if resume and overwrite:
         return ["--overwrite: not with --resume: --resume continues the run, --overwrite moves it aside to start anew"]
-    unsafe = lock_file_problem(run_dir) if run_dir.is_dir() else None
+    unsafe = lock_file_problem(run_dir)  # even with --overwrite: the directory is not moved under it
     if unsafe is not None:
         return [f"--seed {fields['seed']}: {unsafe}"]
-    holder = run_dir_holder(run_dir) if run_dir.is_dir() else None
-    if holder is not None:
-        return [
-            f"--seed {fields['seed']}: {run_dir} is being written by a live run ({describe_holder(holder)}); "
-            "wait for it, stop it, or use another --seed or --out-dir"
-        ]
-    results = existing_results(run_dir)
+    status = run_status(run_dir)
+    if status.state == "running":
+        return [f"--seed {fields['seed']}: {status.reason}; wait for it, stop it, or use another --seed or --out-dir"]
     again = f"use another --seed or --out-dir, or --overwrite (moves it to {overwritten_dir(out_dir, run_dir)})"
-    if results == "finished" and resume:
+    if resume and status.state == "finished":
         return [f"--resume: {run_dir} holds a finished run, there is nothing to resume; to run it again, {again}"]
-    if results == "unfinished" and resume and not (run_dir / CHECKPOINT_NAME).is_file():
-        return [
-            f"--resume: {run_dir} holds evaluations but no {CHECKPOINT_NAME} (the run stopped before its first "
-            f"checkpoint, see --checkpoint-every), so it cannot be continued; to run it again, {again}"
-        ]
-    if results == "unfinished" and resume and not fields.get("resume_with_changes"):
+    if resume and status.state == "broken":
+        return [f"--resume: {status.reason}; to run it again, {again}"]
+    if resume and status.has_results and not fields.get("resume_with_changes"):
         problems = _changed_flag_problems(run_dir, fields)
         if problems:
             return problems
-    if results is not None and not resume and not overwrite:
-        what = (
-            "a finished run"
-            if results == "finished"
-            else "the evaluations of an unfinished run (it crashed or was killed; --resume continues it from its "
-            "checkpoint, if it has one)"
-        )
-        return [f"--seed {fields['seed']}: {run_dir} already holds {what}; to run it again, {again}"]
+    if status.has_results and not resume and not overwrite:
+        if status.state == "finished":
+            what = f"{run_dir} already holds a finished run"
+        elif status.state == "resumable":
+            what = (
+                f"{run_dir} already holds the evaluations of an unfinished run (it crashed or was killed; --resume "
+                "continues it from its checkpoint)"
+            )
+        else:
+            what = status.reason
+        return [f"--seed {fields['seed']}: {what}; to run it again, {again}"]
     return []
 
 
@@ -299,7 +294,7 @@ def check_args(args: Any) -> Path | None:
         raise SystemExit(2)
     if getattr(args, "overwrite", False):
         run_dir = run_dir_for(args.out_dir, args.exp_name, args.env, args.seed)
-        if existing_results(run_dir) is not None:
+        if run_status(run_dir).has_results:
             target = overwritten_dir(args.out_dir, run_dir)
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.move(str(run_dir), str(target))

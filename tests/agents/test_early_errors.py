@@ -131,7 +131,7 @@ def test_an_unfinished_run_without_checkpoint_says_how_to_run_again(agent, tmp_p
     (run_dir / "summary.json").unlink()  # killed before its first checkpoint: evaluations, nothing to resume from
     Args = agent("sac_pixel").Args
     line = refused(Args, ["--out-dir", str(tmp_path / "runs")], tmp_path, monkeypatch, capsys)
-    assert line.startswith(f"--seed 1: {run_dir} already holds the evaluations of an unfinished run"), line
+    assert line.startswith(f"--seed 1: {run_dir} holds evaluations but no checkpoint.pt (the run stopped before"), line
     line = refused(Args, ["--out-dir", str(tmp_path / "runs"), "--resume"], tmp_path, monkeypatch, capsys)
     assert line.startswith(f"--resume: {run_dir} holds evaluations but no checkpoint.pt"), line
     assert "or --overwrite (moves it to " in line

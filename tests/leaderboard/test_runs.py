@@ -146,3 +146,20 @@ def test_reads_what_runlog_writes(tmp_path):
         (50_000, 25_000, 120.0, 2, {"success": 1.0}),
     ]
     assert run.config["task_spec"]["max_score"] == 1000.0 and run.hardware.startswith("CPU: ")
+
+
+def test_a_summary_that_cannot_be_read_leaves_its_run_out_never_counted_as_finished(tmp_path, write):
+    # records.run_status's one answer: such a run is broken (whether it finished is unknown), not finished
+    kept = write(tmp_path, "rad", "dmc/finger_spin", 1, [(0, 1.0), (1000, 2.0)])
+    cut = write(tmp_path, "rad", "dmc/finger_spin", 2, [(0, 1.0), (1000, 2.0)])
+    (cut / "summary.json").write_text('{"schema": 1, "finished": tr')
+    wrong = write(tmp_path, "rad", "dmc/finger_spin", 3, [(0, 1.0), (1000, 2.0)])
+    (wrong / "summary.json").write_text('{"schema": 1, "env_steps": 1000}')
+    unfinished = write(tmp_path, "rad", "dmc/finger_spin", 4, [(0, 1.0)], finished=False)
+    runs, problems = load_runs([tmp_path])
+    assert [(r.path, r.finished) for r in runs] == [(kept, True), (unfinished, False)]
+    text = [str(p) for p in problems]
+    assert len(text) == 2, text
+    assert text[0].startswith(f"{cut / 'summary.json'}: malformed JSON: ")
+    assert text[0].endswith(": whether the run finished is unknown (run ignored)")
+    assert text[1] == f"{wrong / 'summary.json'}: field 'finished' is missing (run ignored)"

@@ -38,16 +38,16 @@ from typing import Any
 
 import torch
 
-from resact_bench.perf import hardware
-from resact_bench.perf.allocator import applied_policy, keep_freed_memory
-from resact_bench.perf.hardware import load_average
-
 # beside this file (a script's folder is first on sys.path)
 from bench_data import bench_augment, bench_replay
 from bench_env import ENV_TASKS, OVERLAP_TASK, bench_env, bench_overlap
 from bench_learner import LEARNER_AGENTS, bench_end_to_end, bench_learner
 from report import format_table as section_table
 from report import parse_names, result_header, run_sections, write_json
+
+from resact_bench.perf import hardware
+from resact_bench.perf.allocator import applied_policy, keep_freed_memory
+from resact_bench.perf.hardware import load_average
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1

@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from resact_bench.agent_files import ACTION_DIM, load_agent, make_agent_learner, synthetic_replay
-
 # beside this file (a script's folder is first on sys.path)
 from agent_numerics import check_agent_fast_path, learner_modules
 from timing import measure, measure_interleaved
+
+from resact_bench.agent_files import ACTION_DIM, load_agent, make_agent_learner, synthetic_replay
 
 __all__ = ["E2E_AGENT", "E2E_TASK", "LEARNER_AGENTS", "bench_end_to_end", "bench_learner"]
 

@@ -42,15 +42,15 @@ from typing import Any
 
 import torch
 
-from resact_bench.agent_files import AGENTS, FRAME_STACK, load_agent
-from resact_bench.perf import hardware
-from resact_bench.perf.allocator import keep_freed_memory
-from resact_bench.perf.fp32_check import TOLERANCES
-
 # beside this file (a script's folder is first on sys.path)
 from agent_numerics import compare_losses, fill, fixed_batches, small_args, update_losses
 from gpu_runs import NO_CUDA, Budget, end_to_end, time_compiled, time_updates
 from report import parse_names, result_header
+
+from resact_bench.agent_files import AGENTS, FRAME_STACK, load_agent
+from resact_bench.perf import hardware
+from resact_bench.perf.allocator import keep_freed_memory
+from resact_bench.perf.fp32_check import TOLERANCES
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1

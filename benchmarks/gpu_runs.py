@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from resact_bench.agent_files import FRAME_STACK, load_agent, prepared_learner
-
 # beside this file (a script's folder is first on sys.path)
 from agent_numerics import fill, small_args
+
+from resact_bench.agent_files import FRAME_STACK, load_agent, prepared_learner
 
 __all__ = ["E2E_TASK", "NO_CUDA", "Budget", "end_to_end", "run_flags", "sync_free", "time_compiled", "time_updates"]
 

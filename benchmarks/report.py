@@ -6,7 +6,7 @@ way through it; ``gpu_check.py`` takes its header and JSON writing from here too
 - ``run_sections(result, names, run, table)``: each section timed, with the load average before and after, its
   table printed as it ends.
 - ``cell(value)`` / ``format_table(name, section, columns)``: a section as a markdown table under its reference.
-- ``write_json(path, result)``: the JSON (``resact_bench.training.runlog``'s ``_jsonable``: NaN becomes null).
+- ``write_json(path, result)``: the JSON (``resact_bench.training.runlog``'s ``jsonable``: NaN becomes null).
 - ``parse_names(parser, text, choices, flag)``: a comma-separated flag, each name checked.
 """
 
@@ -100,10 +100,10 @@ def run_sections(
 
 def write_json(path: Path, result: dict[str, Any]) -> None:
     """Write ``result`` to ``path`` (its folder made), NaN and infinities as null; say so."""
-    from resact_bench.training.runlog import _jsonable
+    from resact_bench.training.runlog import jsonable
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(_jsonable(result), indent=1, allow_nan=False) + "\n")
+    path.write_text(json.dumps(jsonable(result), indent=1, allow_nan=False) + "\n")
     print(f"wrote {path}")
 
 

@@ -36,12 +36,12 @@ from typing import Any
 
 import numpy as np
 
-from resact_bench.perf.hardware import available_cores, load_average
-
 # beside this file (a script's folder is first on sys.path)
 from report import format_table as section_table
 from report import parse_names, result_header, run_sections, write_json
 from shared_cores_workers import WORKERS
+
+from resact_bench.perf.hardware import available_cores, load_average
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = 1

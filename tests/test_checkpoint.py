@@ -10,24 +10,18 @@ import numpy as np
 import pytest
 import torch
 
+from resact_bench.errors import CheckpointError, NonFiniteLossError, ResumeError
 from resact_bench.training.checkpoint import (
     CHECKPOINT_FORMAT,
-    CheckpointError,
-    CheckpointSchedule,
-    Counters,
-    NonFiniteLossError,
-    ResumeError,
-    check_finite,
-    episode_seed,
     load_checkpoint,
-    restore_training_state,
     resume_checkpoint,
-    rng_state,
     save_checkpoint,
-    set_rng_state,
-    training_state,
     verify_checkpoint,
 )
+from resact_bench.training.finite import check_finite
+from resact_bench.training.rng_state import rng_state, set_rng_state
+from resact_bench.training.schedule import CheckpointSchedule, episode_seed
+from resact_bench.training.training_state import Counters, restore_training_state, training_state
 
 
 def test_save_load_round_trip_and_atomic_replace(tmp_path, monkeypatch):
@@ -364,7 +358,7 @@ def test_a_resume_refuses_a_checkpoint_whose_evaluations_are_missing(tmp_path):
 def test_a_full_disk_names_the_folder_and_the_resume_step_and_leaves_no_temporary_file(tmp_path, monkeypatch, how):
     import errno
 
-    from resact_bench.training.checkpoint import DiskFullError
+    from resact_bench.errors import DiskFullError
 
     save_checkpoint(tmp_path, {"env_steps": 10, "w": torch.ones(3)})
     before = (tmp_path / "checkpoint.pt").read_bytes()
@@ -394,16 +388,6 @@ def test_a_full_disk_names_the_folder_and_the_resume_step_and_leaves_no_temporar
     assert str(err.value).endswith(f"--resume` continues from env step 10 ({tmp_path / 'checkpoint.pt'}).")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]  # no .checkpoint.pt.tmp left
     assert (tmp_path / "checkpoint.pt").read_bytes() == before
-
-
-def test_stale_temporary_files_of_a_killed_write_are_removed(tmp_path):
-    from resact_bench.training.checkpoint import remove_stale_temp_files
-
-    for name in (".checkpoint.pt.tmp", ".checkpoint.prev.pt.tmp", ".evals.jsonl.tmp", "keep.tmp"):
-        (tmp_path / name).write_bytes(b"half")
-    removed = remove_stale_temp_files(tmp_path)
-    assert sorted(p.name for p in removed) == [".checkpoint.prev.pt.tmp", ".checkpoint.pt.tmp", ".evals.jsonl.tmp"]
-    assert [p.name for p in tmp_path.iterdir()] == ["keep.tmp"]
 
 
 def test_a_state_the_safe_loader_would_refuse_fails_at_the_save(tmp_path):

@@ -1,9 +1,8 @@
-"""Checkpoints that survive SIGKILL, and a stop on losses that are no longer finite.
+"""The checkpoint file, which survives SIGKILL, and the resume transaction that continues a run from it.
 
-- ``rng_state()`` / ``set_rng_state(state)``: every global RNG a run draws from (Python, NumPy, torch CPU and CUDA).
 - ``save_checkpoint(run_dir, state)``: ``torch.save`` behind a header holding the format version, the payload's size
-  and its sha256, to a temporary file, fsync, then rename over ``checkpoint.pt``: a kill at any instant leaves the
-  previous checkpoint or the new one, never half of one. The checkpoint it replaces, if intact, stays as
+  and its sha256, replacing ``checkpoint.pt`` atomically (``resact_bench.atomic_files``): a kill at any instant leaves
+  the previous checkpoint or the new one, never half of one. The checkpoint it replaces, if intact, stays as
   ``checkpoint.prev.pt``, so one bad write or a damaged disk block never leaves a run with nothing to resume from.
 - ``load_checkpoint(run_dir)``: the last checkpoint, verified (size and checksum), read with torch's safe loader
   (``weights_only=True``: tensors and plain data, never code), and checked to belong to ``run_dir`` (the agent, task,
@@ -11,23 +10,16 @@
   saying what is wrong and what to do (for a damaged one: whether ``checkpoint.prev.pt`` is intact to fall back to).
 - ``run_identity(config)``: what a checkpoint records of its run (agent, task, seed, ``flags_digest`` of the learning
   flags), from a ``config.json``.
-- ``DiskFullError``: the disk filled up while a checkpoint was written; says which folder and the ``--resume`` step
-  (``disk_full_message(run_dir)``); ``is_disk_full(err)``: whether an error is, or was raised over, a full disk.
-- ``verify_checkpoint(path)``: the header of an intact checkpoint (format, size, sha256, env step), without loading it.
-- ``CheckpointSchedule``: when to take one: at the first episode boundary at or after each multiple of
-  ``every_env_steps``, and after every ``every_s`` seconds of wall time (``--checkpoint-minutes``). At a boundary
-  the next episode starts from a reset with a seed derived from the run's, so a resumed run meets the same
-  environment states as one never interrupted, with nothing of the simulator to save.
-- ``check_finite(losses, env_steps, run_dir)``: raises ``NonFiniteLossError`` naming the loss, the step and the last
-  good checkpoint, which stays usable (it is only ever replaced by a complete newer one).
-- ``episode_seed(seed, episode)``: the reset seed of a training episode, from the run's seed and the episode's index.
-- ``Counters``, ``training_state(...)`` / ``restore_training_state(...)``: what an agent's checkpoint holds besides
-  its algorithm's own networks: the loop's counters, every RNG, the replay buffer's and the run log's state.
+- ``disk_full_message(run_dir)``: the line a run whose disk filled up ends with (``DiskFullError``): which folder and
+  the ``--resume`` step; ``is_disk_full(err)``: whether an error is, or was raised over, a full disk.
+- ``verify_checkpoint(path)``: the header of an intact checkpoint (format, size, sha256, env step), without loading it;
+  ``saved_env_steps(path)``: the env step its header names.
 - ``resume_checkpoint(run_dir, ...)``: for ``--resume``, the checkpoint to continue from, or None to start afresh; it
-  locks the run directory first (``resact_bench.training.runlock``), so a run that is still alive is never resumed under it,
-  and checks everything it can (the checkpoint, its run, the evaluations it counts) before anything is written.
-- ``remove_stale_temp_files(run_dir)``: the temporary files a killed write left (``.checkpoint.pt.tmp``, ...).
+  locks the run directory first (``resact_bench.training.runlock``), so a run that is still alive is never resumed
+  under it, and checks everything it can (the checkpoint, its run, the evaluations it counts) before anything is
+  written.
 
+What a checkpoint holds is ``training_state``'s (counters, learner, RNGs, the replay buffer's and the log's state).
 The replay buffer is not in ``checkpoint.pt``: it lives memory-mapped in the run directory (``ReplayBuffer(...,
 storage_dir=...)``), and the checkpoint holds only its counters (``buffer.state_dict()``), so a checkpoint costs
 kilobytes and milliseconds whatever the buffer's size (``docs/run_records.md``, "Checkpoint and resume").
@@ -39,56 +31,45 @@ import errno
 import hashlib
 import io
 import json
-import math
 import os
 import pickle
-import random
 import shlex
 import shutil
 import sys
-import time
 from collections import OrderedDict
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch
 
-from resact_bench.errors import CheckpointError, ResactBenchError
-from resact_bench.training.records import COMMAND_FLAGS, RESUME_MAY_CHANGE, _task_name
+from resact_bench.atomic_files import atomic_replace
+from resact_bench.errors import CheckpointError, DiskFullError, ResumeError
+from resact_bench.training.records import (
+    CHECKPOINT_NAME,
+    COMMAND_FLAGS,
+    PREVIOUS_CHECKPOINT_NAME,
+    RESUME_MAY_CHANGE,
+    _task_name,
+    run_status,
+)
 from resact_bench.training.runlock import lock_run_dir
+from resact_bench.training.training_state import training_state_problem
 
 __all__ = [
     "CHECKPOINT_FORMAT",
-    "CHECKPOINT_NAME",
-    "PREVIOUS_CHECKPOINT_NAME",
-    "CheckpointError",
-    "CheckpointSchedule",
-    "Counters",
-    "DiskFullError",
-    "NonFiniteLossError",
-    "ResumeError",
-    "check_finite",
     "disk_full_message",
-    "episode_seed",
     "flags_digest",
     "is_disk_full",
     "load_checkpoint",
-    "remove_stale_temp_files",
-    "restore_training_state",
     "resume_checkpoint",
-    "rng_state",
     "run_identity",
     "save_checkpoint",
-    "set_rng_state",
-    "training_state",
+    "saved_env_steps",
     "verify_checkpoint",
 ]
 
-CHECKPOINT_NAME = "checkpoint.pt"
-PREVIOUS_CHECKPOINT_NAME = "checkpoint.prev.pt"
-"""The checkpoint before the last, kept when ``save_checkpoint`` replaces an intact ``checkpoint.pt``."""
 CHECKPOINT_FORMAT = 3
 """Format 3: a header line (format, payload bytes, sha256, env step), then the ``torch.save`` payload, which holds only
 what torch's safe loader reads (tensors, dicts, lists, tuples, str, numbers, None) and the run it belongs to
@@ -98,43 +79,6 @@ arrays inside and no run) needed the full unpickler, which runs whatever code a 
 _MAGIC = b"resact-bench checkpoint "
 _HEADER_BYTES = 256  # the magic, a JSON object padded with spaces, a newline
 _ZIP_MAGIC = b"PK\x03\x04"  # format 1: torch.save's zip archive
-_TEMP_FILES = (f".{CHECKPOINT_NAME}.tmp", f".{PREVIOUS_CHECKPOINT_NAME}.tmp")
-
-
-class NonFiniteLossError(ResactBenchError, FloatingPointError):
-    """A training loss became NaN or infinite."""
-
-
-class ResumeError(ResactBenchError, FileExistsError):
-    """``--resume`` found a run directory that cannot be continued (results but no checkpoint, or a finished run)."""
-
-
-class DiskFullError(ResactBenchError, OSError):
-    """No space was left on the device while a checkpoint or a record was written; the message names the folder and
-    the env step ``--resume`` continues from."""
-
-
-def rng_state() -> dict[str, Any]:
-    """The state of every global RNG a training run uses, in types the safe loader reads (NumPy's key as a list)."""
-    kind, key, pos, has_gauss, cached = np.random.get_state()
-    state = {
-        "python": random.getstate(),
-        "numpy": (kind, key.tolist(), int(pos), int(has_gauss), float(cached)),
-        "torch": torch.get_rng_state(),
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def set_rng_state(state: Mapping[str, Any]) -> None:
-    """Restore what ``rng_state()`` returned."""
-    random.setstate(tuple(tuple(v) if isinstance(v, list) else v for v in state["python"]))
-    kind, key, pos, has_gauss, cached = state["numpy"]
-    np.random.set_state((kind, np.asarray(key, dtype=np.uint32), int(pos), int(has_gauss), float(cached)))
-    torch.set_rng_state(state["torch"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 class _HashingWriter:
@@ -163,20 +107,12 @@ def _header(meta: Mapping[str, Any]) -> bytes:
     return _MAGIC + body.ljust(_HEADER_BYTES - len(_MAGIC) - 1) + b"\n"
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)  # make the renames themselves durable
-    finally:
-        os.close(fd)
-
-
 def flags_digest(args: Mapping[str, Any]) -> str:
     """The sha256 of an agent's learning flags (every field but ``RESUME_MAY_CHANGE``'s and ``COMMAND_FLAGS``'), as
     ``config.json`` holds them: what a resume compares (``records.flag_changes``), in one value."""
-    from resact_bench.training.runlog import _jsonable  # the form config.json writes
+    from resact_bench.training.runlog import jsonable  # the form config.json writes
 
-    learning = {k: v for k, v in _jsonable(dict(args)).items() if k not in RESUME_MAY_CHANGE | COMMAND_FLAGS}
+    learning = {k: v for k, v in jsonable(dict(args)).items() if k not in RESUME_MAY_CHANGE | COMMAND_FLAGS}
     return hashlib.sha256(json.dumps(learning, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
@@ -240,17 +176,6 @@ def _plain(obj: Any, where: str) -> Any:
     )
 
 
-def _numpy(obj: Any) -> Any:
-    """``obj`` with every tensor as a NumPy array again: the replay buffer's state, whose arrays ``_plain`` saved."""
-    if isinstance(obj, torch.Tensor):
-        return obj.numpy()
-    if isinstance(obj, dict):
-        return {key: _numpy(value) for key, value in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(_numpy(value) for value in obj)
-    return obj
-
-
 def is_disk_full(err: BaseException | None) -> bool:
     """Whether ``err`` is, or was raised while handling, an OSError for a full disk or quota."""
     seen = 0
@@ -271,7 +196,7 @@ def disk_full_message(run_dir: str | os.PathLike, what: str = "a file") -> str:
     """``no space left on the device of RUN_DIR ...``: the one line a run ends with when its disk is full."""
     run_dir = Path(run_dir)
     path = run_dir / CHECKPOINT_NAME
-    steps = _checkpoint_env_steps(path) if path.is_file() else None
+    steps = saved_env_steps(path) if path.is_file() else None
     if steps is None:
         then = "the run has no checkpoint yet, so it cannot be continued: free some space and start it again"
     else:
@@ -280,8 +205,8 @@ def disk_full_message(run_dir: str | os.PathLike, what: str = "a file") -> str:
 
 
 def _write_payload(tmp: Path, payload: Any, env_steps: Any) -> None:
-    """``payload`` (``_plain`` already) to ``tmp`` behind its header, fsynced. An OSError torch reported as its own
-    RuntimeError (a full disk) is raised as itself, with torch's error as its cause."""
+    """``payload`` (``_plain`` already) to ``tmp`` behind its header (``atomic_replace`` syncs it). An OSError torch
+    reported as its own RuntimeError (a full disk) is raised as itself, with torch's error as its cause."""
     with open(tmp, "wb") as f:
         f.write(_header({}))  # rewritten below, once the payload's size and hash are known
         writer = _HashingWriter(f)
@@ -294,8 +219,6 @@ def _write_payload(tmp: Path, payload: Any, env_steps: Any) -> None:
         f.seek(0)
         meta = {"format": CHECKPOINT_FORMAT, "bytes": writer.bytes, "sha256": writer.sha256.hexdigest()}
         f.write(_header({**meta, "env_steps": env_steps}))
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Path:
@@ -313,22 +236,14 @@ def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Pat
     """
     run_dir = Path(run_dir)
     path, previous = run_dir / CHECKPOINT_NAME, run_dir / PREVIOUS_CHECKPOINT_NAME
-    tmp, kept = run_dir / _TEMP_FILES[0], run_dir / _TEMP_FILES[1]
     payload = _plain({"run": _read_identity(run_dir)[0], **state}, "")
     try:
-        _write_payload(tmp, payload, state.get("env_steps"))
-        if path.is_file() and _problem(path) is None:
-            kept.unlink(missing_ok=True)
-            try:
-                os.link(path, kept)  # a second name for the old checkpoint: checkpoint.pt never goes missing
-            except OSError:  # a filesystem without hard links
-                shutil.copyfile(path, kept)
-            os.replace(kept, previous)
-        os.replace(tmp, path)
-        _fsync_dir(run_dir)
+        with atomic_replace(path) as tmp:
+            _write_payload(tmp, payload, state.get("env_steps"))
+            if path.is_file() and _problem(path) is None:
+                with atomic_replace(previous) as kept:
+                    _second_name(path, kept)  # checkpoint.pt never goes missing meanwhile
     except BaseException as err:
-        tmp.unlink(missing_ok=True)
-        kept.unlink(missing_ok=True)
         if is_disk_full(err):
             raise DiskFullError(
                 disk_full_message(run_dir, f"the checkpoint at env step {state.get('env_steps')}")
@@ -337,16 +252,12 @@ def save_checkpoint(run_dir: str | os.PathLike, state: Mapping[str, Any]) -> Pat
     return path
 
 
-def remove_stale_temp_files(run_dir: str | os.PathLike) -> list[Path]:
-    """Delete the temporary files a write killed midway left in ``run_dir``: every atomic write of a run's files
-    (checkpoints, records) goes through ``.<name>.tmp`` beside its target; return them. Only for a directory this
-    process holds the lock of (no write of another is under way)."""
-    removed = []
-    for path in sorted(Path(run_dir).glob(".*.tmp")):
-        if path.is_file() and not path.is_symlink():
-            path.unlink()
-            removed.append(path)
-    return removed
+def _second_name(path: Path, name: Path) -> None:
+    """Give the file at ``path`` a second name (a hard link; a copy on a filesystem without them)."""
+    try:
+        os.link(path, name)
+    except OSError:
+        shutil.copyfile(path, name)
 
 
 def _read_header(path: Path, file: Any) -> dict[str, Any] | None:
@@ -531,192 +442,15 @@ def load_checkpoint(run_dir: str | os.PathLike, map_location: str | torch.device
     return state
 
 
-class CheckpointSchedule:
-    """Checkpoint at the first episode boundary at or after each multiple of ``every_env_steps`` (0: never), and at
-    the first one after ``every_s`` seconds of wall time since the last checkpoint (None or 0: no time-based ones).
-
-    The time-based checkpoints bound what a crash or a ``kill -9`` costs on a slow device (minutes, where 50K env steps
-    are days on a CPU); any episode boundary is as good a place as another to resume from, so they change nothing in
-    what the run learns. ``clock`` (``time.monotonic``) is for tests.
-    """
-
-    def __init__(
-        self,
-        every_env_steps: int,
-        last_env_steps: int = 0,
-        every_s: float | None = None,
-        clock: Any = time.monotonic,
-    ):
-        if isinstance(every_env_steps, bool) or not isinstance(every_env_steps, int) or every_env_steps < 0:
-            raise ValueError(f"checkpoint interval must be an int >= 0 env steps, got {every_env_steps!r}")
-        if every_s is not None and not (isinstance(every_s, (int, float)) and math.isfinite(every_s) and every_s >= 0):
-            raise ValueError(f"checkpoint wall-time interval must be a number of seconds >= 0, got {every_s!r}")
-        self.every = every_env_steps
-        self.every_s = every_s or None
-        self.last = last_env_steps
-        self._clock = clock
-        self.last_time = clock()
-
-    def due(self, env_steps: int, episode_ended: bool) -> bool:
-        if not self.every or not episode_ended:
-            return False
-        if self.every_s is not None and self._clock() - self.last_time >= self.every_s:
-            return True
-        return env_steps // self.every > self.last // self.every
-
-    def taken(self, env_steps: int) -> None:
-        self.last = env_steps
-        self.last_time = self._clock()
-
-
-def check_finite(losses: Mapping[str, Any], env_steps: int, run_dir: str | os.PathLike | None = None) -> None:
-    """Raise ``NonFiniteLossError`` if any loss is NaN or infinite, saying where the last good checkpoint is."""
-    bad = {}
-    for name, value in losses.items():
-        number = float(value.detach()) if isinstance(value, torch.Tensor) else float(value)
-        if not math.isfinite(number):
-            bad[name] = number
-    if not bad:
-        return
-    where = ""
-    if run_dir is not None:
-        path = Path(run_dir) / CHECKPOINT_NAME
-        if path.is_file():
-            saved = _checkpoint_env_steps(path)
-            where = f" The last good checkpoint is {path} (env step {saved}); it is untouched and --resume continues from it."
-        else:
-            where = f" No checkpoint was taken yet in {run_dir}."
-    names = ", ".join(f"{k}={v}" for k, v in bad.items())
-    raise NonFiniteLossError(
-        f"training stopped: loss {names} at env step {env_steps}.{where} Lower the learning rates or check the "
-        "rewards and observations for NaN."
-    )
-
-
-def _checkpoint_env_steps(path: Path) -> Any:
-    """The env step of a checkpoint, from its header (never from its payload); "?" if unreadable or of format 1."""
+def saved_env_steps(path: str | os.PathLike) -> Any:
+    """The env step of the checkpoint at ``path``, from its header (never from its payload, so without verifying or
+    loading it); "?" if unreadable or of format 1."""
     try:
         with open(path, "rb") as f:
             meta = _read_header(path, f)
         return "?" if meta is None else meta.get("env_steps", "?")
     except (CheckpointError, OSError):
         return "?"
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """The ``env.reset(seed=...)`` of training episode ``episode`` (0, 1, ...) of a run seeded ``seed``.
-
-    Derived from both through NumPy's ``SeedSequence``, never from the env's running RNG, so that a resumed run meets
-    the episodes an uninterrupted one meets with nothing of the simulator saved; and unlike ``seed + episode``, runs
-    of neighbouring seeds share no episode (the evaluation env's ``seed + 10_000 + i`` are unrelated draws too).
-
-    Example:
-        >>> episode_seed(1, 0) == episode_seed(1, 0) != episode_seed(1, 1)
-        True
-    """
-    for name, value in (("seed", seed), ("episode", episode)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-            raise ValueError(f"{name} must be an int >= 0, got {value!r}")
-    return int(np.random.SeedSequence([int(seed), int(episode)]).generate_state(1)[0])
-
-
-class Counters(NamedTuple):
-    """An agent loop's counters, saved in its checkpoint (also as top-level keys of ``checkpoint.pt``)."""
-
-    env_steps: int
-    """Environment steps done (simulator steps, action repeat included)."""
-    agent_steps: int
-    """Agent steps (policy decisions) done."""
-    episodes: int
-    """Training episodes finished; the next one is reset with ``episode_seed(seed, episodes)``."""
-    updates: int
-    """Gradient updates done."""
-    next_eval: int
-    """Environment steps at which the next evaluation is due."""
-
-
-def _states(objects: Mapping[str, Any]) -> dict[str, Any]:
-    return {
-        name: obj.state_dict() if hasattr(obj, "state_dict") else obj.detach().clone() for name, obj in objects.items()
-    }
-
-
-def training_state(
-    counters: Counters, learner: Mapping[str, Any], *, replay_buffer: Any, log: Any, action_space: Any
-) -> dict[str, Any]:
-    """Everything a checkpoint holds, for ``save_checkpoint``; take it between two episodes (``CheckpointSchedule``).
-
-    Args:
-        counters: The loop's counters.
-        learner: The algorithm's state by name: modules and optimisers (their ``state_dict()``) and bare tensors
-            such as ``log_alpha`` (copied).
-        replay_buffer: A ``ReplayBuffer``, best with ``storage_dir`` (then only its counters are saved).
-        log: The run's ``RunLogger``.
-        action_space: The training env's action space, whose RNG draws the random actions before learning starts.
-
-    Besides those: ``rng_state()`` (Python, NumPy, torch CPU and CUDA: the policy's samples, the augmentations).
-    """
-    return {
-        **counters._asdict(),
-        "learner": _states(learner),
-        "rng": rng_state(),
-        "action_space_rng": action_space.np_random.bit_generator.state,
-        "replay_buffer": replay_buffer.state_dict(),  # last: it starts the buffer's undo log for this checkpoint
-        "log": log.state_dict(),
-    }
-
-
-def restore_training_state(
-    checkpoint: Mapping[str, Any], learner: Mapping[str, Any], *, replay_buffer: Any, action_space: Any
-) -> Counters:
-    """Put ``learner``, the replay buffer and every RNG back as ``training_state`` found them; return the counters.
-
-    Call it after building the networks, optimisers and buffer as a fresh run does (their construction draws from
-    the RNGs, which this then resets). The run log is restored by ``RunLogger(..., resume_state=checkpoint["log"])``.
-    """
-    missing = sorted(set(learner) - set(checkpoint["learner"]))
-    if missing:
-        raise CheckpointError(f"the checkpoint holds no state for {', '.join(missing)}: it is of another agent")
-    for name, obj in learner.items():
-        try:
-            if hasattr(obj, "load_state_dict"):
-                obj.load_state_dict(checkpoint["learner"][name])
-            else:
-                with torch.no_grad():
-                    obj.copy_(checkpoint["learner"][name])
-        except (RuntimeError, KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            raise CheckpointError(
-                f"the checkpoint's {name!r} does not fit this agent's ({first}): it is of another agent or of other "
-                "network sizes"
-            ) from None
-    replay_buffer.load_state_dict(_numpy(checkpoint["replay_buffer"]))  # its arrays were saved as tensors (_plain)
-    action_space.np_random.bit_generator.state = checkpoint["action_space_rng"]
-    set_rng_state(checkpoint["rng"])
-    return Counters(*(int(checkpoint[name]) for name in Counters._fields))
-
-
-def _training_state_problem(state: Mapping[str, Any]) -> str | None:
-    """What a resume would miss in ``state`` (``training_state``'s keys and their types), or None."""
-    kinds = {
-        **{name: int for name in Counters._fields},
-        "learner": Mapping,
-        "rng": Mapping,
-        "action_space_rng": Mapping,
-        "replay_buffer": Mapping,
-        "log": Mapping,
-    }
-    for key, kind in kinds.items():
-        value = state.get(key)
-        if isinstance(value, bool) or not isinstance(value, kind):
-            return (
-                f"its {key!r} is {type(value).__name__ if key in state else 'missing'}, where a {kind.__name__} belongs"
-            )
-    log = state["log"]
-    for key, kind in (("evals", int), ("env_steps", int), ("wall_time_s", (int, float))):
-        if isinstance(log.get(key), bool) or not isinstance(log.get(key), kind):
-            return f"its log's {key!r} is {log.get(key)!r}, where a number belongs"
-    return None
 
 
 def resume_checkpoint(
@@ -731,8 +465,9 @@ def resume_checkpoint(
 
     Raises:
         RunDirLockedError: the run is still alive (another process holds the directory's lock): pid, host, start.
-        ResumeError: the run finished (nothing to resume), or it has evaluations but no checkpoint (it was killed
-            before its first one: its results cannot be continued, and starting afresh would overwrite them).
+        ResumeError: the run finished (nothing to resume), or it is broken (``records.run_status``: its
+            ``summary.json`` cannot be read, or it has evaluations but no checkpoint, being killed before its first
+            one: its results cannot be continued, and starting afresh would overwrite them).
         CheckpointError: the checkpoint is damaged (the message says whether the previous one is intact), unsafe,
             of an old format, or another run's, or ``evals.jsonl`` lacks evaluations it counts.
     """
@@ -751,23 +486,15 @@ def resume_checkpoint(
 def _checked_resume(run_dir: Path, agent: str | None, task: str | None, seed: int | None) -> dict[str, Any] | None:
     from resact_bench.training.runlog import kept_evals
 
-    summary = run_dir / "summary.json"
-    if summary.is_file():
-        try:
-            finished = json.loads(summary.read_text()).get("finished")
-        except (OSError, ValueError, AttributeError, RecursionError):
-            finished = True  # unreadable: treated as results (records.existing_results)
-        if finished:
-            raise ResumeError(f"{run_dir} holds a finished run: there is nothing to resume")
+    status = run_status(run_dir, locked=True)  # the lock is this process': only the files tell
+    if status.state == "finished":
+        raise ResumeError(f"{run_dir} holds a finished run: there is nothing to resume")
+    if status.state == "broken":
+        raise ResumeError(f"--resume: {status.reason}. Move the directory away to run it again.")
     checkpoint = load_checkpoint(run_dir)
-    evals = run_dir / "evals.jsonl"
-    if checkpoint is None and evals.is_file() and evals.stat().st_size > 0:
-        raise ResumeError(
-            f"--resume: {run_dir} holds evaluations but no {CHECKPOINT_NAME} (the run stopped before its first "
-            "checkpoint, see --checkpoint-every), so it cannot be continued. Move the directory away to run it again."
-        )
     if checkpoint is None:
-        return None
+        return None  # a run that stopped before its first checkpoint and evaluation: it starts afresh
+    evals = run_dir / "evals.jsonl"
     path = run_dir / CHECKPOINT_NAME
     recorded = checkpoint.get("run") or {}
     given = {"agent": agent, "task": None if task is None else _task_name(task), "seed": seed}
@@ -781,7 +508,7 @@ def _checked_resume(run_dir: Path, agent: str | None, task: str | None, seed: in
             + f" (differs in {', '.join(differ)}), whose run directory is {run_dir}. It was copied from another run: "
             "put this run's own checkpoint (and config.json) back, or move the directory away and start again."
         )
-    problem = _training_state_problem(checkpoint)
+    problem = training_state_problem(checkpoint)
     if problem is not None:
         raise CheckpointError(
             f"checkpoint {path} cannot be resumed: {problem}; it was not written by resact-bench's training loop. "

@@ -49,8 +49,16 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from resact_bench.atomic_files import remove_stale_temp_files
 from resact_bench.envs import registry as rb
-from resact_bench.errors import ResactBenchError, RunDirLockedError
+from resact_bench.errors import (
+    CheckpointError,
+    DiskFullError,
+    NonFiniteActionError,
+    ResumeError,
+    RunDirLockedError,
+    UnsafeLockFileError,
+)
 from resact_bench.perf.allocator import keep_freed_memory
 from resact_bench.perf.fastpath import FastPath, select_fast_path
 from resact_bench.perf.threads import configure_threads
@@ -58,42 +66,28 @@ from resact_bench.perf.torch_utils import resolve_device, seed_everything
 from resact_bench.replay.buffer import ReplayBuffer, resume_problem
 from resact_bench.training.budget import fit_to_budget
 from resact_bench.training.checkpoint import (
-    CHECKPOINT_NAME,
-    PREVIOUS_CHECKPOINT_NAME,
-    CheckpointError,
-    CheckpointSchedule,
-    Counters,
-    DiskFullError,
-    ResumeError,
-    check_finite,
     disk_full_message,
-    episode_seed,
     is_disk_full,
-    remove_stale_temp_files,
-    restore_training_state,
     resume_checkpoint,
-    rng_state,
     save_checkpoint,
-    set_rng_state,
-    training_state,
     verify_checkpoint,
 )
 from resact_bench.training.evaluate import EvalResult, evaluate, make_eval_env
+from resact_bench.training.finite import check_finite
 from resact_bench.training.overlap import BackgroundStepper
 from resact_bench.training.progress import TrainingProgress, format_duration
-from resact_bench.training.runlock import UnsafeLockFileError
+from resact_bench.training.records import CHECKPOINT_NAME, PREVIOUS_CHECKPOINT_NAME
+from resact_bench.training.rng_state import rng_state, set_rng_state
 from resact_bench.training.runlog import RunLogger, run_dir_for
+from resact_bench.training.schedule import CheckpointSchedule, episode_seed
 from resact_bench.training.stopping import StopSignals, exit_status, resume_command, signal_name
+from resact_bench.training.training_state import Counters, restore_training_state, training_state
 from resact_bench.training.validate import check_args
 
-__all__ = ["LOG_EVERY_UPDATES", "DeferredLossCheck", "NonFiniteActionError", "RunArgs", "TrainingRun"]
+__all__ = ["LOG_EVERY_UPDATES", "DeferredLossCheck", "RunArgs", "TrainingRun"]
 
 LOG_EVERY_UPDATES = 100
 """Losses are read (checked finite, sent to TensorBoard) at the first update and then every this many."""
-
-
-class NonFiniteActionError(ResactBenchError, FloatingPointError):
-    """The policy gave a NaN or infinite action while its losses were still finite."""
 
 
 Act = Callable[[Any, bool], np.ndarray]

@@ -59,10 +59,11 @@ def test_table1_dry_run_lists_exactly_the_papers_runs_with_the_task_tables_setti
     for task in tasks:
         t = rb.spec(task)
         assert f"| `{task}` | {t.action_repeat} | {t.image_size} | {t.frame_stack} | {t.episode_env_steps} |" in out
-    # updates: (500K - the task's warm-up) / action repeat per run, 5 seeds, 8 agents; the warm-up is per task
-    # (--preset sources): 1000 agent steps, cheetah 10000
+    # updates: (500K - the task's warm-up) / action repeat + 1 per run (the step that ends the warm-up updates too,
+    # training.budget.LearningStart), 5 seeds, 8 agents; the warm-up is per task (--preset sources): 1000 agent steps,
+    # cheetah 10000
     warmup = {t: (10_000 if t == "dmc/cheetah_run" else 1_000) * rb.spec(t).action_repeat for t in tasks}
-    updates = 8 * 5 * sum((500_000 - warmup[t]) // rb.spec(t).action_repeat for t in tasks)
+    updates = 8 * 5 * sum((500_000 - warmup[t]) // rb.spec(t).action_repeat + 1 for t in tasks)
     assert f"240 runs, {updates / 1e6:,.2f}M updates, about {updates * 0.05 / 3600:,.1f} device-hours" in out
     assert not any(tmp_path.iterdir())  # a dry run writes nothing
 

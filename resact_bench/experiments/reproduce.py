@@ -10,9 +10,10 @@ task tables' (action repeat, image size, frame stack, episode length, camera). T
 ``resact-bench sweep`` (``--launcher``, ``--jobs``, ``--gpus-per-run`` ... and any agent flag pass through to it, so a
 rerun skips finished runs and resumes unfinished ones); when they are done the leaderboard is written beside them.
 
-``--dry-run`` prints the runs and an estimate of their cost: updates per run (one per agent step after the warm-up,
-``--learning-starts``), times the seconds per update measured on ``--device`` for each agent at the table's settings
-(a few updates each), or ``--update-seconds`` when given. Evaluation, rendering and start-up are not in the estimate.
+``--dry-run`` prints the runs and an estimate of their cost: updates per run (one per agent step from the warm-up's
+end on, ``--learning-starts``, as a run counts them: ``training.budget.LearningStart``), times the seconds per update
+measured on ``--device`` for each agent at the table's settings (a few updates each), or ``--update-seconds`` when
+given. Evaluation, rendering and start-up are not in the estimate.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pathlib import Path
 import resact_bench as rb
 from resact_bench.agent_files import AGENTS
 from resact_bench.errors import UnknownTaskError
+from resact_bench.training.budget import LearningStart
 
 __all__ = ["PaperTable", "TABLES", "plan", "Plan", "main"]
 
@@ -81,8 +83,8 @@ class Plan:
         return len(self.agents) * len(self.tasks) * len(self.seeds)
 
     def updates_per_run(self, task: str, learning_starts: int) -> int:
-        """Agent steps after the warm-up: one update each."""
-        return max(0, self.budget - learning_starts) // rb.spec(task).action_repeat
+        """The updates of a run of ``task`` warming up for ``learning_starts`` environment steps, as the run counts."""
+        return LearningStart(learning_starts, rb.spec(task).action_repeat).agent_steps(0, self.budget)[1]
 
 
 def plan(

@@ -13,7 +13,7 @@ from resact_bench.agent_files import AGENTS, BASELINES
 from resact_bench.training.run import RunArgs
 
 AGENTS_DIR = Path(__file__).resolve().parents[2] / "agents"
-RUN_MODULE = Path(__file__).resolve().parents[2] / "resact_bench" / "run.py"
+RUN_MODULE = Path(__file__).resolve().parents[2] / "resact_bench" / "training" / "run.py"
 STEP_FIELDS = ("total_timesteps", "eval_every", "learning_starts")  # in environment steps, and their help says so
 
 

@@ -97,7 +97,7 @@ def test_presets_set_only_fields_the_agents_have(agent):
 
 
 def test_preset_help_names_every_preset():
-    source = (REPO / "resact_bench" / "run.py").read_text()  # RunArgs, which every agent's Args extends
+    source = (REPO / "resact_bench" / "training" / "run.py").read_text()  # RunArgs, which every agent's Args extends
     help_line = source.split('    preset: str = "sources"\n', 1)[1].splitlines()[0]
     assert all(preset in help_line for preset in PRESETS), help_line
 

@@ -26,7 +26,7 @@ Parent file: rad.py; this file adds ResAct (RAL, ODL and their flags), nothing e
 import functools
 import os
 from dataclasses import dataclass
-from typing import Optional
+from typing import Annotated, Optional
 
 from resact_bench.perf.threads import set_openmp_env
 
@@ -39,7 +39,7 @@ import torch.optim as optim
 
 from resact_bench.augment import center_crop, center_translate, random_translate
 from resact_bench.training import presets
-from resact_bench.training.run import RunArgs, TrainingRun
+from resact_bench.training.run import Bounds, RunArgs, TrainingRun
 
 
 @dataclass
@@ -51,39 +51,39 @@ class Args(RunArgs):
     """side of the rendered frames in pixels (RAD's translate renders 108); None: the task table's (84 for DMC)"""
 
     # Algorithm specific arguments
-    batch_size: int = 128
+    batch_size: Annotated[int, Bounds(ge=1)] = 128
     """the batch size of samples from the replay memory"""
     buffer_size: int = 100_000
     """the replay memory buffer size (frame slots: one per agent step, plus one per episode start)"""
-    learning_starts: int = 8_000
+    learning_starts: Annotated[int, Bounds(ge=0)] = 8_000
     """environment steps (action repeat included) of random actions before learning; per task: 1000 agent steps"""
-    gamma: float = 0.99
+    gamma: Annotated[float, Bounds(ge=0, le=1, what="a discount")] = 0.99
     """the discount factor gamma"""
-    critic_tau: float = 0.01
+    critic_tau: Annotated[float, Bounds(gt=0, le=1, what="a smoothing coefficient")] = 0.01
     """target smoothing coefficient of the Q-networks"""
-    encoder_tau: float = 0.05
+    encoder_tau: Annotated[float, Bounds(gt=0, le=1, what="a smoothing coefficient")] = 0.05
     """target smoothing coefficient of the critic's encoder"""
-    actor_lr: float = 1e-3
+    actor_lr: Annotated[float, Bounds(gt=0, what="a learning rate")] = 1e-3
     """the learning rate of the actor optimizer (per task, --preset sources: 2e-4 on cheetah)"""
-    critic_lr: float = 1e-3
+    critic_lr: Annotated[float, Bounds(gt=0, what="a learning rate")] = 1e-3
     """the learning rate of the critic optimizer (Q-networks and encoder; per task: 2e-4 on cheetah)"""
-    alpha_lr: float = 1e-4
+    alpha_lr: Annotated[float, Bounds(gt=0, what="a learning rate")] = 1e-4
     """the learning rate of the temperature optimizer"""
-    alpha_beta: float = 0.5
+    alpha_beta: Annotated[float, Bounds(ge=0, lt=1, what="an Adam beta")] = 0.5
     """Adam's beta1 of the temperature optimizer"""
-    init_temperature: float = 0.1
+    init_temperature: Annotated[float, Bounds(gt=0, what="a temperature")] = 0.1
     """initial entropy temperature alpha (learned towards the target entropy -|A|)"""
-    policy_frequency: int = 2
+    policy_frequency: Annotated[int, Bounds(ge=1)] = 2
     """update the actor and the temperature every this many agent steps (delayed)"""
-    target_network_frequency: int = 2
+    target_network_frequency: Annotated[int, Bounds(ge=1)] = 2
     """soft-update the target critic every this many agent steps"""
-    feature_dim: int = 50
+    feature_dim: Annotated[int, Bounds(ge=1)] = 50
     """size of the encoder's output (the latent z_t; per task, --preset sources: 64 on cheetah)"""
-    hidden_dim: int = 1024
+    hidden_dim: Annotated[int, Bounds(ge=1)] = 1024
     """width of the actor's and the critics' hidden layers"""
-    crop_size: int = 100
+    crop_size: Annotated[int, Bounds(ge=1)] = 100
     """RAD's translate: side of the central window of the frames that is translated (pre_transform_image_size)"""
-    translate_size: int = 108
+    translate_size: Annotated[int, Bounds(ge=1)] = 108
     """RAD's translate: side of the zero canvas the window is placed in, at a random offset (the networks' input)"""
     ral: bool = True
     """ResAct's RAL: the actor reads a_{t-1} and outputs a residual, a_t = tanh(a_{t-1} + delta) (--no-ral: off)"""

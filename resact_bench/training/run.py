@@ -43,7 +43,7 @@ import time
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Literal, Mapping, Optional
+from typing import Annotated, Any, Callable, Literal, Mapping, Optional
 
 import gymnasium as gym
 import numpy as np
@@ -84,9 +84,9 @@ from resact_bench.training.progress import TrainingProgress, format_duration
 from resact_bench.training.runlock import UnsafeLockFileError
 from resact_bench.training.runlog import RunLogger, run_dir_for
 from resact_bench.training.stopping import StopSignals, exit_status, resume_command, signal_name
-from resact_bench.training.validate import check_args
+from resact_bench.training.validate import Bounds, check_args
 
-__all__ = ["LOG_EVERY_UPDATES", "DeferredLossCheck", "NonFiniteActionError", "RunArgs", "TrainingRun"]
+__all__ = ["LOG_EVERY_UPDATES", "Bounds", "DeferredLossCheck", "NonFiniteActionError", "RunArgs", "TrainingRun"]
 
 LOG_EVERY_UPDATES = 100
 """Losses are read (checked finite, sent to TensorBoard) at the first update and then every this many."""
@@ -110,13 +110,13 @@ class RunArgs:
     """the task id in the resact_bench registry (`rb.list_tasks()` lists them)"""
     preset: str = "sources"
     """named defaults (resact_bench.training.presets): sources (per task), cheetah-everywhere, official-script, official-readme"""
-    seed: int = 1
+    seed: Annotated[int, Bounds(ge=0)] = 1  # Gymnasium's reset takes no negative seed
     """seed of the experiment (the evaluation env is seeded with seed + 10_000)"""
-    total_timesteps: Optional[int] = None
+    total_timesteps: Annotated[Optional[int], Bounds(ge=1)] = None
     """environment steps to train for (simulator steps, action repeat included); None: the task's largest budget"""
-    eval_every: int = 10_000
+    eval_every: Annotated[int, Bounds(ge=1)] = 10_000
     """evaluate at every multiple of this many environment steps (simulator steps, action repeat included)"""
-    eval_episodes: int = 10
+    eval_episodes: Annotated[int, Bounds(ge=1)] = 10
     """episodes per evaluation, on a separate env, with the policy mean"""
     eval_envs: int = 1
     """evaluation episodes run at once, each env in its own process (resact_bench.training.evaluate.make_eval_env)"""
@@ -130,9 +130,11 @@ class RunArgs:
     """bf16 autocast of the update: off (fp32, as the official code; TF32 on CUDA), on, or auto (on bf16 hardware)"""
     out_dir: str = "runs"
     """root of the run directories (<out_dir>/<agent>/<task>/seed<seed>/)"""
-    checkpoint_every: int = 50_000
+    checkpoint_every: Annotated[int, Bounds(ge=0)] = 50_000
     """environment steps (action repeat included) between checkpoints, each at the next episode end; 0: none"""
-    checkpoint_minutes: float = 15.0
+    checkpoint_minutes: Annotated[
+        float, Bounds(ge=0, what="a number of minutes", note="0: no time-based checkpoints")
+    ] = 15.0
     """also checkpoint at the first episode end after this many minutes of wall time since the last one; 0: off"""
     keep_checkpoints: bool = False
     """keep checkpoint.prev.pt when the run finishes (by default only the final checkpoint.pt stays)"""
@@ -152,9 +154,9 @@ class RunArgs:
     """whether to save the first episode of every evaluation as a GIF (in the run directory's `videos` folder)"""
     image_size: Optional[int] = None
     """side of the rendered frames in pixels; None: the task table's (84 for DMC)"""
-    episode_env_steps: Optional[int] = None
+    episode_env_steps: Annotated[Optional[int], Bounds(ge=1)] = None
     """episode length in environment steps (simulator steps); None: the task table's (1000 for DMC)"""
-    threads: Optional[int] = None
+    threads: Annotated[Optional[int], Bounds(ge=1)] = None
     """torch's intra-op threads; None: OMP_NUM_THREADS if set, else every core (OpenMP waits passively), 1 on CUDA"""
     compile: bool = False
     """torch.compile the update (graph breaks at each optimizer step; the first updates wait while it compiles)"""

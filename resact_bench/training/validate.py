@@ -5,16 +5,21 @@
   ``--overwrite``, and only when every check passed, the earlier run in the run directory is moved aside.
 - ``arg_problems(args)``: the same checks, returned as those lines instead (for tests and other front ends).
 - ``overwritten_dir(out_dir, run_dir)``: where ``--overwrite`` moves an earlier run.
+- ``Bounds``: a numeric flag's range, declared with its field (``Annotated[float, Bounds(gt=0, what="a learning
+  rate")]``, in ``RunArgs`` and the agents' ``Args``); ``declared_bounds(args)`` finds them, and ``arg_problems``
+  checks each one.
 
 Why: a mistake found after the first evaluation costs minutes, leaves a run directory that blocks the rerun, and
-ends in a traceback (and, with OpenGL envs open, in teardown errors) instead of a sentence. The checks are derived
-from the fields an ``Args`` has, so the eight agents share one list, and each agent's extra fields (RAD's crop and
-canvas sizes, the DeepMDP learning rates) are checked where it has them. Nothing here draws a random number or
-touches torch's state, so a run that passes trains exactly as before.
+ends in a traceback (and, with OpenGL envs open, in teardown errors) instead of a sentence. A flag's range is
+declared where the flag is, so an agent's own fields (RAD's crop and canvas sizes, the DeepMDP learning rates) are
+checked as the run's are, from their declarations; the checks that need the task (budgets against its action repeat,
+sizes against its frames) are written here. Nothing here draws a random number or touches torch's state, so a run
+that passes trains exactly as before.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import importlib.util
 import math
@@ -22,6 +27,7 @@ import os
 import shutil
 import sys
 import tempfile
+import typing
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -35,45 +41,70 @@ from resact_bench.training.records import flag_changes
 from resact_bench.training.runlock import describe_holder, lock_file_problem, run_dir_holder
 from resact_bench.training.runlog import existing_results, run_dir_for
 
-__all__ = ["MIN_NETWORK_INPUT", "arg_problems", "check_args", "overwritten_dir"]
+__all__ = ["MIN_NETWORK_INPUT", "Bounds", "arg_problems", "check_args", "declared_bounds", "overwritten_dir"]
 
 _MUJOCO_FRAMEBUFFER = 480  # the smaller side of MuJoCo's default offscreen framebuffer (640x480)
 
 MIN_NETWORK_INPUT = 15
 """Smallest frame side the RAD/CURL encoder takes: 3x3 convs, stride 2 then three of stride 1, leave 1 px at 15."""
 
-# field -> smallest int allowed; None values (a field's "use the task table's") are not checked
-_MIN_INT = {
-    "seed": 0,  # Gymnasium's reset takes no negative seed
-    "total_timesteps": 1,
-    "eval_every": 1,
-    "eval_episodes": 1,
-    "eval_envs": 1,
-    "batch_size": 1,
-    "episode_env_steps": 1,
-    "learning_starts": 0,
-    "checkpoint_every": 0,
-    "policy_frequency": 1,
-    "target_network_frequency": 1,
-    "feature_dim": 1,
-    "hidden_dim": 1,
-    "crop_size": 1,
-    "translate_size": 1,
-    "threads": 1,
-}
-# field -> (test, what is allowed)
-_FLOATS: dict[str, tuple[Callable[[float], bool], str]] = {
-    **{
-        lr: (lambda v: v > 0, "a learning rate > 0")
-        for lr in ("actor_lr", "critic_lr", "alpha_lr", "encoder_lr", "decoder_lr")
-    },
-    "gamma": (lambda v: 0 <= v <= 1, "a discount between 0 and 1"),
-    "critic_tau": (lambda v: 0 < v <= 1, "a smoothing coefficient in (0, 1]"),
-    "encoder_tau": (lambda v: 0 < v <= 1, "a smoothing coefficient in (0, 1]"),
-    "alpha_beta": (lambda v: 0 <= v < 1, "an Adam beta in [0, 1)"),
-    "init_temperature": (lambda v: v > 0, "a temperature > 0"),
-    "checkpoint_minutes": (lambda v: v >= 0, "a number of minutes >= 0 (0: no time-based checkpoints)"),
-}
+
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """The values a numeric flag takes, declared with its field and checked by ``arg_problems``, so that a flag's
+    range sits beside its default and its help: ``gamma: Annotated[float, Bounds(ge=0, le=1, what="a discount")]``.
+
+    ``what`` names the value in the message ("a discount between 0 and 1"; default "an int", or "a number" for a
+    float field); ``note`` follows in parentheses. None (a field's "the task table's") is always allowed.
+
+    Example:
+        >>> Bounds(gt=0, le=1, what="a smoothing coefficient").text("a number"), Bounds(ge=1).allows(0)
+        ('a smoothing coefficient in (0, 1]', False)
+    """
+
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    what: str | None = None
+    note: str | None = None
+
+    def allows(self, value: float) -> bool:
+        return (
+            math.isfinite(value)
+            and (self.ge is None or value >= self.ge)
+            and (self.gt is None or value > self.gt)
+            and (self.le is None or value <= self.le)
+            and (self.lt is None or value < self.lt)
+        )
+
+    def text(self, kind: str) -> str:
+        """What is allowed, in words: "an int >= 1", "a discount between 0 and 1", "an Adam beta in [0, 1)"."""
+        low = (">=", "[", self.ge) if self.ge is not None else (">", "(", self.gt) if self.gt is not None else None
+        high = ("<=", "]", self.le) if self.le is not None else ("<", ")", self.lt) if self.lt is not None else None
+        if low and high:
+            closed = low[1] == "[" and high[1] == "]"
+            where = f"between {low[2]:g} and {high[2]:g}" if closed else f"in {low[1]}{low[2]:g}, {high[2]:g}{high[1]}"
+        else:
+            sign, _, bound = low or high
+            where = f"{sign} {bound:g}"
+        return f"{self.what or kind} {where}" + (f" ({self.note})" if self.note else "")
+
+
+def declared_bounds(args: Any) -> dict[str, tuple[Bounds, str]]:
+    """``field -> (its Bounds, "an int" or "a number")`` for the fields of ``args``'s dataclass declared with one."""
+    if not dataclasses.is_dataclass(args):
+        return {}
+    hints = typing.get_type_hints(type(args), include_extras=True)
+    declared = {}
+    for field in dataclasses.fields(args):
+        hint = hints.get(field.name)
+        if typing.get_origin(hint) is not typing.Annotated:
+            continue
+        base, *metadata = typing.get_args(hint)
+        kind = "an int" if int in (base, *typing.get_args(base)) else "a number"
+        declared.update({field.name: (meta, kind) for meta in metadata if isinstance(meta, Bounds)})
+    return declared
 
 
 def _flag(field: str) -> str:
@@ -95,14 +126,9 @@ def arg_problems(args: Any) -> list[str]:
     def bad(field: str, allowed: str) -> None:
         problems.append(f"{_flag(field)} {fields[field]}: {allowed}")
 
-    for field, minimum in _MIN_INT.items():
-        value = fields.get(field)
-        if value is not None and value < minimum:
-            bad(field, f"must be an int >= {minimum}")
-    for field, (ok, allowed) in _FLOATS.items():
-        value = fields.get(field)
-        if value is not None and not (math.isfinite(value) and ok(value)):
-            bad(field, f"must be {allowed}")
+    for field, (bounds, kind) in declared_bounds(args).items():
+        if fields[field] is not None and not bounds.allows(fields[field]):
+            bad(field, f"must be {bounds.text(kind)}")
 
     try:
         task: TaskSpec | None = spec(args.env)
@@ -183,7 +209,7 @@ def _check_sizes(fields: dict[str, Any], task: TaskSpec, bad: Callable[[str, str
 
 def _check_eval(fields: dict[str, Any], bad: Callable[[str, str], None]) -> None:
     n = fields.get("eval_envs")
-    if n is not None and n >= 1:  # below 1: _MIN_INT's line already says so
+    if n is not None:  # its range too: make_eval_env refuses the same values in the same words
         for problem in eval_envs_problems(n, fields.get("eval_episodes"), bool(fields.get("capture_video"))):
             bad("eval_envs", problem)
 

@@ -7,7 +7,7 @@ latent z_{t+1} (detached) and a reward model of the same shape predicts r_t; bot
 with its own optimizer, after every critic update.
 This is the "DeepMDP" baseline of Liu, Peng and Tian, "Visual Reinforcement Learning with Residual Action" (ResAct,
 Table 1). Networks, initialisation and update order follow RAD's `curl_sac.py` (github.com/MishaLaskin/rad); the
-defaults are per task, as the sources published them (`--help` with `--env` shows them; resact_bench/training/presets.py).
+defaults are per task, as the sources published them (`--help` with `--env` shows them; resact_bench.training.presets).
 Parent file: sac_pixel.py; this file adds the transition and reward losses, nothing else.
 
     python agents/deepmdp.py --env dmc/finger_spin
@@ -33,17 +33,11 @@ from resact_bench.training.run import Bounds, RunArgs, TrainingRun
 
 @dataclass
 class Args(RunArgs):
-    # the run's flags (task, seed, budget, evaluation, device, records, resume): resact_bench.training.run.RunArgs
+    # the run's flags (task, seed, budget, warm-up, batch and buffer sizes, evaluation, device, records): RunArgs
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (the agent's name in the run directory)"""
 
     # Algorithm specific arguments
-    batch_size: Annotated[int, Bounds(ge=1)] = 128
-    """the batch size of samples from the replay memory"""
-    buffer_size: int = 100_000
-    """the replay memory buffer size (frame slots: one per agent step, plus one per episode start)"""
-    learning_starts: Annotated[int, Bounds(ge=0)] = 8_000
-    """environment steps (action repeat included) of random actions before learning; per task: 1000 agent steps"""
     gamma: Annotated[float, Bounds(ge=0, le=1, what="a discount")] = 0.99
     """the discount factor gamma"""
     critic_tau: Annotated[float, Bounds(gt=0, le=1, what="a smoothing coefficient")] = 0.01
@@ -87,31 +81,21 @@ def weight_init(m):
 
 
 def scaled(frames, channels_last=False):
-    """Frames as stored (uint8) scaled to [0, 1], in channels_last if the networks are (--channels-last), so that no
-    conv converts its input again; frames `update` scaled already (float) pass through unchanged."""
+    """Frames as stored (uint8) in [0, 1], in channels_last if the networks are (converted once); float ones pass."""
     if frames.dtype != torch.uint8:
         return frames
-    if channels_last:
-        frames = frames.contiguous(memory_format=torch.channels_last)
-    return frames / 255.0
+    return (frames.contiguous(memory_format=torch.channels_last) if channels_last else frames) / 255.0
 
 
-NUM_LAYERS = 4
-NUM_FILTERS = 32
-
-
-def make_convs(in_channels):
+def make_convs(in_channels, num_layers=4, num_filters=32):
     """RAD/CURL conv stack: 4 conv 3x3 with 32 channels, the first with stride 2, the others stride 1."""
-    convs = [nn.Conv2d(in_channels, NUM_FILTERS, 3, stride=2)]
-    convs += [nn.Conv2d(NUM_FILTERS, NUM_FILTERS, 3, stride=1) for _ in range(NUM_LAYERS - 1)]
+    convs = [nn.Conv2d(in_channels, num_filters, 3, stride=2)]
+    convs += [nn.Conv2d(num_filters, num_filters, 3, stride=1) for _ in range(num_layers - 1)]
     return nn.ModuleList(convs)
 
 
 class Encoder(nn.Module):
-    """RAD/CURL pixel encoder: conv stack (ReLU), flatten, FC, LayerNorm.
-
-    RAD's actor and critic build it with `output_logits=True`, so there is no tanh after the LayerNorm.
-    """
+    """RAD/CURL pixel encoder: conv stack (ReLU), flatten, FC, LayerNorm; no tanh (RAD's `output_logits=True`)."""
 
     def __init__(self, obs_shape, feature_dim):
         super().__init__()
@@ -139,16 +123,17 @@ class Encoder(nn.Module):
         self.convs = source.convs
 
 
+def mlp(in_dim, width, out_dim):
+    """RAD's heads: Linear -> ReLU -> Linear -> ReLU -> Linear."""
+    return nn.Sequential(
+        nn.Linear(in_dim, width), nn.ReLU(), nn.Linear(width, width), nn.ReLU(), nn.Linear(width, out_dim)
+    )
+
+
 class QNetwork(nn.Module):
     def __init__(self, feature_dim, action_dim, hidden_dim):
         super().__init__()
-        self.trunk = nn.Sequential(
-            nn.Linear(feature_dim + action_dim, hidden_dim),
-            nn.ReLU(),
-            nn.Linear(hidden_dim, hidden_dim),
-            nn.ReLU(),
-            nn.Linear(hidden_dim, 1),
-        )
+        self.trunk = mlp(feature_dim + action_dim, hidden_dim, 1)
 
     def forward(self, z, action):
         return self.trunk(torch.cat([z, action], dim=1))
@@ -179,13 +164,7 @@ class Actor(nn.Module):
     def __init__(self, obs_shape, action_dim, feature_dim, hidden_dim):
         super().__init__()
         self.encoder = Encoder(obs_shape, feature_dim)
-        self.trunk = nn.Sequential(
-            nn.Linear(feature_dim, hidden_dim),
-            nn.ReLU(),
-            nn.Linear(hidden_dim, hidden_dim),
-            nn.ReLU(),
-            nn.Linear(hidden_dim, 2 * action_dim),
-        )
+        self.trunk = mlp(feature_dim, hidden_dim, 2 * action_dim)
         self.apply(weight_init)
 
     def forward(self, obs, detach_encoder=False, conv=None):
@@ -210,17 +189,11 @@ class Actor(nn.Module):
         return y_t, log_prob, torch.tanh(mean)
 
 
-MODEL_WIDTH = 512
-
-
-def latent_model(feature_dim, action_dim, out_dim):
+def latent_model(feature_dim, action_dim, out_dim, width=512):
     """DeepMDP's heads on [z_t, a_t]: Linear -> LayerNorm -> ReLU -> Linear (official ResAct `reward_decoder`, and DBC's
     `DeterministicTransitionModel`, which ResAct uses), with PyTorch's default init as there."""
     return nn.Sequential(
-        nn.Linear(feature_dim + action_dim, MODEL_WIDTH),
-        nn.LayerNorm(MODEL_WIDTH),
-        nn.ReLU(),
-        nn.Linear(MODEL_WIDTH, out_dim),
+        nn.Linear(feature_dim + action_dim, width), nn.LayerNorm(width), nn.ReLU(), nn.Linear(width, out_dim)
     )
 
 
@@ -231,7 +204,7 @@ def soft_update(net, target_net, tau):
 
 
 def make_learner(args, input_shape, action_dim, device):
-    """The networks and optimizers by name: what `update` takes, and what a checkpoint saves of the algorithm."""
+    """The networks and optimizers by name: what `update` takes, what a checkpoint saves (with the run's state)."""
     adam = functools.partial(optim.Adam, fused=True if torch.device(device).type == "cuda" else None)  # fused on CUDA
     critic = Critic(input_shape, action_dim, args.feature_dim, args.hidden_dim).to(device)
     critic_target = Critic(input_shape, action_dim, args.feature_dim, args.hidden_dim).to(device)
@@ -247,22 +220,10 @@ def make_learner(args, input_shape, action_dim, device):
     reward_model = latent_model(args.feature_dim, action_dim, 1).to(device)
     encoder_optimizer = adam(critic.encoder.parameters(), lr=args.encoder_lr)
     model_optimizer = adam([*transition_model.parameters(), *reward_model.parameters()], lr=args.decoder_lr)
-    # what a checkpoint saves of the algorithm (training_state adds the loop's counters, every RNG and the buffer)
-    learner = {
-        "critic": critic,
-        "critic_target": critic_target,
-        "actor": actor,
-        "log_alpha": log_alpha,
-        "critic_optimizer": critic_optimizer,
-        "actor_optimizer": actor_optimizer,
-        "a_optimizer": a_optimizer,
-    }
-    learner.update(
-        transition_model=transition_model,
-        reward_model=reward_model,
-        encoder_optimizer=encoder_optimizer,
-        model_optimizer=model_optimizer,
-    )
+    learner = dict(critic=critic, critic_target=critic_target, actor=actor, log_alpha=log_alpha)
+    learner.update(critic_optimizer=critic_optimizer, actor_optimizer=actor_optimizer, a_optimizer=a_optimizer)
+    learner.update(transition_model=transition_model, reward_model=reward_model)
+    learner.update(encoder_optimizer=encoder_optimizer, model_optimizer=model_optimizer)
     return learner
 
 
@@ -337,64 +298,56 @@ def update(
     return losses
 
 
+def network_input(args, frames):
+    """The frames (a batch of stacks, as stored) as the networks see them when acting: as rendered."""
+    return frames
+
+
+def act(actor, args, obs, deterministic, device):
+    """The action for one observation of the env: a policy sample, or the policy mean (evaluation)."""
+    pixels = network_input(args, torch.as_tensor(obs["pixels"], device=device).unsqueeze(0))
+    with torch.no_grad():
+        if deterministic:
+            action = torch.tanh(actor(pixels)[0])
+        else:
+            action = actor.get_action(pixels)[0]
+    return action[0].cpu().numpy()
+
+
 if __name__ == "__main__":
     args = presets.cli(Args)  # tyro.cli(Args), its defaults those of --preset
-    # TRY NOT TO MODIFY: flags checked, seeds, device, the task, the training env (on a worker thread) and the eval env
-    # (seeded with seed + 10_000), the run directory and its records, wandb, --resume (resact_bench.training.run)
+    # TRY NOT TO MODIFY: flags checked, seeds, device, task, envs, replay buffer, records, wandb, --resume (the run's)
     run = TrainingRun(args)
-    env, task, device = run.env, run.task, run.device
-    input_shape = run.obs_shape  # what the networks see: (3 * frame_stack, H, W), the frames as rendered and stored
+    env, device, replay_buffer = run.env, run.device, run.replay_buffer
 
-    # ALGO LOGIC: networks and optimizers (make_learner above); the fast path (--channels-last, --bf16); the replay
-    # buffer (memory-mapped in the run directory when checkpoints are on; on a GPU, its frames also in GPU memory)
+    # ALGO LOGIC: the networks and optimizers (make_learner above), for what they see of the frames
+    input_shape = network_input(args, torch.zeros(1, *run.obs_shape)).shape[1:]
     learner = make_learner(args, input_shape, run.action_dim, device)
     actor = learner["actor"]
-    fast = run.fast_path(learner)
-    replay_buffer = run.replay_buffer()
-    update_step = run.compiled(update)  # torch.compile(update) with --compile, else update itself
-
-    def act(obs, deterministic):
-        """The action for one observation of the env: a policy sample, or the policy mean (evaluation)."""
-        pixels = torch.as_tensor(obs["pixels"], device=device).unsqueeze(0)
-        with torch.no_grad():
-            if deterministic:
-                action = torch.tanh(actor(pixels)[0])
-            else:
-                action = actor.get_action(pixels)[0]
-        return action[0].cpu().numpy()
-
-    def learn(agent_steps):
-        """One update, the `agent_steps`-th agent step's, on a batch sampled now (in --bf16's autocast)."""
-        with fast.autocast():
-            return update_step(replay_buffer.sample(args.batch_size, device), agent_steps, args, **learner)
+    run.prepare(learner, update)  # the fast path (--channels-last, --bf16), --compile, update() on its batches
 
     # TRY NOT TO MODIFY: start the game; --resume starts where the checkpoint was taken, between two episodes
-    obs = run.start(learner, replay_buffer, act)  # evaluations use act(obs, deterministic=True)
-    replay_buffer.reset(obs["pixels"])
-    while run.training():  # evaluates the policy mean when due; False once the budget is spent
+    obs = run.start(lambda obs, deterministic: act(actor, args, obs, deterministic, device))  # evaluations: the mean
+    while run.training():  # False once the budget is spent
         # ALGO LOGIC: put action logic here
-        if run.env_steps < args.learning_starts:
+        if run.warming_up():  # before --learning-starts environment steps
             action = env.action_space.sample()
         else:
-            action = act(obs, deterministic=False)
+            action = act(actor, args, obs, deterministic=False, device=device)
 
-        # TRY NOT TO MODIFY: execute the game; with --overlap, this step's update runs while the env steps
-        learning = run.env_steps + task.action_repeat >= args.learning_starts  # at the env steps after this step
-        next_obs, reward, terminated, truncated, losses = run.step(action, learn if learning else None)
-
-        # TRY NOT TO MODIFY: save data to the replay buffer
+        # TRY NOT TO MODIFY: execute the game (--overlap: the update runs meanwhile), save data to the replay buffer
+        next_obs, reward, terminated, truncated = run.step(action)
         replay_buffer.add(action, reward, next_obs["pixels"], terminated, truncated)
         obs = next_obs
 
-        # ALGO LOGIC: training.
-        if learning:
-            if losses is None:  # not overlapped: the update may sample the transition just added
-                losses = learn(run.agent_steps)
-            run.updated(losses)  # a NaN or infinite loss stops the run, saying where; TensorBoard every 100 updates
+        # ALGO LOGIC: training: update() from --learning-starts on; a NaN or infinite loss stops the run, saying where
+        run.update_when_due()
 
-        # TRY NOT TO MODIFY: start the next episode; between two episodes, save a checkpoint when one is due
+        # TRY NOT TO MODIFY: start the next episode (in the replay buffer too); between two, a checkpoint when due
         if terminated or truncated:
             obs = run.next_episode()
-            replay_buffer.reset(obs["pixels"])
+
+        # TRY NOT TO MODIFY: evaluate the policy mean on the eval env at every --eval-every env steps and at the budget
+        run.evaluate_when_due()
 
     run.close()  # the envs and records closed, the replay ring deleted (checkpoint.pt stays), where the results are

@@ -6,18 +6,17 @@ randomly translated frames. As in RAD's code and the official ResAct settings (`
 100 px of each stack and places it at a random offset in a zero 108 px canvas, the same offset for o_t and o_{t+1} of
 a sample; acting and evaluation place the central 100 px at the canvas' centre.
 ResAct (Liu, Peng and Tian, "Visual Reinforcement Learning with Residual Action", Sec. 4 and Algorithm 1; official
-code github.com/LiuZhenxian123/ResAct) adds two things. RAL: the actor reads [z_t, a_{t-1}] and outputs the mean and
-log-std of a residual delta in pre-tanh space, a_t = tanh(a_{t-1} + delta), so its log-probability is the squashed
-Gaussian one with the mean shifted by a_{t-1}. ODL: z_t comes from two conv stacks of the same shape with independent
-weights, on o_t and o_{t-1}: the difference of their ReLU'd feature maps -> flatten -> FC -> LayerNorm (no tanh); the
-actor ties both stacks to the critic's, as for the single stack. As in the official code, the critic does not see
-a_{t-1}: Q(z_t, a_t); in the TD target the next step's previous observation and action are o_t and the stored a_t;
-at an episode start o_{t-1} and a_{t-1} are zeros, in training and in evaluation.
+code github.com/LiuZhenxian123/ResAct) adds two things. RAL: the actor reads [z_t, a_{t-1}] and outputs a residual
+delta in pre-tanh space, a_t = tanh(a_{t-1} + delta): a squashed Gaussian with its mean shifted by a_{t-1}. ODL: z_t
+is the difference of the ReLU'd feature maps of two conv stacks (independent weights) on o_t and o_{t-1}, then FC and
+LayerNorm; the actor ties both stacks to the critic's. As in the official code the critic does not see a_{t-1},
+Q(z_t, a_t); the TD target's previous observation and action are o_t and the stored a_t; at an episode start o_{t-1}
+and a_{t-1} are zeros, in training and in evaluation.
 RAD's translate moves o_{t-1} with the same offset as o_t and o_{t+1} of its sample.
 `--no-ral` and `--no-odl` give the paper's ablations (with both, this file runs its parent's algorithm).
 This is "RAD +ResAct" of Liu, Peng and Tian, "Visual Reinforcement Learning with Residual Action" (ResAct,
 Table 1). Networks, initialisation and update order follow RAD's `curl_sac.py` (github.com/MishaLaskin/rad); the
-defaults are per task, as the sources published them (`--help` with `--env` shows them; resact_bench/training/presets.py).
+defaults are per task, as the sources published them (`--help` with `--env` shows them; resact_bench.training.presets).
 Parent file: rad.py; this file adds ResAct (RAL, ODL and their flags), nothing else.
 
     python agents/rad_resact.py --env dmc/finger_spin
@@ -44,19 +43,13 @@ from resact_bench.training.run import Bounds, RunArgs, TrainingRun
 
 @dataclass
 class Args(RunArgs):
-    # the run's flags (task, seed, budget, evaluation, device, records, resume): resact_bench.training.run.RunArgs
+    # the run's flags (task, seed, budget, warm-up, batch and buffer sizes, evaluation, device, records): RunArgs
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (the agent's name in the run directory)"""
     image_size: Optional[int] = 108
     """side of the rendered frames in pixels (RAD's translate renders 108); None: the task table's (84 for DMC)"""
 
     # Algorithm specific arguments
-    batch_size: Annotated[int, Bounds(ge=1)] = 128
-    """the batch size of samples from the replay memory"""
-    buffer_size: int = 100_000
-    """the replay memory buffer size (frame slots: one per agent step, plus one per episode start)"""
-    learning_starts: Annotated[int, Bounds(ge=0)] = 8_000
-    """environment steps (action repeat included) of random actions before learning; per task: 1000 agent steps"""
     gamma: Annotated[float, Bounds(ge=0, le=1, what="a discount")] = 0.99
     """the discount factor gamma"""
     critic_tau: Annotated[float, Bounds(gt=0, le=1, what="a smoothing coefficient")] = 0.01
@@ -104,101 +97,69 @@ def weight_init(m):
 
 
 def scaled(frames, channels_last=False):
-    """Frames as stored (uint8) scaled to [0, 1], in channels_last if the networks are (--channels-last), so that no
-    conv converts its input again; frames `update` scaled already (float) pass through unchanged."""
+    """Frames as stored (uint8) in [0, 1], in channels_last if the networks are (converted once); float ones pass."""
     if frames.dtype != torch.uint8:
         return frames
-    if channels_last:
-        frames = frames.contiguous(memory_format=torch.channels_last)
-    return frames / 255.0
+    return (frames.contiguous(memory_format=torch.channels_last) if channels_last else frames) / 255.0
 
 
-NUM_LAYERS = 4
-NUM_FILTERS = 32
-
-
-def make_convs(in_channels):
+def make_convs(in_channels, num_layers=4, num_filters=32):
     """RAD/CURL conv stack: 4 conv 3x3 with 32 channels, the first with stride 2, the others stride 1."""
-    convs = [nn.Conv2d(in_channels, NUM_FILTERS, 3, stride=2)]
-    convs += [nn.Conv2d(NUM_FILTERS, NUM_FILTERS, 3, stride=1) for _ in range(NUM_LAYERS - 1)]
+    convs = [nn.Conv2d(in_channels, num_filters, 3, stride=2)]
+    convs += [nn.Conv2d(num_filters, num_filters, 3, stride=1) for _ in range(num_layers - 1)]
     return nn.ModuleList(convs)
 
 
 class Encoder(nn.Module):
-    """RAD/CURL pixel encoder: conv stack (ReLU), flatten, FC, LayerNorm.
+    """RAD/CURL pixel encoder: conv stack (ReLU), flatten, FC, LayerNorm; no tanh (RAD's `output_logits=True`).
 
-    RAD's actor and critic build it with `output_logits=True`, so there is no tanh after the LayerNorm.
+    ODL (official `encoder.py`; Algorithm 1, lines 4-6) adds a conv stack of the same shape, its own weights, on o_{t-1}
+    (zeros at an episode start): the FC reads the difference of the two stacks' feature maps (--no-odl: o_t's alone).
     """
 
-    def __init__(self, obs_shape, feature_dim):
+    def __init__(self, obs_shape, feature_dim, odl):
         super().__init__()
         self.convs = make_convs(obs_shape[0])
-        with torch.no_grad():
-            n_flatten = self.forward_conv(torch.zeros(1, *obs_shape)).shape[1]
-        self.fc = nn.Linear(n_flatten, feature_dim)
-        self.ln = nn.LayerNorm(feature_dim)
-
-    def forward_conv(self, obs):
-        h = scaled(obs)
-        for conv in self.convs:
-            h = torch.relu(conv(h))
-        return h.flatten(1)
-
-    def forward(self, obs, prev_obs, detach=False, conv=None):
-        """z_t from o_t alone (--no-odl): prev_obs is not read. `conv`: `forward_conv`'s output, if computed already."""
-        h = self.forward_conv(obs) if conv is None else conv
-        if detach:  # RAD: the actor loss trains the actor's FC + LayerNorm, never the shared conv layers
-            h = h.detach()
-        return self.ln(self.fc(h))
-
-    def tie_convs(self, source):
-        """Share `source`'s conv layers (RAD's `copy_conv_weights_from`: the actor uses the critic's convs)."""
-        self.convs = source.convs
-
-
-class ODLEncoder(nn.Module):
-    """ResAct's Observation Difference Learning encoder (official `encoder.py`; Algorithm 1, lines 4-6).
-
-    Two conv stacks of the same shape with independent weights read o_t and o_{t-1}; the difference of their ReLU'd
-    feature maps -> flatten -> FC -> LayerNorm, no tanh. At an episode start o_{t-1} is all zeros.
-    """
-
-    def __init__(self, obs_shape, feature_dim):
-        super().__init__()
-        self.convs = make_convs(obs_shape[0])
-        self.prev_convs = make_convs(obs_shape[0])
+        self.prev_convs = make_convs(obs_shape[0]) if odl else None
         with torch.no_grad():
             n_flatten = self.forward_conv(torch.zeros(1, *obs_shape), torch.zeros(1, *obs_shape)).shape[1]
         self.fc = nn.Linear(n_flatten, feature_dim)
         self.ln = nn.LayerNorm(feature_dim)
 
     def forward_conv(self, obs, prev_obs):
-        h, prev_h = scaled(obs), scaled(prev_obs)
-        for conv, prev_conv in zip(self.convs, self.prev_convs):
-            h, prev_h = torch.relu(conv(h)), torch.relu(prev_conv(prev_h))
-        return (h - prev_h).flatten(1)  # F_obs - F_prev_obs
+        h = scaled(obs)
+        for conv in self.convs:
+            h = torch.relu(conv(h))
+        if self.prev_convs is not None:  # ODL: F_obs - F_prev_obs
+            prev_h = scaled(prev_obs)
+            for prev_conv in self.prev_convs:
+                prev_h = torch.relu(prev_conv(prev_h))
+            h = h - prev_h
+        return h.flatten(1)
 
     def forward(self, obs, prev_obs, detach=False, conv=None):
+        """z_t; `conv`: `forward_conv`'s output, if computed already."""
         h = self.forward_conv(obs, prev_obs) if conv is None else conv
         if detach:  # RAD: the actor loss trains the actor's FC + LayerNorm, never the shared conv layers
             h = h.detach()
         return self.ln(self.fc(h))
 
     def tie_convs(self, source):
-        """Share `source`'s two conv stacks (the official code ties `convs` and `prev_convs`)."""
+        """Share `source`'s conv layers (RAD's `copy_conv_weights_from`; the official code ties both ODL stacks)."""
         self.convs, self.prev_convs = source.convs, source.prev_convs
+
+
+def mlp(in_dim, width, out_dim):
+    """RAD's heads: Linear -> ReLU -> Linear -> ReLU -> Linear."""
+    return nn.Sequential(
+        nn.Linear(in_dim, width), nn.ReLU(), nn.Linear(width, width), nn.ReLU(), nn.Linear(width, out_dim)
+    )
 
 
 class QNetwork(nn.Module):
     def __init__(self, feature_dim, action_dim, hidden_dim):
         super().__init__()
-        self.trunk = nn.Sequential(
-            nn.Linear(feature_dim + action_dim, hidden_dim),
-            nn.ReLU(),
-            nn.Linear(hidden_dim, hidden_dim),
-            nn.ReLU(),
-            nn.Linear(hidden_dim, 1),
-        )
+        self.trunk = mlp(feature_dim + action_dim, hidden_dim, 1)
 
     def forward(self, z, action):
         return self.trunk(torch.cat([z, action], dim=1))
@@ -209,7 +170,7 @@ class Critic(nn.Module):
 
     def __init__(self, obs_shape, action_dim, feature_dim, hidden_dim, odl):
         super().__init__()
-        self.encoder = (ODLEncoder if odl else Encoder)(obs_shape, feature_dim)
+        self.encoder = Encoder(obs_shape, feature_dim, odl)
         self.qf1 = QNetwork(feature_dim, action_dim, hidden_dim)
         self.qf2 = QNetwork(feature_dim, action_dim, hidden_dim)
         self.apply(weight_init)
@@ -224,22 +185,14 @@ LOG_STD_MIN = -10
 
 
 class Actor(nn.Module):
-    """Squashed Gaussian policy: a = tanh(u), u ~ N(mean, std), mean and log-std from an MLP on the latent.
-
-    With RAL the MLP reads [z_t, a_{t-1}] and its mean is the residual delta: u ~ N(a_{t-1} + delta, std).
-    """
+    """Squashed Gaussian policy: a = tanh(u), u ~ N(mean, std), mean and log-std from an MLP on the latent; with RAL
+    the MLP reads [z_t, a_{t-1}] and its mean is the residual delta: u ~ N(a_{t-1} + delta, std)."""
 
     def __init__(self, obs_shape, action_dim, feature_dim, hidden_dim, odl, ral):
         super().__init__()
-        self.encoder = (ODLEncoder if odl else Encoder)(obs_shape, feature_dim)
+        self.encoder = Encoder(obs_shape, feature_dim, odl)
         self.ral = ral
-        self.trunk = nn.Sequential(
-            nn.Linear(feature_dim + (action_dim if ral else 0), hidden_dim),
-            nn.ReLU(),
-            nn.Linear(hidden_dim, hidden_dim),
-            nn.ReLU(),
-            nn.Linear(hidden_dim, 2 * action_dim),
-        )
+        self.trunk = mlp(feature_dim + (action_dim if ral else 0), hidden_dim, 2 * action_dim)
         self.apply(weight_init)
 
     def forward(self, obs, prev_obs, prev_action, detach_encoder=False, conv=None):
@@ -275,7 +228,7 @@ def soft_update(net, target_net, tau):
 
 
 def make_learner(args, input_shape, action_dim, device):
-    """The networks and optimizers by name: what `update` takes, and what a checkpoint saves of the algorithm."""
+    """The networks and optimizers by name: what `update` takes, what a checkpoint saves (with the run's state)."""
     adam = functools.partial(optim.Adam, fused=True if torch.device(device).type == "cuda" else None)  # fused on CUDA
     critic = Critic(input_shape, action_dim, args.feature_dim, args.hidden_dim, args.odl).to(device)
     critic_target = Critic(input_shape, action_dim, args.feature_dim, args.hidden_dim, args.odl).to(device)
@@ -287,16 +240,8 @@ def make_learner(args, input_shape, action_dim, device):
     actor_optimizer = adam([p for name, p in actor.named_parameters() if "convs" not in name], lr=args.actor_lr)
     log_alpha = torch.tensor(np.log(args.init_temperature), dtype=torch.float32, device=device, requires_grad=True)
     a_optimizer = adam([log_alpha], lr=args.alpha_lr, betas=(args.alpha_beta, 0.999))
-    # what a checkpoint saves of the algorithm (training_state adds the loop's counters, every RNG and the buffer)
-    learner = {
-        "critic": critic,
-        "critic_target": critic_target,
-        "actor": actor,
-        "log_alpha": log_alpha,
-        "critic_optimizer": critic_optimizer,
-        "actor_optimizer": actor_optimizer,
-        "a_optimizer": a_optimizer,
-    }
+    learner = dict(critic=critic, critic_target=critic_target, actor=actor, log_alpha=log_alpha)
+    learner.update(critic_optimizer=critic_optimizer, actor_optimizer=actor_optimizer, a_optimizer=a_optimizer)
     return learner
 
 
@@ -325,7 +270,7 @@ def update(
 
     if agent_steps % args.policy_frequency == 0:  # TD 3 Delayed update support
         with torch.no_grad():  # o_t's conv features, once for both heads: each detaches them
-            conv = critic.encoder.forward_conv(obs, prev_obs) if args.odl else critic.encoder.forward_conv(obs)
+            conv = critic.encoder.forward_conv(obs, prev_obs)
         pi, log_pi, _ = actor.get_action(obs, prev_obs, batch.prev_action, detach_encoder=True, conv=conv)
         qf1_pi, qf2_pi = critic(obs, prev_obs, pi, detach_encoder=True, conv=conv)
         actor_loss = (alpha * log_pi - torch.min(qf1_pi, qf2_pi)).mean()
@@ -347,68 +292,59 @@ def update(
     return losses
 
 
+def network_input(args, frames):
+    """The frames (a batch of stacks, as stored) as the networks see them when acting: RAD's translate at the centre,
+    the central `crop_size` window in the middle of the `translate_size` canvas (an update's is at random)."""
+    return center_translate(center_crop(frames, out_size=args.crop_size), out_size=args.translate_size)
+
+
+def act(actor, args, obs, deterministic, device):
+    """The action for one observation of the env: a policy sample, or the policy mean (evaluation)."""
+    pixels = network_input(args, torch.as_tensor(obs["pixels"], device=device).unsqueeze(0))
+    prev_pixels = network_input(args, torch.as_tensor(obs["prev_pixels"], device=device).unsqueeze(0))
+    prev_action = torch.as_tensor(obs["prev_action"], device=device).unsqueeze(0)
+    with torch.no_grad():
+        if deterministic:
+            action = torch.tanh(actor(pixels, prev_pixels, prev_action)[0])
+        else:
+            action = actor.get_action(pixels, prev_pixels, prev_action)[0]
+    return action[0].cpu().numpy()
+
+
 if __name__ == "__main__":
     args = presets.cli(Args)  # tyro.cli(Args), its defaults those of --preset
-    # TRY NOT TO MODIFY: flags checked, seeds, device, the task, the training env (on a worker thread) and the eval env
-    # (seeded with seed + 10_000), the run directory and its records, wandb, --resume (resact_bench.training.run)
+    # TRY NOT TO MODIFY: flags checked, seeds, device, task, envs, replay buffer, records, wandb, --resume (the run's)
     run = TrainingRun(args)
-    env, task, device = run.env, run.task, run.device
-    input_shape = (run.obs_shape[0], args.translate_size, args.translate_size)  # what the networks see
+    env, device, replay_buffer = run.env, run.device, run.replay_buffer
 
-    # ALGO LOGIC: networks and optimizers (make_learner above); the fast path (--channels-last, --bf16); the replay
-    # buffer (memory-mapped in the run directory when checkpoints are on; on a GPU, its frames also in GPU memory)
+    # ALGO LOGIC: the networks and optimizers (make_learner above), for what they see of the frames
+    input_shape = network_input(args, torch.zeros(1, *run.obs_shape)).shape[1:]
     learner = make_learner(args, input_shape, run.action_dim, device)
     actor = learner["actor"]
-    fast = run.fast_path(learner)
-    replay_buffer = run.replay_buffer()
-    update_step = run.compiled(update)  # torch.compile(update) with --compile, else update itself
-
-    def act(obs, deterministic):
-        """The action for one observation of the env: a policy sample, or the policy mean (evaluation)."""
-        pixels = torch.as_tensor(obs["pixels"], device=device).unsqueeze(0)
-        prev_pixels = torch.as_tensor(obs["prev_pixels"], device=device).unsqueeze(0)
-        prev_action = torch.as_tensor(obs["prev_action"], device=device).unsqueeze(0)
-        pixels, prev_pixels = center_crop(pixels, prev_pixels, out_size=args.crop_size)
-        pixels, prev_pixels = center_translate(pixels, prev_pixels, out_size=args.translate_size)
-        with torch.no_grad():
-            if deterministic:
-                action = torch.tanh(actor(pixels, prev_pixels, prev_action)[0])
-            else:
-                action = actor.get_action(pixels, prev_pixels, prev_action)[0]
-        return action[0].cpu().numpy()
-
-    def learn(agent_steps):
-        """One update, the `agent_steps`-th agent step's, on a batch sampled now (in --bf16's autocast)."""
-        with fast.autocast():
-            return update_step(replay_buffer.sample(args.batch_size, device), agent_steps, args, **learner)
+    run.prepare(learner, update)  # the fast path (--channels-last, --bf16), --compile, update() on its batches
 
     # TRY NOT TO MODIFY: start the game; --resume starts where the checkpoint was taken, between two episodes
-    obs = run.start(learner, replay_buffer, act)  # evaluations use act(obs, deterministic=True)
-    replay_buffer.reset(obs["pixels"])
-    while run.training():  # evaluates the policy mean when due; False once the budget is spent
+    obs = run.start(lambda obs, deterministic: act(actor, args, obs, deterministic, device))  # evaluations: the mean
+    while run.training():  # False once the budget is spent
         # ALGO LOGIC: put action logic here
-        if run.env_steps < args.learning_starts:
+        if run.warming_up():  # before --learning-starts environment steps
             action = env.action_space.sample()
         else:
-            action = act(obs, deterministic=False)
+            action = act(actor, args, obs, deterministic=False, device=device)
 
-        # TRY NOT TO MODIFY: execute the game; with --overlap, this step's update runs while the env steps
-        learning = run.env_steps + task.action_repeat >= args.learning_starts  # at the env steps after this step
-        next_obs, reward, terminated, truncated, losses = run.step(action, learn if learning else None)
-
-        # TRY NOT TO MODIFY: save data to the replay buffer
+        # TRY NOT TO MODIFY: execute the game (--overlap: the update runs meanwhile), save data to the replay buffer
+        next_obs, reward, terminated, truncated = run.step(action)
         replay_buffer.add(action, reward, next_obs["pixels"], terminated, truncated)
         obs = next_obs
 
-        # ALGO LOGIC: training.
-        if learning:
-            if losses is None:  # not overlapped: the update may sample the transition just added
-                losses = learn(run.agent_steps)
-            run.updated(losses)  # a NaN or infinite loss stops the run, saying where; TensorBoard every 100 updates
+        # ALGO LOGIC: training: update() from --learning-starts on; a NaN or infinite loss stops the run, saying where
+        run.update_when_due()
 
-        # TRY NOT TO MODIFY: start the next episode; between two episodes, save a checkpoint when one is due
+        # TRY NOT TO MODIFY: start the next episode (in the replay buffer too); between two, a checkpoint when due
         if terminated or truncated:
             obs = run.next_episode()
-            replay_buffer.reset(obs["pixels"])
+
+        # TRY NOT TO MODIFY: evaluate the policy mean on the eval env at every --eval-every env steps and at the budget
+        run.evaluate_when_due()
 
     run.close()  # the envs and records closed, the replay ring deleted (checkpoint.pt stays), where the results are

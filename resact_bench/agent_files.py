@@ -1,27 +1,34 @@
-"""The agent files (``agents/<name>.py``) as the library sees them: the roster, importing one, timing its update.
+"""The agent files (``agents/<name>.py``) as the library sees them: what one provides, the roster, importing one,
+timing its update.
 
+- ``AgentFile``: what an agent file provides to the library, at module level: ``Args``, ``make_learner``, ``update``,
+  ``network_input`` (what its networks see of the frames) and ``act`` (its action rule). The one statement of it:
+  the training loop of each file uses these names, and the library calls them without running that loop (the
+  analyses rebuild a run's policy, the benchmarks and ``resact-bench reproduce`` time the update).
+- ``agent_problems(module)``: what a file lacks of ``AgentFile``, each name with what it should be.
 - ``BASELINES`` / ``AGENTS``: the paper's four baselines in its Table 1 order, and all eight agents (each baseline
   followed by its ``_resact`` twin). One roster for the commands, benchmarks and tests.
 - ``load_agent(name)``: ``agents/<name>.py`` imported as a module (its ``__main__`` block, the training loop, does not
-  run), with a clear error listing the agent files when there is none of that name.
+  run) and checked against ``AgentFile``, with a clear error listing the agent files when there is none of that name.
+- ``network_input_shape(agent, args, obs_shape)``: what the agent's networks see of frames of ``obs_shape``.
 - ``make_agent_learner(module, args)``: the agent's ``make_learner`` for frames of ``args.image_size``, seeded.
 - ``synthetic_replay(image_size)``: a ``ReplayBuffer`` of random frames: the same sampling and stacking work as a real
   run's (convolutions do not read content).
 - ``seconds_per_update(module, args, device)``: the mean wall time of the agent's update, measured.
 - ``declared_defaults(name)``: a roster agent's ``Args`` defaults read from its source, without importing it (no torch,
   and no file a record names is ever run).
-
-The agent files stay single-file scripts (CleanRL style); what the library needs of one is its ``Args`` dataclass and
-the module-level ``make_learner(args, input_shape, action_dim, device)`` and ``update(batch, step, args, **learner)``.
 """
 
 from __future__ import annotations
 
 import ast
+import dataclasses
 import importlib.util
+import inspect
 import time
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -31,8 +38,12 @@ __all__ = [
     "AGENTS",
     "ACTION_DIM",
     "FRAME_STACK",
+    "AgentFile",
+    "agent_problems",
     "load_agent",
+    "network_input_shape",
     "make_agent_learner",
+    "prepared_learner",
     "synthetic_replay",
     "seconds_per_update",
     "declared_defaults",
@@ -47,8 +58,70 @@ FRAME_STACK = 3
 ACTION_DIM = 6  # dmc/cheetah_run's: an update's cost hardly depends on it
 
 
-def load_agent(name: str, agents_dir: str | Path | None = None) -> Any:
-    """``<agents_dir>/<name>.py`` (default: the repository's ``agents/``) imported as a module, ``__main__`` not run."""
+class AgentFile(Protocol):
+    """What an agent file provides to the library, at module level (``agents/*.py`` are eight of them).
+
+    ``Args``: a dataclass extending ``resact_bench.training.run.RunArgs`` (the flags every run shares) with the
+    algorithm's flags, a one-line help string under each, a numeric flag's range declared with it
+    (``training.validate.Bounds``); its defaults are the experiment's. A run records its fields (``config.json``),
+    from which the analyses build ``Args`` again. Each function is stated by its signature and one phrase, which is
+    also what ``load_agent`` says of a file without it.
+    """
+
+    Args: type
+
+    def make_learner(self, args: Any, input_shape: tuple[int, ...], action_dim: int, device: Any) -> dict[str, Any]:
+        """the networks and optimizers by name (what a checkpoint saves), "actor" among them, for networks that see
+        input_shape (see network_input_shape)"""
+
+    def update(self, batch: Any, agent_steps: int, args: Any, **learner: Any) -> Mapping[str, Any]:
+        """one update, the agent_steps-th agent step's, on a replay batch (ReplayBuffer.sample), the learner's
+        parts as keywords; the losses by name"""
+
+    def network_input(self, args: Any, frames: Any) -> Any:
+        """a batch of frame stacks as stored (uint8, B x 3 frame_stack x H x W) as the networks see them when
+        acting: the frames themselves, or RAD's central crop at the centre of its canvas; applied alike to o_t and
+        o_{t-1}"""
+
+    def act(self, actor: Any, args: Any, obs: Mapping[str, Any], deterministic: bool, device: Any) -> np.ndarray:
+        """the action rule: one action (numpy) for one observation of an rb.make(..., previous_step=True) env, on
+        network_input of its frames: a policy sample, or the policy mean when deterministic (evaluations, analyses)"""
+
+
+_FUNCTIONS = ("make_learner", "update", "network_input", "act")
+
+
+def _should_be(name: str) -> str:
+    """``AgentFile``'s statement of ``name``: its call and what it does."""
+    stub = getattr(AgentFile, name)
+    parameters = list(inspect.signature(stub).parameters.values())[1:]  # no self: a module's function
+    call = f"{name}({', '.join(str(p).split(':')[0] for p in parameters)})"
+    return f"`{call}`: {' '.join(inspect.getdoc(stub).split())}"
+
+
+def agent_problems(module: Any) -> list[str]:
+    """What ``module`` (an imported agent file) lacks of ``AgentFile``, one entry per name; empty when nothing."""
+    from resact_bench.training.run import RunArgs  # torch: the agent file imported it already
+
+    problems = [
+        f"no module-level {name}, which should be {_should_be(name)}"
+        for name in _FUNCTIONS
+        if not callable(getattr(module, name, None))
+    ]
+    args = getattr(module, "Args", None)
+    if not (isinstance(args, type) and dataclasses.is_dataclass(args) and issubclass(args, RunArgs)):
+        what = "no module-level Args" if args is None else "an Args that is no dataclass extending RunArgs"
+        problems.append(f"{what}, which should be a dataclass extending resact_bench.training.run.RunArgs")
+    return problems
+
+
+def load_agent(name: str, agents_dir: str | Path | None = None) -> AgentFile:
+    """``<agents_dir>/<name>.py`` (default: the repository's ``agents/``) imported as a module, ``__main__`` not run.
+
+    Raises:
+        FileNotFoundError: there is no such file (the message lists the agent files there).
+        AgentFileError: the file lacks a name of ``AgentFile`` (the message says which, and what it should be).
+    """
     path = Path(agents_dir or AGENTS_DIR) / f"{name}.py"
     if not path.is_file():
         known = sorted(p.stem for p in path.parent.glob("*.py"))
@@ -56,24 +129,34 @@ def load_agent(name: str, agents_dir: str | Path | None = None) -> Any:
     spec = importlib.util.spec_from_file_location(f"resact_bench_agent_{name}", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+    problems = agent_problems(module)
+    if problems:
+        from resact_bench.errors import AgentFileError  # not at the top: the leaderboard imports this module light
+
+        raise AgentFileError(
+            f"{path}: the agent file has {'; '.join(problems)} (resact_bench.agent_files.AgentFile; the files in "
+            "agents/ have each)"
+        )
     return module
+
+
+def network_input_shape(agent: AgentFile, args: Any, obs_shape: tuple[int, int, int]) -> tuple[int, int, int]:
+    """What ``agent``'s networks see of frame stacks of ``obs_shape`` (its ``network_input`` of a zero batch): the
+    ``input_shape`` of its ``make_learner``, as its training loop computes it."""
+    import torch
+
+    return tuple(agent.network_input(args, torch.zeros((1, *obs_shape), dtype=torch.uint8)).shape[1:])
 
 
 def make_agent_learner(
     module: Any, agent_args: Any, seed: int = 0, device: str = "cpu", action_dim: int = ACTION_DIM
 ) -> dict[str, Any]:
     """``module.make_learner`` for frames of ``agent_args.image_size`` (84 where None), seeded: the same weights for
-    the same seed. The networks' input is what the agent's loop gives them: the translate canvas where the agent has
-    one (RAD's translate), else the frame stack."""
+    the same seed, for the input the agent's networks see (``network_input_shape``)."""
     import torch
 
     size = agent_args.image_size or 84
-    obs_shape = (3 * FRAME_STACK, size, size)
-    input_shape = (
-        (obs_shape[0], agent_args.translate_size, agent_args.translate_size)
-        if hasattr(agent_args, "translate_size")
-        else obs_shape
-    )
+    input_shape = network_input_shape(module, agent_args, (3 * FRAME_STACK, size, size))
     torch.manual_seed(seed)
     return module.make_learner(agent_args, input_shape, action_dim, device)
 
@@ -113,9 +196,7 @@ def prepared_learner(
     from resact_bench.perf.fastpath import select_fast_path
 
     fast = select_fast_path(
-        device,
-        bf16=getattr(agent_args, "bf16", "off") if bf16 is None else bf16,
-        channels_last=getattr(agent_args, "channels_last", True),
+        device, bf16=agent_args.bf16 if bf16 is None else bf16, channels_last=agent_args.channels_last
     )
     learner = make_agent_learner(module, agent_args, seed=seed, device=device)
     fast.prepare(*[m for m in learner.values() if isinstance(m, torch.nn.Module)])

@@ -14,6 +14,8 @@ Each message says what was wrong and what would be right:
 - ``ClosedEnvError``: ``step()`` or ``reset()`` after ``close()`` (a ``gymnasium.error.ClosedEnvironmentError``).
 - ``RunDirLockedError``: a run directory that another live process is writing (names its pid, host, start time).
 - ``CheckpointError``: a checkpoint that is empty, truncated, corrupted or of an unknown format (says what to do).
+- ``AgentFileError``: an agent file without a name the library calls (``agent_files.AgentFile``; says which, and what
+  it should be).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ __all__ = [
     "ClosedEnvError",
     "RunDirLockedError",
     "CheckpointError",
+    "AgentFileError",
 ]
 
 
@@ -80,3 +83,7 @@ class RunDirLockedError(ResactBenchError, FileExistsError):
 
 class CheckpointError(ResactBenchError, ValueError):
     """A checkpoint file that cannot be trusted: empty, cut short, bytes changed, or of an unknown format."""
+
+
+class AgentFileError(ResactBenchError, TypeError):
+    """An agent file that lacks a name of ``resact_bench.agent_files.AgentFile``."""

@@ -52,41 +52,63 @@ def test_the_interval_bounds_what_is_kept():
 @dataclasses.dataclass
 class TinyArgs(RunArgs):
     exp_name: str = "tiny"
+    batch_size: int = 4
     buffer_size: int = 200
     learning_starts: int = 0
+
+
+def tiny_args(tmp_path, **changes) -> TinyArgs:
+    flags = dict(total_timesteps=1600, eval_every=1600, eval_episodes=1, image_size=32, episode_env_steps=80)
+    flags.update(checkpoint_every=80, device="cpu", out_dir=str(tmp_path))
+    return TinyArgs(env="dmc/cartpole_swingup", **{**flags, **changes})
 
 
 def test_a_run_stops_at_a_bad_loss_before_its_next_checkpoint(tmp_path):
     """The loop of an agent with TrainingRun, its update replaced by losses that go NaN at one update: no checkpoint
     after that update is written, and the error names its env step."""
-    args = TinyArgs(
-        env="dmc/cartpole_swingup",
-        total_timesteps=1600,
-        eval_every=1600,
-        eval_episodes=1,
-        image_size=32,
-        episode_env_steps=80,
-        checkpoint_every=80,
-        device="cpu",
-        out_dir=str(tmp_path),
-    )
-    run = TrainingRun(args)
-    replay_buffer = run.replay_buffer()
-    obs = run.start({}, replay_buffer, act=lambda obs, deterministic: np.zeros(run.action_dim, np.float32))
-    replay_buffer.reset(obs["pixels"])
+    run = TrainingRun(tiny_args(tmp_path))
     bad_update = 25  # 10 agent steps an episode (80 env steps, action repeat 8): the third episode
+    run.prepare({}, lambda batch, agent_steps, args: losses(math.nan if agent_steps == bad_update else 1.0))
+    run.start(lambda obs, deterministic: np.zeros(run.action_dim, np.float32))
     with pytest.raises(NonFiniteLossError, match="at env step 200"):
         while run.training():
             action = run.env.action_space.sample()
-            next_obs, reward, terminated, truncated, _ = run.step(action)
-            replay_buffer.add(action, reward, next_obs["pixels"], terminated, truncated)
-            run.updated(losses(math.nan if run.agent_steps == bad_update else 1.0))
+            next_obs, reward, terminated, truncated = run.step(action)
+            run.replay_buffer.add(action, reward, next_obs["pixels"], terminated, truncated)
+            run.update_when_due()
             if terminated or truncated:
-                obs = run.next_episode()
-                replay_buffer.reset(obs["pixels"])
+                run.next_episode()
+            run.evaluate_when_due()
     run.env.close()
     run.eval_env.close()
     assert verify_checkpoint(run.run_dir / "checkpoint.pt")["env_steps"] == 160  # the last before update 25
+
+
+def test_the_loop_rules_are_the_runs(tmp_path):
+    """The warm-up and the updates follow ``LearningStart`` (the step crossing --learning-starts acts at random and
+    updates), evaluations come from ``evaluate_when_due`` alone (at each --eval-every and at the budget), and the
+    run is whole from its construction on."""
+    run = TrainingRun(tiny_args(tmp_path, learning_starts=20, total_timesteps=48, eval_every=16, checkpoint_every=0))
+    assert run.progress is not None and run.replay_buffer is not None and run.learning_start.learning_starts == 20
+    updates, evaluated = [], []
+    run.prepare({}, lambda batch, agent_steps, args: updates.append(agent_steps) or losses())
+    run.start(lambda obs, deterministic: evaluated.append(run.env_steps) or np.zeros(run.action_dim, np.float32))
+    warm = []
+    while run.training():
+        warm.append(run.warming_up())
+        action = run.env.action_space.sample()
+        next_obs, reward, terminated, truncated = run.step(action)
+        run.replay_buffer.add(action, reward, next_obs["pixels"], terminated, truncated)
+        run.update_when_due()
+        if terminated or truncated:
+            run.next_episode()
+        run.evaluate_when_due()
+    run.close()
+    # agent steps at env steps 0, 8, ..., 40 (action repeat 8): at random below 20; the third (16 -> 24) crosses 20,
+    # so it acts at random and updates: the updates are those of agent steps 3 to 6
+    assert warm == [True, True, True, False, False, False]
+    assert updates == [3, 4, 5, 6]
+    assert sorted(set(evaluated)) == [0, 16, 32, 48]
 
 
 @pytest.mark.slow

@@ -2,26 +2,24 @@
 
 - ``AnalysisError``: input an analysis cannot use (no checkpoint, an agent without the part it needs); one line.
 - ``Policy`` / ``load_policy(run_dir, agent_file=None, env=None)``: the run's actor, built by the agent file's own
-  ``make_learner`` from the ``Args`` in ``config.json`` and loaded from ``checkpoint.pt``, on the run's own task. The
-  agent file is the roster's (``agent_files.AGENTS``) of the recorded name, or the user's ``--agent-file``; the task
-  a registry name, or the user's ``--env`` for a ``module:suite/task`` id: nothing a run directory says is imported.
+  ``make_learner`` from the ``Args`` in ``config.json`` and loaded from ``checkpoint.pt``, on the run's own task,
+  acting by the file's own action rule. The agent file is the roster's (``agent_files.AGENTS``) of the recorded name,
+  or the user's ``--agent-file``; the task a registry name, or the user's ``--env`` for a ``module:suite/task`` id:
+  nothing a run directory says is imported.
 - ``load_policies(run_dirs)``: the same for several runs, to be shown side by side.
 - ``capture(*modules)``: the outputs of some modules in a forward pass (forward hooks), e.g. a conv layer's maps.
 - ``Rollout`` / ``rollout(policy, episodes, seed)``: episodes of the policy mean with every action, previous action
   and latent z_t, a progress bar in env steps on stderr; episode ``i`` is reset with ``seed + i``, as
   ``resact_bench.training.evaluate.evaluate`` does.
 
-What an agent file needs for these analyses (the eight in ``agents/`` have it, and so may a user's agent):
+What an agent file needs for these analyses (the eight in ``agents/`` have it, and so may a user's agent): what
+``resact_bench.agent_files.AgentFile`` states (``Args``, whose fields the run recorded in ``config.json``;
+``make_learner``, whose ``"actor"`` the checkpoint saved; ``network_input``, what the networks see of the frames;
+``act``, the action rule, whose policy mean the analyses take), and of the actor:
 
-- an ``Args`` dataclass, whose fields the run recorded in ``config.json``, and
-  ``make_learner(args, input_shape, action_dim, device)`` returning a dict whose ``"actor"`` the checkpoint saved;
-- ``actor(obs)``, or ``actor(obs, prev_obs, prev_action)`` when ``forward`` has a ``prev_obs`` parameter, returns the
-  mean and log-std of the pre-tanh Gaussian: the policy mean is ``tanh(mean)``, as the agents evaluate;
 - ``actor.encoder``, whose output is z_t; ``actor.ral`` true when the actor outputs a residual on a_{t-1} (RAL);
-  for ``attention``, the conv layers in ``actor.encoder.convs``, each followed by a ReLU, and with ODL the o_{t-1}
-  stack in ``actor.encoder.prev_convs``;
-- RAD's geometry, where ``Args`` has ``crop_size`` and ``translate_size``: the networks see the central crop of the
-  frames at the centre of a ``translate_size`` canvas, as the agents act.
+- for ``attention``, the conv layers in ``actor.encoder.convs``, each followed by a ReLU, and with ODL the o_{t-1}
+  stack in ``actor.encoder.prev_convs``.
 
 The checkpoint holds the networks as of the last checkpoint, which for a finished run are the final ones (a run
 checkpoints at its end); every analysis states its ``env_steps``.
@@ -31,7 +29,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import inspect
 import json
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -41,8 +38,7 @@ import numpy as np
 import torch
 
 import resact_bench as rb
-from resact_bench.agent_files import AGENTS, AGENTS_DIR, load_agent
-from resact_bench.augment import center_crop, center_translate
+from resact_bench.agent_files import AGENTS, AGENTS_DIR, AgentFile, load_agent, network_input_shape
 from resact_bench.envs.registry import OVERRIDABLE_FIELDS
 from resact_bench.errors import ResactBenchError
 from resact_bench.training.checkpoint import CheckpointError, load_checkpoint
@@ -110,18 +106,6 @@ def _env_id(run_dir: Path, config: dict[str, Any], env: str | None) -> str:
     return recorded
 
 
-def _import_agent(path: Path) -> Any:
-    """The agent file as a module (its ``__main__`` block, the training loop, does not run), with what we need."""
-    module = load_agent(path.stem, path.parent)
-    for needed in ("Args", "make_learner"):
-        if not hasattr(module, needed):
-            raise AnalysisError(
-                f"{path}: the agent file has no module-level {needed}, which the analyses build the "
-                "policy with (see the agent files in agents/)"
-            )
-    return module
-
-
 @contextlib.contextmanager
 def capture(*modules: torch.nn.Module) -> Iterator[list[torch.Tensor | None]]:
     """The output of each of ``modules`` in the forward passes run inside the block (the last one each)."""
@@ -151,13 +135,13 @@ class Policy:
     """Environment steps of training when the checkpoint was taken."""
     args: Any
     """The agent's ``Args``, as the run resolved them."""
+    agent_file: AgentFile
+    """The agent file, imported: its ``network_input`` and ``act`` are how the actor sees and acts."""
     actor: torch.nn.Module
     env_id: str
     """What ``rb.make`` is given: the run's registry task, or the analysis' ``--env`` (a ``module:`` prefix included)."""
     env_overrides: dict[str, Any]
     action_dim: int
-    takes_previous: bool
-    """The actor reads (o_t, o_{t-1}, a_{t-1}), not o_t alone."""
 
     @property
     def ral(self) -> bool:
@@ -167,7 +151,7 @@ class Policy:
     @property
     def odl(self) -> bool:
         """The encoder has an o_{t-1} conv stack whose features it subtracts (ResAct's ODL)."""
-        return hasattr(self.actor.encoder, "prev_convs")
+        return getattr(self.actor.encoder, "prev_convs", None) is not None  # None with --no-odl
 
     @property
     def label(self) -> str:
@@ -189,22 +173,22 @@ class Policy:
         return rb.make(self.env_id, previous_step=True, **self.env_overrides)
 
     def inputs(self, obs: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(o_t, o_{t-1}, a_{t-1}) of one observation as the networks see them: a batch of one, RAD's canvas applied."""
-        pixels = torch.as_tensor(obs["pixels"]).unsqueeze(0)
-        prev_pixels = torch.as_tensor(obs["prev_pixels"]).unsqueeze(0)
-        if hasattr(self.args, "translate_size") and hasattr(self.args, "crop_size"):
-            pixels, prev_pixels = center_crop(pixels, prev_pixels, out_size=self.args.crop_size)
-            pixels, prev_pixels = center_translate(pixels, prev_pixels, out_size=self.args.translate_size)
+        """(o_t, o_{t-1}, a_{t-1}) of one observation as the networks see them (the agent's ``network_input``): a
+        batch of one."""
+        pixels, prev_pixels = (
+            self.agent_file.network_input(self.args, torch.as_tensor(obs[key]).unsqueeze(0))
+            for key in ("pixels", "prev_pixels")
+        )
         return pixels, prev_pixels, torch.as_tensor(obs["prev_action"]).unsqueeze(0)
 
     @torch.no_grad()
     def forward(self, obs: dict[str, np.ndarray], *watch: torch.nn.Module) -> tuple[np.ndarray, np.ndarray, list]:
-        """The policy mean a_t, the latent z_t, and the output of each module in ``watch``, for one observation."""
-        pixels, prev_pixels, prev_action = self.inputs(obs)
+        """The policy mean a_t (the agent's ``act``), the latent z_t, and the output of each module in ``watch``, for
+        one observation."""
         with capture(self.actor.encoder, *watch) as outputs:
-            mean = self.actor(pixels, prev_pixels, prev_action)[0] if self.takes_previous else self.actor(pixels)[0]
+            action = self.agent_file.act(self.actor, self.args, obs, True, "cpu")
         latent, *watched = outputs
-        return torch.tanh(mean)[0].numpy(), latent[0].numpy(), watched
+        return action, latent[0].numpy(), watched
 
 
 def load_policy(run_dir: str | Path, agent_file: str | Path | None = None, env: str | None = None) -> Policy:
@@ -217,7 +201,8 @@ def load_policy(run_dir: str | Path, agent_file: str | Path | None = None, env: 
     Raises:
         AnalysisError: ``run_dir`` is not a run directory, it holds no checkpoint, its agent is not in the roster (and
             no ``agent_file`` given), its task names a module (and no ``env`` given), or the agent file cannot be
-            found or lacks the interface described in this module's docstring.
+            found.
+        AgentFileError: the agent file lacks a name of ``agent_files.AgentFile`` (it says which).
         CheckpointError: the checkpoint is damaged, unsafe, of an old format, another run's, or does not fit the
             agent's networks.
     """
@@ -232,7 +217,7 @@ def load_policy(run_dir: str | Path, agent_file: str | Path | None = None, env: 
             "(--checkpoint-every 0) or stopped before its first; train with --checkpoint-every N "
             "(environment steps, at most the budget) to keep one"
         )
-    module = _import_agent(path)
+    module = load_agent(path.stem, path.parent)  # AgentFileError where it lacks a name the analyses call
     known = {field.name for field in dataclasses.fields(module.Args)}
     args = module.Args(**{key: value for key, value in config["args"].items() if key in known})
 
@@ -242,12 +227,8 @@ def load_policy(run_dir: str | Path, agent_file: str | Path | None = None, env: 
     obs_shape = probe.observation_space["pixels"].shape
     action_dim = probe.action_space.shape[0]
     probe.close()
-    if hasattr(args, "translate_size"):  # RAD's translate: the networks see the canvas
-        input_shape = (obs_shape[0], args.translate_size, args.translate_size)
-    else:
-        input_shape = obs_shape
-
     try:
+        input_shape = network_input_shape(module, args, obs_shape)
         learner = module.make_learner(args, input_shape, action_dim, torch.device("cpu"))
     except (TypeError, ValueError, RuntimeError, KeyError, AttributeError) as err:
         raise AnalysisError(
@@ -282,11 +263,11 @@ def load_policy(run_dir: str | Path, agent_file: str | Path | None = None, env: 
         seed=int(config["seed"]),
         env_steps=int(checkpoint["env_steps"]),
         args=args,
+        agent_file=module,
         actor=actor,
         env_id=env_id,
         env_overrides=overrides,
         action_dim=action_dim,
-        takes_previous="prev_obs" in inspect.signature(actor.forward).parameters,
     )
 
 

@@ -5,8 +5,9 @@
   steps, then the run's estimated wall time on this device (saying so plainly when that is days, and on a CPU which
   flags make a run fit): first from a probe's timings (``prime_updates``: ``TrainingRun`` times a few updates on a
   copy of the learner before the step-0 evaluation) and that evaluation's first env steps, within the first minute;
-  revised once the first updates are measured. The bar's ETA is the same estimate, kept current. At the end it says where the results are and the leaderboard command that
-  aggregates them. ``TrainingProgress.for_run`` builds it from an agent's ``Args``.
+  revised once the first updates are measured. The bar's ETA is the same estimate, kept current. At the end it says
+  where the results are and the leaderboard command that aggregates them. ``TrainingProgress.for_run`` builds it from
+  an agent's ``Args``. Which steps are warm-up and which update is the run's rule, ``budget.LearningStart``.
 - ``format_duration``: seconds in words (``"7 min"``, ``"3.1 days"``).
 
 Why here: every agent loop wants the same messages, and the same behaviour in a CI log (a line every 30 s instead of
@@ -19,17 +20,19 @@ Nothing here draws a random number or touches torch: a run trains the same with 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import numbers
-import shutil
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
+
+from resact_bench.training.budget import LearningStart
 
 __all__ = ["ESTIMATE_AFTER_UPDATES", "TrainingProgress", "format_duration"]
 
@@ -80,8 +83,8 @@ class TrainingProgress:
         total_env_steps: The budget, in environment steps (simulator steps, action repeat included).
         desc: Shown before the bar, e.g. ``"rad dmc/cartpole_swingup seed 1"``.
         action_repeat: Environment steps per agent step (the task's).
-        learning_starts: The agents' ``--learning-starts``: an agent step updates when the environment steps after
-            it reach this; the steps before only act at random.
+        learning_starts: The agents' ``--learning-starts``, applied as the run applies it (``LearningStart``): which
+            steps act at random, and which update.
         eval_every: Environment steps between evaluations (None: only the ones ``update`` reports; no ETA for them).
         eval_episodes: Episodes per evaluation; ``eval_envs`` of them run at once.
         env_steps: Where the run starts (a resumed run: its checkpoint's environment steps).
@@ -126,6 +129,7 @@ class TrainingProgress:
         self.total_env_steps = int(total_env_steps)
         self.step_label = step_label  # what one timed step is, in the estimate line (a rollout has no update)
         self.action_repeat, self.learning_starts = int(action_repeat), int(learning_starts)
+        self._rule = LearningStart(self.learning_starts, self.action_repeat)
         self.eval_every, self.eval_episodes, self.eval_envs = eval_every, int(eval_episodes), int(eval_envs)
         self.device = device
         # the budget is the task's largest (no --total-timesteps) and the frame side and batch size: what the CPU
@@ -166,7 +170,6 @@ class TrainingProgress:
         self._primed: str | None = None  # what the probe measured, until the first updates replace it
         self._steps_timed = 0  # agent steps seen while a probe's timings wait for an env step's
         self._results: tuple[Path, Path] | None = None
-        self._previous_hook: Callable[..., Any] | None = None
 
     @classmethod
     def for_run(
@@ -178,14 +181,9 @@ class TrainingProgress:
         device: Any,
         *,
         env_steps: int = 0,
-        resumed: bool = False,
     ) -> TrainingProgress:
-        """The bar of an agent's run, from its ``Args`` and ``TaskSpec``; prints the budget.
-
-        At ``close()`` it names ``run_dir`` and the leaderboard command for ``args.out_dir``. A run that is not
-        ``resumed`` and crashes before its first update and its first checkpoint has its ``run_dir`` removed (it
-        would block the same command's rerun): ``discard_on_early_failure``.
-        """
+        """The bar of an agent's run, from its ``Args`` and ``TaskSpec``; prints the budget (from ``env_steps``, a
+        resumed run's). At ``close()`` it names ``run_dir`` and the leaderboard command for ``args.out_dir``."""
         bar = cls(
             total_env_steps,
             f"{args.exp_name} {args.env} seed {args.seed}",
@@ -204,26 +202,13 @@ class TrainingProgress:
         )
         bar._results = (Path(run_dir), Path(args.out_dir))
         bar.write(bar.budget_text(batch_size=getattr(args, "batch_size", None), probed=True))
-        if not resumed:
-            bar.discard_on_early_failure(run_dir)
         return bar
 
     # ---- counts --------------------------------------------------------------------------------------------------
 
-    def _learns(self, env_steps_before: int) -> bool:
-        """The agents' rule: a step updates when the environment steps after it reach ``learning_starts``."""
-        return env_steps_before + self.action_repeat >= self.learning_starts
-
     def _agent_steps(self, start: int, stop: int) -> tuple[int, int]:
         """(steps without an update, steps with one) between environment steps ``start`` and ``stop``."""
-        steps = max(0, math.ceil((stop - start) / self.action_repeat))
-        warmup = min(steps, max(0, math.ceil((self.learning_starts - start) / self.action_repeat) - 1))
-        return warmup, steps - warmup
-
-    def _random_steps(self) -> int:
-        """Agent steps left that act at random (before ``learning_starts``; the last of them already updates)."""
-        steps = max(0, math.ceil((self.total_env_steps - self.env_steps) / self.action_repeat))
-        return min(steps, max(0, math.ceil((self.learning_starts - self.env_steps) / self.action_repeat)))
+        return self._rule.agent_steps(start, stop)
 
     def _evals_left(self) -> int:
         """Evaluations still due: each multiple of ``eval_every`` after the last one done, and one at the end."""
@@ -236,12 +221,13 @@ class TrainingProgress:
         """The run's budget in environment and agent steps, its updates and its evaluations, in one paragraph;
         ``probed``: the run times a few updates next (``prime_updates``)."""
         warmup, learning = self._agent_steps(self.env_steps, self.total_env_steps)
+        random = self._rule.random_steps(self.env_steps, self.total_env_steps)
         start = f" from env step {self.env_steps:,} (resumed)" if self.env_steps else ""
         batch = f" at batch {batch_size}" if batch_size else ""
         every = f" (every {self.eval_every:,} env steps)" if self.eval_every else ""
         return (
             f"budget: {self.total_env_steps:,} env steps = {_plural(warmup + learning, 'agent step')}{start} "
-            f"(action repeat {self.action_repeat}): {self._random_steps():,} of random actions (--learning-starts "
+            f"(action repeat {self.action_repeat}): {random:,} of random actions (--learning-starts "
             f"{self.learning_starts:,}) and {_plural(learning, 'update')}{batch}; "
             f"{_plural(self._evals_left(), 'evaluation')} of {_plural(self.eval_episodes, 'episode')}{every}. "
             + (
@@ -334,6 +320,13 @@ class TrainingProgress:
         tqdm.write(text, file=sys.stdout)
         sys.stdout.flush()
 
+    @contextlib.contextmanager
+    def printing(self) -> Iterator[None]:
+        """A block that prints on stdout or stderr by itself (a library's own message): the bar is cleared first and
+        drawn again after it, below what was printed."""
+        with tqdm.external_write_mode():
+            yield
+
     def evaluating(self, policy: Callable[[Any], Any]) -> Callable[[Any], Any]:
         """``policy``, unchanged in what it returns, counting the evaluation's episodes for the bar.
 
@@ -382,7 +375,7 @@ class TrainingProgress:
             self._eval_return, self._evaluating, self._eval_s = float(eval_return), None, elapsed
             self._last_eval_at = int(env_steps)
         elif env_steps > self.env_steps:  # one agent step
-            phase = "learn" if self._learns(self.env_steps) else "warmup"
+            phase = "learn" if self._rule.updates(self.env_steps) else "warmup"
             old = self._step_s[phase]
             self._step_s[phase] = elapsed if math.isnan(old) else (1 - _SMOOTHING) * old + _SMOOTHING * elapsed
             if phase == "learn":
@@ -443,8 +436,7 @@ class TrainingProgress:
 
     def _seconds_for(self, total_env_steps: int, learn_s: float) -> float:
         """Wall time of a whole run of ``total_env_steps`` at the measured rates (warm-up, updates, evaluations)."""
-        warmup = min(total_env_steps, self.learning_starts) / self.action_repeat
-        learning = max(0, total_env_steps - self.learning_starts) / self.action_repeat
+        warmup, learning = self._agent_steps(0, total_env_steps)
         evals = total_env_steps // self.eval_every + 1 if self.eval_every else 0
         eval_s = 0.0 if math.isnan(self._eval_s) else self._eval_s
         warmup_s = 0.0 if math.isnan(self._step_s["warmup"]) else self._step_s["warmup"]
@@ -483,38 +475,6 @@ class TrainingProgress:
 
     # ---- the end -------------------------------------------------------------------------------------------------
 
-    def discard_on_early_failure(self, run_dir: str | Path) -> None:
-        """If the process dies of an exception before the first update and the first checkpoint, remove ``run_dir``.
-
-        Such a run holds at most the step-0 evaluation of a run without checkpoints (``--checkpoint-every 0``), which
-        the rerun computes again, while the directory would make the same command refuse to start (it holds results).
-        A run that has saved a checkpoint (``TrainingRun`` takes one right after the step-0 evaluation) is kept:
-        ``--resume`` continues it; so is one stopped by a ``KeyboardInterrupt``: a stop asked for never deletes work.
-        Installed as ``sys.excepthook``; ``close()`` uninstalls it.
-        """
-        run_dir = Path(run_dir)
-        previous = self._previous_hook = sys.excepthook
-
-        def hook(exc_type: type[BaseException], exc: BaseException, tb: Any) -> None:
-            if (
-                self.updates == 0
-                and not issubclass(exc_type, KeyboardInterrupt)  # a stop asked for keeps what was done
-                and run_dir.is_dir()
-                and not (run_dir / "checkpoint.pt").exists()
-            ):
-                self._bar.close()
-                shutil.rmtree(run_dir, ignore_errors=True)
-                previous(exc_type, exc, tb)
-                print(
-                    f"The run stopped before its first update: removed {run_dir} (it held at most the step-0 "
-                    "evaluation); the same command starts it again.",
-                    file=sys.stderr,
-                )
-            else:
-                previous(exc_type, exc, tb)
-
-        sys.excepthook = hook
-
     def close(self, finished: bool = True) -> None:
         """Close the bar; for ``for_run``'s bar of a ``finished`` run, print where the results are and how to aggregate
         them. Once."""
@@ -522,8 +482,6 @@ class TrainingProgress:
             return
         self._closed = True
         self._bar.close()
-        if self._previous_hook is not None:
-            sys.excepthook, self._previous_hook = self._previous_hook, None
         if self._results is not None and finished:
             run_dir, out_dir = self._results
             took = format_duration(time.perf_counter() - self._start)

@@ -1,33 +1,31 @@
 """The scaffolding of an agent's training run, so that the agent file keeps only its algorithm and its loop.
 
 Every agent in ``agents/`` does the same things around its algorithm: check its flags, seed, pick the device, resolve
-the task, build the training env (on a worker thread) and the evaluation env, open the run directory and its records,
-start wandb, resume from a checkpoint, count environment and agent steps, evaluate on schedule, check the losses,
-log, save checkpoints between episodes (on schedule, every ``--checkpoint-minutes``, and at a stop asked for with
-SIGINT or SIGTERM: ``resact_bench.training.stopping``), show progress and a time estimate in the first minute.
-``TrainingRun`` does them, in the order the agents always did them (so a fixed seed draws the same random numbers),
-and the agent's ``while`` loop calls it::
+the task, build the training env (on a worker thread), the evaluation env and the replay buffer, open the run
+directory and its records, start wandb, resume from a checkpoint, count environment and agent steps, apply the
+warm-up (``--learning-starts``: ``resact_bench.training.budget.LearningStart``), sample the batches of the updates,
+evaluate on schedule, check the losses, log, save checkpoints between episodes (on schedule, every
+``--checkpoint-minutes``, and at a stop asked for with SIGINT or SIGTERM: ``resact_bench.training.stopping``), show
+progress and a time estimate in the first minute, and remove the directory of a run that fails before its first
+update. ``TrainingRun`` does them, in the order the agents always did them (so a fixed seed draws the same random
+numbers), and the agent's ``while`` loop calls it::
 
-    run = TrainingRun(args)                    # flags, seeds, device, task, envs, run directory, wandb, --resume
+    run = TrainingRun(args)                    # flags, seeds, device, task, envs, replay buffer, records, --resume
     learner = make_learner(args, input_shape, run.action_dim, run.device)
-    fast = run.fast_path(learner)              # --channels-last, --bf16
-    update_step = run.compiled(update)         # --compile
-    replay_buffer = run.replay_buffer()
-    obs = run.start(learner, replay_buffer, act)   # restores a checkpoint; the first reset
-    replay_buffer.reset(obs["pixels"])
-    while run.training():                      # evaluates when due; False once the budget is spent
-        action = ...                           # the agent's action rule
-        next_obs, reward, terminated, truncated, losses = run.step(action, learn if learning else None)
-        replay_buffer.add(action, reward, next_obs["pixels"], terminated, truncated)
-        ...                                    # the agent's update: losses = learn(run.agent_steps)
-        run.updated(losses)                    # counted; read together every 100 (finite check, TensorBoard)
+    run.prepare(learner, update)               # --channels-last, --bf16, --compile; batches of --batch-size
+    obs = run.start(policy)                    # restores a checkpoint; the step-0 evaluation; the first reset
+    while run.training():                      # until the budget is spent
+        action = ...                           # the agent's action rule; at random while run.warming_up()
+        next_obs, reward, terminated, truncated = run.step(action)    # --overlap: the update runs meanwhile
+        run.replay_buffer.add(action, reward, next_obs["pixels"], terminated, truncated)
+        run.update_when_due()                  # update() once --learning-starts is reached; losses checked
         if terminated or truncated:
-            obs = run.next_episode()           # checkpoint when due, the next episode's reset
-            replay_buffer.reset(obs["pixels"])
+            obs = run.next_episode()           # checkpoint when due; the next episode, in the env and the buffer
+        run.evaluate_when_due()                # at every --eval-every env steps and at the budget
     run.close()
 
-An agent needs, besides its ``Args`` fields (``resact_bench.training.validate`` lists the ones read here): ``act(obs,
-deterministic)`` returning one action for one observation, and ``learn(agent_steps)`` returning its losses by name.
+An agent provides what ``resact_bench.agent_files.AgentFile`` states (its ``Args`` extends ``RunArgs``, the flags
+every run shares); the run takes ``policy(obs, deterministic)``, one action for one observation, for its evaluations.
 """
 
 from __future__ import annotations
@@ -37,6 +35,7 @@ import copy
 import io
 import math
 import os
+import shutil
 import signal
 import sys
 import time
@@ -56,7 +55,7 @@ from resact_bench.perf.fastpath import FastPath, select_fast_path
 from resact_bench.perf.threads import configure_threads
 from resact_bench.perf.torch_utils import resolve_device, seed_everything
 from resact_bench.replay.buffer import ReplayBuffer, resume_problem
-from resact_bench.training.budget import fit_to_budget
+from resact_bench.training.budget import LearningStart, fit_to_budget
 from resact_bench.training.checkpoint import (
     CHECKPOINT_NAME,
     PREVIOUS_CHECKPOINT_NAME,
@@ -96,8 +95,8 @@ class NonFiniteActionError(ResactBenchError, FloatingPointError):
     """The policy gave a NaN or infinite action while its losses were still finite."""
 
 
-Act = Callable[[Any, bool], np.ndarray]
-"""``act(obs, deterministic)``: one action for one observation (the policy mean when ``deterministic``)."""
+Policy = Callable[[Any, bool], np.ndarray]
+"""``policy(obs, deterministic)``: one action for one observation (the policy mean when ``deterministic``)."""
 
 
 @dataclass
@@ -163,6 +162,14 @@ class RunArgs:
     replay_on_device: bool = True
     """on a GPU, keep the replay frames in its memory too, so batches are gathered there (--no-replay-on-device)"""
 
+    # The loop's: the replay buffer, the batches of the updates, the warm-up (the same for every agent)
+    batch_size: Annotated[int, Bounds(ge=1)] = 128
+    """the batch size of samples from the replay memory"""
+    buffer_size: int = 100_000
+    """the replay memory buffer size (frame slots: one per agent step, plus one per episode start)"""
+    learning_starts: Annotated[int, Bounds(ge=0)] = 8_000
+    """environment steps (action repeat included) of random actions before learning; per task: 1000 agent steps"""
+
 
 def _start_wandb(args: Any) -> None:
     try:
@@ -179,28 +186,57 @@ def _start_wandb(args: Any) -> None:
     )
 
 
-def _end_a_full_disk_in_one_line(run: TrainingRun) -> None:
-    """A full disk (``DiskFullError``, or an OSError ENOSPC under whatever torch or the records raised) ends the
-    process with one line naming the run directory and the ``--resume`` command, exit 1, no traceback; the envs are
-    closed first (their renderers then leave no error at exit). Other errors keep Python's traceback."""
+def _on_uncaught_exception(run: TrainingRun) -> Callable[..., None]:
+    """The ``sys.excepthook`` of a run, for an exception that ends its process (``TrainingRun`` installs it once the
+    bar is up, ``close`` takes it off):
+
+    - the progress bar is closed first, so that the error starts on a line of its own;
+    - a fresh run that fails before its first update and its first checkpoint has its run directory removed: it holds
+      at most the step-0 evaluation of a run without checkpoints (``--checkpoint-every 0``), which the rerun computes
+      again, while it would make the same command refuse to start (it holds results). A run with a checkpoint
+      (``start`` takes one right after the step-0 evaluation) is kept for ``--resume``, and so is one stopped by a
+      ``KeyboardInterrupt``: a stop asked for never deletes work;
+    - a full disk (``DiskFullError``, or an OSError ENOSPC under whatever torch or the records raised) ends in one
+      line naming the run directory and the ``--resume`` command, exit 1, no traceback; the envs are closed first
+      (their renderers then leave no error at exit). Other errors keep Python's traceback.
+    """
     previous, ref = sys.excepthook, weakref.ref(run)
 
     def hook(kind: type[BaseException], err: BaseException, tb: Any) -> None:
         run = ref()
-        if run is None or not (isinstance(err, DiskFullError) or is_disk_full(err)):
+        if run is None:
             previous(kind, err, tb)
             return
-        message = str(err) if isinstance(err, DiskFullError) else disk_full_message(run.run_dir, "its records")
-        prog = os.path.basename(sys.argv[0]) or "agent"
-        end_bar = "\n" if getattr(run, "progress", None) is not None else ""  # the progress bar's line stays whole
-        print(f"{end_bar}{prog}: error: {message}", file=sys.stderr, flush=True)
-        for env in (run.env, run.eval_env):
-            try:
-                env.close()
-            except Exception:  # the run is over either way; the line above says why
-                pass
+        run.progress.close(finished=False)
+        run_dir = run.run_dir
+        discard = (
+            run._discard_on_failure
+            and run.counters.updates == 0
+            and not issubclass(kind, KeyboardInterrupt)  # a stop asked for keeps what was done
+            and run_dir.is_dir()
+            and not (run_dir / CHECKPOINT_NAME).exists()
+        )
+        if discard:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        if isinstance(err, DiskFullError) or is_disk_full(err):
+            message = str(err) if isinstance(err, DiskFullError) else disk_full_message(run_dir, "its records")
+            prog = os.path.basename(sys.argv[0]) or "agent"
+            print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
+            for env in (run.env, run.eval_env):
+                try:
+                    env.close()
+                except Exception:  # the run is over either way; the line above says why
+                    pass
+        else:
+            previous(kind, err, tb)
+        if discard:
+            print(
+                f"The run stopped before its first update: removed {run_dir} (it held at most the step-0 "
+                "evaluation); the same command starts it again.",
+                file=sys.stderr,
+            )
 
-    sys.excepthook = hook
+    return hook
 
 
 class DeferredLossCheck:
@@ -237,7 +273,7 @@ class DeferredLossCheck:
 
 
 class TrainingRun:
-    """One agent's training run: its envs, records, counters and schedules (see the module's docstring).
+    """One agent's training run: its envs, replay buffer, records, counters and schedules (the module's docstring).
 
     Attributes:
         args: The agent's ``Args``.
@@ -247,10 +283,16 @@ class TrainingRun:
         obs_shape: ``(3 * frame_stack, H, W)``: the frames as rendered and stored.
         action_dim: The size of the (continuous) action.
         total_env_steps: The budget in environment steps (simulator steps, action repeat included).
+        learning_start: The warm-up rule (``LearningStart``): which steps act at random, which update.
         eval_env: The evaluation env: separate, seeded with ``seed + 10_000``.
+        replay_buffer: The run's ``ReplayBuffer``: memory-mapped in the run directory when checkpoints are on (a
+            checkpoint then holds only its counters), and on a GPU mirrored in its memory, where batches are
+            gathered and augmented.
+        progress: The ``TrainingProgress`` bar; it printed the budget.
         log: The run's ``RunLogger``; with ``--resume``, from ``start()`` on (the records go on only once the
             checkpoint is restored).
-        counters: ``Counters``: environment steps, agent steps, episodes, updates and the next evaluation's step.
+        counters: ``Counters``: environment steps, agent steps, episodes, updates and the next evaluation's step (a
+            resumed run's from its checkpoint).
     """
 
     def __init__(self, args: Any):
@@ -287,12 +329,12 @@ class TrainingRun:
         # every budget is in environment steps (simulator steps, action repeat included), compared with the sum of the
         # env's info["env_steps"] (simulator steps each call took); agent steps are counted beside it
         self.total_env_steps = max(self.task.budgets) if args.total_timesteps is None else args.total_timesteps
+        self.learning_start = LearningStart(args.learning_starts, task.action_repeat)
         self.eval_env = make_eval_env(
             make_env, args.eval_envs, episodes=args.eval_episodes, record_first_episode=args.capture_video
         )
         if args.track:
             _start_wandb(args)
-        _end_a_full_disk_in_one_line(self)
         # --resume continues from the run directory's checkpoint.pt (docs/run_records.md), once every check passed:
         # till start() restores it, nothing in the directory is written (a refused resume leaves it as it was)
         self._checkpoint = self._resume_checkpoint() if args.resume else None
@@ -302,17 +344,44 @@ class TrainingRun:
                 "step-0 evaluation ended, or never started): starting it afresh",
                 flush=True,
             )
+        fresh = self._checkpoint is None
+        counters = (0,) * len(Counters._fields) if fresh else (int(self._checkpoint[k]) for k in Counters._fields)
+        self.counters = Counters(*counters)  # a resumed run's as its checkpoint has them (start() restores the rest)
+        # the budget now, a wall-time estimate after the first updates, the results' place at the end
+        self.progress = TrainingProgress.for_run(
+            args, task, self.total_env_steps, self.run_dir, self.device, env_steps=self.env_steps
+        )
+        minutes = args.checkpoint_minutes
+        self._checkpoints = CheckpointSchedule(
+            args.checkpoint_every, last_env_steps=self.env_steps, every_s=60.0 * minutes if minutes else None
+        )
+        self._discard_on_failure = False  # set once this (fresh) run has written its run directory
+        self._previous_excepthook = sys.excepthook
+        sys.excepthook = _on_uncaught_exception(self)
         self.log: RunLogger | None = None
-        if self._checkpoint is None:
+        if fresh:
             self.log = self._open_log(None)
             remove_stale_temp_files(self.run_dir)  # locked now: no write of another process is under way
-        self.counters = Counters(env_steps=0, agent_steps=0, episodes=0, updates=0, next_eval=0)
+            self._discard_on_failure = True
+        with self.progress.printing():  # the buffer says its size
+            self.replay_buffer = ReplayBuffer(
+                args.buffer_size,
+                (3, *self.obs_shape[1:]),
+                task.frame_stack,
+                self.action_dim,
+                seed=args.seed,
+                storage_dir=self.run_dir / "replay" if args.checkpoint_every else None,
+                device=self.device if args.replay_on_device and self.device.type == "cuda" else None,
+            )
         self._loss_check = DeferredLossCheck(LOG_EVERY_UPDATES, self.run_dir)
+        # what the agent gives: its learner and update (prepare), its policy (start)
         self._learner: Mapping[str, Any] = {}
-        self._replay_buffer: ReplayBuffer | None = None
-        self._act: Act | None = None
-        self._fast: FastPath | None = None
         self._update: Callable[..., Any] | None = None
+        self._learn: Callable[[int], Mapping[str, Any]] | None = None
+        self._fast: FastPath | None = None
+        self._policy: Policy | None = None
+        self._learns_now = False  # the step taken last updates (LearningStart.updates)
+        self._overlapped_losses: Mapping[str, Any] | None = None  # its update's, run during the env step (--overlap)
         self._episode_return = 0.0
         self._episode_start = 0  # env steps when this episode started
         self._looped = False
@@ -331,83 +400,59 @@ class TrainingRun:
 
     # ---- what the agent builds -----------------------------------------------------------------------------------
 
-    def fast_path(self, learner: Mapping[str, Any]) -> FastPath:
-        """The learner's fast path (``--channels-last``, ``--bf16``), applied to its modules; says which."""
-        fast = select_fast_path(self.device, bf16=self.args.bf16, channels_last=self.args.channels_last)
-        fast.prepare(*(module for module in learner.values() if isinstance(module, torch.nn.Module)))
-        print(f"learner: {fast.name} on {self.device} ({fast.reason})", flush=True)
-        self._fast = fast
-        return fast
+    def prepare(self, learner: Mapping[str, Any], update: Callable[..., Any]) -> None:
+        """The agent's learner (its networks and optimizers by name: what a checkpoint saves) and its
+        ``update(batch, agent_steps, args, **learner)``, which each step calls from ``--learning-starts`` on
+        (``update_when_due``) on a batch of ``--batch-size`` sampled then from the replay buffer.
 
-    def compiled(self, update: Callable[..., Any]) -> Callable[..., Any]:
-        """``torch.compile(update)`` with ``--compile``, else ``update`` itself.
-
-        ``update(batch, agent_steps, args, **learner)`` is also what ``start`` times on a copy of the learner, for the
-        estimate of the first minute.
+        The modules go in the fast path (``--channels-last``, ``--bf16``), which this says; the update runs in its
+        autocast, compiled with ``--compile`` (``torch.compile``). ``start`` also times ``update`` on a copy of the
+        learner, for the estimate of the first minute.
         """
-        self._update = update
-        return torch.compile(update) if self.args.compile else update
+        args, device, buffer = self.args, self.device, self.replay_buffer
+        fast = select_fast_path(device, bf16=args.bf16, channels_last=args.channels_last)
+        fast.prepare(*(module for module in learner.values() if isinstance(module, torch.nn.Module)))
+        self.progress.write(f"learner: {fast.name} on {device} ({fast.reason})")
+        update_step = torch.compile(update) if args.compile else update
 
-    def replay_buffer(self) -> ReplayBuffer:
-        """The run's replay buffer: memory-mapped in the run directory when checkpoints are on (a checkpoint then holds
-        only its counters), and on a GPU mirrored in its memory, where batches are gathered and augmented."""
-        args = self.args
-        storage_dir = self.run_dir / "replay" if args.checkpoint_every else None
-        on_device = args.replay_on_device and self.device.type == "cuda"
-        return ReplayBuffer(
-            args.buffer_size,
-            (3, *self.obs_shape[1:]),
-            self.task.frame_stack,
-            self.action_dim,
-            seed=args.seed,
-            storage_dir=storage_dir,
-            device=self.device if on_device else None,
-        )
+        def learn(agent_steps: int) -> Mapping[str, Any]:
+            """One update, the ``agent_steps``-th agent step's, on a batch sampled now (in --bf16's autocast)."""
+            with fast.autocast():
+                return update_step(buffer.sample(args.batch_size, device), agent_steps, args, **learner)
+
+        self._learner, self._update, self._learn, self._fast = learner, update, learn, fast
 
     # ---- the loop ------------------------------------------------------------------------------------------------
 
-    def start(self, learner: Mapping[str, Any], replay_buffer: ReplayBuffer, act: Act) -> Any:
-        """Restore the checkpoint (with --resume) into ``learner`` and ``replay_buffer``; the first observation.
+    def start(self, policy: Policy) -> Any:
+        """Restore the checkpoint (with --resume) into the learner (``prepare``) and the replay buffer; the first
+        observation, whose episode the replay buffer starts too. Evaluations act with
+        ``policy(obs, deterministic=True)``.
 
-        Call it after building the networks, optimisers and buffer as a fresh run does: their construction draws from
-        the RNGs, which the checkpoint then resets. Evaluations use ``act(obs, deterministic=True)``.
-
-        Before the first reset: the budget, a few updates timed on a copy of the learner (the time estimate follows
-        the step-0 evaluation's first steps: within the first minute), the evaluation due here (step 0), and then a
-        checkpoint, so that a stop or a crash during the warm-up keeps it. The evaluation uses its own env and draws
-        from no training RNG, so it gives the records it gave after the reset.
+        Call it after building the networks and optimizers as a fresh run does: their construction draws from the
+        RNGs, which the checkpoint then resets. Before the first reset: a few updates timed on a copy of the learner
+        (the time estimate follows the step-0 evaluation's first steps: within the first minute), the evaluation due
+        here (step 0), and then a checkpoint, so that a stop or a crash during the warm-up keeps it. The evaluation
+        uses its own env and draws from no training RNG, so it gives the records it gave after the reset.
         """
-        self._learner, self._replay_buffer, self._act = learner, replay_buffer, act
+        self._policy = policy
         self.env.action_space.seed(self.args.seed)
         if self._checkpoint is not None:
             try:
                 self.counters = restore_training_state(
-                    self._checkpoint, learner, replay_buffer=replay_buffer, action_space=self.env.action_space
+                    self._checkpoint,
+                    self._learner,
+                    replay_buffer=self.replay_buffer,
+                    action_space=self.env.action_space,
                 )
             except CheckpointError as err:
+                self.progress.close(finished=False)
                 self._refuse_resume(err)
             # every check passed and the replay ring is back: now the records go on (evals.jsonl cut back to the
             # checkpoint's, provenance.json's resumes), and what a killed write left is cleared
             remove_stale_temp_files(self.run_dir)
             self.log = self._open_log(self._checkpoint["log"])
             self._checkpoint = None  # restored: let its tensors go
-            resumed = True
-        else:
-            resumed = False
-        # the budget now, a wall-time estimate after the first updates, the results' place at the end
-        self.progress = TrainingProgress.for_run(
-            self.args,
-            self.task,
-            self.total_env_steps,
-            self.run_dir,
-            self.device,
-            env_steps=self.env_steps,
-            resumed=resumed,
-        )
-        minutes = getattr(self.args, "checkpoint_minutes", 0.0)
-        self._checkpoints = CheckpointSchedule(
-            self.args.checkpoint_every, last_env_steps=self.env_steps, every_s=60.0 * minutes if minutes else None
-        )
         self._probe()
         self._stop.graceful = True  # from here a stop keeps the run: a checkpoint at the next episode boundary
         c = self.counters
@@ -417,30 +462,26 @@ class TrainingRun:
                 self._save_checkpoint()  # the evaluation kept: a checkpoint between two episodes, as at an episode end
         if self._stop.requested:
             self._stop_here()
+        self._looped = True
         return self._reset()
 
     def training(self) -> bool:
-        """Evaluate when an evaluation is due (and at the budget); whether to take another step."""
-        if self._looped:
-            self.progress.update(self.env_steps)
-        self._looped = True
-        c = self.counters
-        if c.env_steps >= c.next_eval or c.env_steps >= self.total_env_steps:
-            self._evaluate_due()
-        if self._stop.requested and not self.args.checkpoint_every and self.env_steps < self.total_env_steps:
-            self._stop_here()  # no checkpoint to wait for (--checkpoint-every 0)
+        """Whether to take another step: until the budget is spent."""
         return self.env_steps < self.total_env_steps
 
-    def step(
-        self, action: np.ndarray, learn: Callable[[int], Mapping[str, Any]] | None = None
-    ) -> tuple[Any, float, bool, bool, Mapping[str, Any] | None]:
+    def warming_up(self) -> bool:
+        """The next step starts before ``--learning-starts`` environment steps: it acts at random."""
+        return self.learning_start.acts_at_random(self.env_steps)
+
+    def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool]:
         """Step the env with ``action``; the last step of the budget is shortened to end exactly at it.
 
-        With ``--overlap``, ``learn(agent_steps + 1)`` (this step's update) runs while the env steps, on the transitions
-        before this one, and its losses are returned; otherwise (or on the first step, with nothing to sample yet)
-        ``losses`` is None and the agent updates after adding the transition.
+        With ``--overlap``, this step's update (``update_when_due``) runs while the env steps, on the transitions
+        before this one. A stop asked for with no checkpoint to wait for (``--checkpoint-every 0``) ends the run here.
         """
         c = self.counters
+        if self._stop.requested and not self.args.checkpoint_every:
+            self._stop_here()
         if not np.all(np.isfinite(action)):  # a learner gone NaN acts NaN: say which loss went first, where
             self._loss_check.flush()
             raise NonFiniteActionError(
@@ -448,19 +489,27 @@ class TrainingRun:
                 f"{c.env_steps} (its losses were finite so far). Check the observations and the action rule for NaN; "
                 "--resume continues from the last checkpoint, which was taken while the losses were finite."
             )
-        overlapped = learn is not None and self.args.overlap and len(self._replay_buffer) > 0
+        self._learns_now = self.learning_start.updates(c.env_steps)
+        overlapped = self._learns_now and self.args.overlap and len(self.replay_buffer) > 0
         fit_to_budget(self.env, c.env_steps, self.total_env_steps, self.task.action_repeat)
         self.env.step_async(action)
-        losses = learn(c.agent_steps + 1) if overlapped else None
+        self._overlapped_losses = self._learn(c.agent_steps + 1) if overlapped else None
         next_obs, reward, terminated, truncated, infos = self.env.step_wait()
         self.counters = c._replace(env_steps=c.env_steps + infos["env_steps"], agent_steps=c.agent_steps + 1)
         self._episode_return += float(reward)
-        return next_obs, reward, terminated, truncated, losses
+        return next_obs, reward, terminated, truncated
 
-    def updated(self, losses: Mapping[str, Any]) -> None:
-        """Count an update. Its losses stay where they are (no host-device sync) until they are read, all together:
-        at the first update and every ``LOG_EVERY_UPDATES``, before an evaluation, a checkpoint and the end. A NaN or
-        infinite loss then stops the run, naming the update's env step; losses go to TensorBoard on that schedule."""
+    def update_when_due(self) -> None:
+        """The update of the step just taken, once it is past the warm-up (``LearningStart.updates``), on a batch
+        sampled now (``prepare``): the replay buffer then holds the step's transition, unless ``--overlap`` ran the
+        update during the step. Its losses stay where they are (no host-device sync) until they are read, all
+        together: at the first update and every ``LOG_EVERY_UPDATES``, before an evaluation, a checkpoint and the end.
+        A NaN or infinite loss then stops the run, naming the update's env step; losses go to TensorBoard then."""
+        if not self._learns_now:
+            return
+        losses, self._overlapped_losses = self._overlapped_losses, None
+        if losses is None:  # not overlapped: the update may sample the transition just added
+            losses = self._learn(self.agent_steps)
         c = self.counters
         self._loss_check.add(losses, c.env_steps)
         self.counters = c = c._replace(updates=c.updates + 1)
@@ -470,7 +519,8 @@ class TrainingRun:
             self.log.scalars({**losses, "charts/updates": c.updates, "charts/SPS": sps}, c.env_steps)
 
     def next_episode(self) -> Any:
-        """End the episode (its return to TensorBoard; a checkpoint when one is due) and reset: the first obs."""
+        """End the episode (its return to TensorBoard; a checkpoint when one is due) and start the next, in the env and
+        in the replay buffer: its first observation."""
         c = self.counters
         self.log.scalars(
             {"charts/episodic_return": self._episode_return, "charts/agent_steps": c.agent_steps}, c.env_steps
@@ -483,6 +533,14 @@ class TrainingRun:
             self._stop_here()
         return self._reset()
 
+    def evaluate_when_due(self) -> None:
+        """Evaluate the policy mean on the eval env when an evaluation is due: at every multiple of ``--eval-every``
+        environment steps and at the budget. Call it at the end of every step (it moves the progress bar too)."""
+        self.progress.update(self.env_steps)
+        c = self.counters
+        if c.env_steps >= c.next_eval or c.env_steps >= self.total_env_steps:
+            self._evaluate_due()
+
     def close(self) -> None:
         """The run is over: a final checkpoint (the analyses load its networks), the envs and the records closed,
         the replay ring deleted and ``checkpoint.prev.pt`` too (unless ``--keep-checkpoints``); where the results are.
@@ -494,25 +552,27 @@ class TrainingRun:
         self.env.close()
         self.eval_env.close()
         self.log.close(finished=True)
-        self._replay_buffer.delete_storage()
-        if not getattr(self.args, "keep_checkpoints", False):
+        self.replay_buffer.delete_storage()
+        if not self.args.keep_checkpoints:
             (self.run_dir / PREVIOUS_CHECKPOINT_NAME).unlink(missing_ok=True)
         self.progress.close()
         self._stop.restore()
+        sys.excepthook = self._previous_excepthook  # the run is whole: nothing of it to remove, no disk of its to fill
 
     # ---- inside ------------------------------------------------------------------------------------------------
 
     def _open_log(self, resume_state: Mapping[str, Any] | None) -> RunLogger:
         args = self.args
-        return RunLogger(
-            args.out_dir,
-            agent=args.exp_name,
-            task=args.env,
-            seed=args.seed,
-            args=args,
-            task_spec=self.task,
-            resume_state=resume_state,
-        )
+        with self.progress.printing():  # what the records have to say (a warning of their provenance)
+            return RunLogger(
+                args.out_dir,
+                agent=args.exp_name,
+                task=args.env,
+                seed=args.seed,
+                args=args,
+                task_spec=self.task,
+                resume_state=resume_state,
+            )
 
     def _resume_checkpoint(self) -> dict[str, Any] | None:
         """``--resume``: the checkpoint, once the lock, the checkpoint (intact, safe, this run's), the evaluations it
@@ -546,7 +606,9 @@ class TrainingRun:
         raise SystemExit(2)
 
     def _reset(self) -> Any:
+        """The next episode's first observation, which also starts the episode in the replay buffer."""
         obs, _ = self.env.reset(seed=episode_seed(self.args.seed, self.counters.episodes))  # seed: run's and index
+        self.replay_buffer.reset(obs["pixels"])
         self._episode_return = 0.0
         self._episode_start = self.env_steps
         return obs
@@ -565,7 +627,7 @@ class TrainingRun:
             state = training_state(
                 self.counters,
                 self._learner,
-                replay_buffer=self._replay_buffer,
+                replay_buffer=self.replay_buffer,
                 log=self.log,
                 action_space=self.env.action_space,
             )
@@ -589,9 +651,9 @@ class TrainingRun:
         update_s, act_s, measured = float("nan"), float("nan"), ""
         try:
             started = time.perf_counter()
-            self._act(obs, True)
+            self._policy(obs, True)
             act_s = time.perf_counter() - started
-            if self._update is not None and self._learner and not args.compile and hasattr(args, "batch_size"):
+            if self._update is not None and self._learner and not args.compile:
                 frame_stack, frame = self.task.frame_stack, (3, *self.obs_shape[1:])
                 with contextlib.redirect_stderr(io.StringIO()):  # not the run's buffer: no size line for it
                     buffer = ReplayBuffer(64, frame, frame_stack, self.action_dim, seed=0)
@@ -706,7 +768,7 @@ class TrainingRun:
                 episodes_started += not obs["prev_pixels"].any()  # o_{t-1} is all zeros exactly at an episode start
                 if episodes_started == 1:
                     frames.append(obs["pixels"][-3:].transpose(1, 2, 0))  # the newest frame, (H, W, 3)
-            return self._act(obs, deterministic=True)
+            return self._policy(obs, deterministic=True)
 
         result = evaluate(self.progress.evaluating(policy), self.eval_env, args.eval_episodes, seed=args.seed + 10_000)
         self.log.log_eval(self.env_steps, self.agent_steps, result)

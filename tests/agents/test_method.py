@@ -86,7 +86,7 @@ def test_odl_encoders_have_separate_parameters(agent, name):
     torch.manual_seed(0)
     critic = m.Critic(OBS_SHAPE, ACTION_DIM, FEATURE_DIM, HIDDEN_DIM, True)  # initialised as in the agent
     encoder = critic.encoder
-    assert isinstance(encoder, m.ODLEncoder)
+    assert encoder.prev_convs is not None  # ODL's stack on o_{t-1}
     ids = {id(p) for p in encoder.convs.parameters()}
     prev_ids = {id(p) for p in encoder.prev_convs.parameters()}
     assert ids and prev_ids and not ids & prev_ids

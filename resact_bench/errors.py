@@ -22,6 +22,8 @@ Each message says what was wrong and what would be right:
 - ``NonFiniteActionError``: the policy gave a NaN or infinite action while its losses were finite.
 - ``AnalysisError``: a run directory or agent an analysis cannot use.
 - ``InputError``: a file of a results folder the leaderboard does not read (a symlink out of it, a FIFO, too large).
+- ``AgentFileError``: an agent file without a name the library calls (``agent_files.AgentFile``; says which, and what
+  it should be).
 
 Import-light (no torch, no NumPy, no gymnasium until one of its two subclasses is used), so the leaderboard and the
 sweep can raise and catch these without the learning stack.
@@ -49,6 +51,7 @@ __all__ = [
     "NonFiniteActionError",
     "AnalysisError",
     "InputError",
+    "AgentFileError",
 ]
 
 
@@ -147,3 +150,7 @@ class AnalysisError(ResactBenchError, ValueError):
 
 class InputError(ResactBenchError, ValueError):
     """A file of the input tree that is not read: why, in words (the caller names the file)."""
+
+
+class AgentFileError(ResactBenchError, TypeError):
+    """An agent file that lacks a name of ``resact_bench.agent_files.AgentFile``."""

@@ -25,7 +25,14 @@ import torch
 from agent_numerics import check_agent_fast_path, learner_modules
 from timing import measure, measure_interleaved
 
-from resact_bench.agent_files import ACTION_DIM, load_agent, make_agent_learner, synthetic_replay
+from resact_bench.agent_files import (
+    ACTION_DIM,
+    FRAME_STACK,
+    load_agent,
+    make_agent_learner,
+    network_input_shape,
+    synthetic_replay,
+)
 
 __all__ = ["E2E_AGENT", "E2E_TASK", "LEARNER_AGENTS", "bench_end_to_end", "bench_learner"]
 
@@ -91,7 +98,7 @@ def bench_learner(args: argparse.Namespace) -> dict[str, Any]:
                 "agent": name,
                 "batch": batch,
                 "image_size": size,
-                "input_size": getattr(agent_args, "translate_size", size),
+                "input_size": network_input_shape(module, agent_args, (3 * FRAME_STACK, size, size))[-1],
                 "odl": bool(getattr(agent_args, "odl", False)),
                 "torch_threads": torch.get_num_threads(),
                 "fast_setting": settings["fast"].name,

@@ -158,8 +158,8 @@ def make_eval_env(
 
     Each sub-env runs in its own process, started with ``spawn`` (an OpenGL renderer's state does not survive a fork),
     with autoreset off, as ``evaluate_vector`` needs; ``evaluate`` takes either. Rendering is the cost of an
-    evaluation (10 episodes of 250 agent steps at 15-50 ms a frame on a CPU renderer), so on a machine with spare
-    cores the episodes run about ``num_envs`` times faster. Close it with ``.close()``.
+    evaluation on a CPU renderer (``benchmarks/README.md``, "Figures behind the code's choices"), so on a machine
+    with spare cores the episodes run about ``num_envs`` times faster. Close it with ``.close()``.
     """
     if isinstance(num_envs, bool) or not isinstance(num_envs, int):
         raise ValueError(f"make_eval_env: num_envs must be an int >= 1, got {type(num_envs).__name__} {num_envs!r}")

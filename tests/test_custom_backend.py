@@ -10,7 +10,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import pytest
 from gymnasium.utils.env_checker import check_env
 
 import resact_bench as rb

@@ -1,12 +1,10 @@
 """The highway suite (CARLA stand-in): check_env, CARLA action order, headless frames, and the five driving metrics
 against values computed by hand on scripted episodes."""
 
-import json
 import os
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest

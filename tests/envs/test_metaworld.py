@@ -6,11 +6,8 @@ Frames cost ~40 ms with ``fast_render`` and 60-300 ms at default visuals on thes
 """
 
 import gc
-import json
 import re
-import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -1,11 +1,8 @@
 """The PyBullet suite: check_env on every task, upright frames from the CPU renderer, the rewards as documented,
 scripted successes, independent clients, and the message when pybullet is missing."""
 
-import json
 import re
-import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest

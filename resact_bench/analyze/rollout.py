@@ -134,7 +134,7 @@ class Policy:
     """The agent file, imported: its ``network_input`` and ``act`` are how the actor sees and acts."""
     actor: torch.nn.Module
     env_id: str
-    """What ``rb.make`` is given: the run's registry task, or the analysis' ``--env`` (a ``module:`` prefix included)."""
+    """What ``rb.make`` is given: the run's registry task, or the analysis' ``--env`` (``module:`` prefix included)."""
     env_overrides: dict[str, Any]
     action_dim: int
 

@@ -22,7 +22,8 @@ from resact_bench.errors import RenderingBackendError
 
 __all__ = ["ensure_mujoco_gl", "SYSTEM_PACKAGES", "HEADLESS_BACKENDS"]
 
-# Tried in this order when MUJOCO_GL is unset: EGL is faster than OSMesa (OSMesa measured 5-20% slower on CPU-only machines).
+# Tried in this order when MUJOCO_GL is unset: EGL is faster than OSMesa (OSMesa measured 5-20% slower on CPU-only
+# machines).
 HEADLESS_BACKENDS = ("egl", "osmesa")
 
 SYSTEM_PACKAGES = {"egl": "libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0", "osmesa": "libosmesa6"}

@@ -85,7 +85,7 @@ def figure_text(name: str, budget: int | None) -> str:
 
 def run_budget(run: Run) -> int | None:
     """The environment steps ``run`` was declared to train for: its recorded ``total_timesteps``, or, recorded as
-    None (the default), the largest budget of its task (what ``resact_bench.training.run`` trains for then); None where its
+    None (the default), the largest budget of its task (what ``training.run`` trains for then); None where its
     ``config.json`` records no ``total_timesteps`` (older records, hand-made ones): such a run counts for every budget.
     """
     args = run.config.get("args")

@@ -47,7 +47,7 @@ MAX_REPORTED = 5
 
 def run_budget(run: Run) -> tuple[int | None, str]:
     """The environment steps ``run`` was to train for and where that comes from: ``args.total_timesteps``, else the
-    largest budget of its recorded ``task_spec`` (what the loop does, ``resact_bench.training.run``); None when unknown."""
+    largest budget of its recorded ``task_spec`` (what the loop does, ``training.run``); None when unknown."""
     budget = run.config.get("args", {}).get("total_timesteps")
     if isinstance(budget, int) and not isinstance(budget, bool):
         return budget, "args.total_timesteps"

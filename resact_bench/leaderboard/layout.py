@@ -102,7 +102,7 @@ DRIVING_METRICS = (
     ("average_brake", "Average brake ↓", 100.0, "%"),
 )
 """Table 4's columns: (metric key, header, scale, unit). The keys are those of ``leaderboard/paper/driving.csv`` and
-of the highway backend's ``episode_metrics`` (``resact_bench.envs.backends.metrics.DrivingMetrics``); the backend's steer
+of the highway backend's ``episode_metrics`` (``envs.backends.metrics.DrivingMetrics``); the backend's steer
 and brake are fractions in [0, 1], printed x100 in % as the paper prints them."""
 DRIVING_BUDGET = 100_000  # Table 4's caption: "at 100k training steps"
 

@@ -459,7 +459,7 @@ def _read_lines(path: Path, root: Path) -> tuple[list[tuple[int, dict[str, Any]]
 def read_evals(run_dir: str | Path, root: str | Path | None = None) -> tuple[list[EvalRecord], list[Problem]]:
     """The records of ``run_dir/evals.jsonl`` sorted by ``env_steps``, and a ``Problem`` (path, line) per bad line.
 
-    Lines are checked by ``resact_bench.training.records.check_record``, the rules of the module that writes them: a line that
+    Lines are checked by ``training.records.check_record``, the rules of the module that writes them: a line that
     is not JSON (a truncated last line included), not schema 1, or has a field missing or of the wrong type is skipped
     and reported, and the other lines are kept. The file is read with ``read_input`` inside ``root`` (default:
     ``run_dir``) and each line parsed with ``parse_json``. On top of it: a metric that is not a finite number is

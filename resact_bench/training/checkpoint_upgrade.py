@@ -1,6 +1,6 @@
 """``resact-bench upgrade-checkpoint RUN_DIR...``: the checkpoints of formats 1 and 2 rewritten in format 3, on request.
 
-Formats 1 and 2 (``resact_bench.training.checkpoint``) hold NumPy arrays (the RNG key, the replay buffer's last frame stack)
+Formats 1 and 2 (``training.checkpoint``) hold NumPy arrays (the RNG key, the replay buffer's last frame stack)
 and record no run, so ``--resume`` and ``analyze`` refuse them rather than use Python's full unpickler, which runs
 whatever code a file names. For a run directory of one's own (a run started before format 3) this converts them:
 
@@ -13,7 +13,7 @@ whatever code a file names. For a run directory of one's own (a run started befo
   delete once the run has resumed.
 
 ``checkpoint.pt`` and ``checkpoint.prev.pt`` are converted where present; files already in format 3 are left alone.
-The directory is locked meanwhile (``resact_bench.training.runlock``): a live run's is refused. Exit status: 0 when every
+The directory is locked meanwhile (``training.runlock``): a live run's is refused. Exit status: 0 when every
 directory was converted (or had nothing to convert), 1 otherwise, one line per problem.
 """
 

@@ -6,7 +6,7 @@
 - ``host()``: ``hostname``, ``cpu`` (the model name) and ``python``.
 - ``device_facts(device)``: torch version, device, its GPU, bf16 support.
 - ``threads()``: torch's thread counts, usable cores, load average, threading variables.
-- ``resact_bench.perf.allocator.applied_policy()`` (in ``run_provenance``): whether freed tensor memory is kept for reuse.
+- ``perf.allocator.applied_policy()`` (in ``run_provenance``): whether freed tensor memory is kept for reuse.
 - ``precision_of(bf16, device)``: the update's precision for a ``--bf16`` choice, and why.
 - ``run_provenance(device, source, bf16)``: the content of a run's ``provenance.json`` (``docs/run_records.md``).
 - ``utc_now()``: the timestamp format of every run record.

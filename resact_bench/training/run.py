@@ -102,7 +102,7 @@ class RunArgs:
     env: str = "dmc/cartpole_swingup"
     """the task id in the resact_bench registry (`rb.list_tasks()` lists them)"""
     preset: str = "sources"
-    """named defaults (resact_bench.training.presets): sources (per task), cheetah-everywhere, official-script, official-readme"""
+    """named defaults (training/presets.py): sources (per task), cheetah-everywhere, official-script, official-readme"""
     seed: Annotated[int, Bounds(ge=0)] = 1  # Gymnasium's reset takes no negative seed
     """seed of the experiment (the evaluation env is seeded with seed + 10_000)"""
     total_timesteps: Annotated[Optional[int], Bounds(ge=1)] = None
@@ -311,7 +311,7 @@ class TrainingRun:
             rb.spec(args.env)  # a "module:suite/task" id imports its module, which registers its backend (any process)
             return rb.make(task, previous_step=True)
 
-        # the training env lives on a worker thread (resact_bench.training.overlap), which builds it: EGL contexts are per thread
+        # the training env lives on a worker thread (training.overlap), which builds it: EGL contexts are per thread
         self.env = BackgroundStepper(make_env, name="train-env")
         if not isinstance(self.env.action_space, gym.spaces.Box):
             raise TypeError(

@@ -137,7 +137,7 @@ class RunLogger:
         source: A file in the git checkout whose commit is recorded; by default the ``__main__`` script
             (the agent file), else the working directory.
 
-    The run directory is locked (``run.lock``, ``resact_bench.training.runlock``) before anything is read or written, and stays
+    The run directory is locked (``run.lock``, ``training.runlock``) before anything is read or written, and stays
     locked until ``close()`` or the death of the process.
 
     Raises:

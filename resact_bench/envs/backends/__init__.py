@@ -46,6 +46,6 @@ def refuse_fork_after_gl_render(spec) -> None:
             f"task {spec.name}: this process ({os.getpid()}) was forked from process {_GL_RENDERED_IN} after that one "
             "had rendered with MuJoCo; its OpenGL (EGL/OSMesa) context does not survive fork(), and the first frame "
             "here would hang forever. Start sub-processes with 'spawn' or 'forkserver' instead, e.g. "
-            "gymnasium.vector.AsyncVectorEnv(env_fns, context='spawn') (resact_bench.training.evaluate.make_eval_env does), "
+            "gymnasium.vector.AsyncVectorEnv(env_fns, context='spawn') (training.evaluate.make_eval_env does), "
             "or multiprocessing.get_context('spawn')"
         )

@@ -52,7 +52,7 @@ def _check_camera(physics, camera, domain: str) -> None:
 
 
 class _DmcPixels(DmControlCompatibilityV0):
-    """Shimmy's env, its frames marked as MuJoCo GL renders (``resact_bench.envs.backends.refuse_fork_after_gl_render``)."""
+    """Shimmy's env, its frames marked as MuJoCo GL renders (``backends.refuse_fork_after_gl_render``)."""
 
     def render(self):
         mark_gl_rendered()

@@ -13,14 +13,7 @@
 set -euo pipefail
 runs=${1:-$HOME/resact-runs/cpu-100k}
 here=$(cd "$(dirname "$0")" && pwd)
-mkdir -p "$runs"
-while IFS= read -r summary; do
-  rel=$(dirname "${summary#"$here"/}")
-  if [ ! -e "$runs/$rel" ]; then
-    mkdir -p "$runs/$rel" && cp "$here/$rel"/*.json* "$runs/$rel/"
-    echo "committed, not run again: $rel"
-  fi
-done < <(find "$here" -name summary.json | sort)
+bash "$here/../copy_committed_runs.sh" "$here" "$runs"
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 common=(--envs dmc/cartpole_swingup --jobs 2 --out-dir "$runs" --
         --total-timesteps 100000 --image-size 64 --batch-size 64 --bf16 off --no-overlap --device cpu

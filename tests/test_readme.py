@@ -81,7 +81,8 @@ def test_cpu_mini_pair_figures_are_pairs_py_output():
     """The pair figures the results README quotes beyond the leaderboard's (Mann-Whitney, Welch, curve means) are
     what pairs.py prints from the committed records."""
     folder = ROOT / "leaderboard" / "results" / "cpu-mini"
-    done = subprocess.run([sys.executable, str(folder / "pairs.py")], check=False, capture_output=True, text=True)
+    command = [sys.executable, str(folder.parent / "pairs.py"), str(folder), "--mean-from", "15000"]
+    done = subprocess.run(command, check=False, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     readme = (folder / "README.md").read_text()
     for printed, quoted in [
@@ -92,7 +93,7 @@ def test_cpu_mini_pair_figures_are_pairs_py_output():
         ("sac_pixel: 5 runs; at 50,000: 192.8 ± 12.5", "pixel SAC 192.8 ± 12.5"),
         ("sac_pixel_resact: 5 runs; at 50,000: 183.4 ± 38.6", "+ResAct 183.4 ± 38.6"),
         ("evaluations at 15,000-50,000: 190.0", "RAD 173.0, +ResAct 190.0"),
-        ("evaluations at 15,000-50,000: 167.4", "pixel SAC\n  158.7, +ResAct 167.4"),
+        ("evaluations at 15,000-50,000: 167.4", "pixel SAC 158.7, +ResAct 167.4"),
     ]:
         assert printed in done.stdout and quoted in readme, (printed, quoted)
 

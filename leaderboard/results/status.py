@@ -17,10 +17,10 @@ import json
 import sys
 from pathlib import Path
 
+from readme_block import rewrite
+
 from resact_bench.leaderboard.aggregate import format_budget
 from resact_bench.leaderboard.runs import Run, load_runs
-
-BEGIN, END = "<!-- status:begin -->", "<!-- status:end -->"
 
 
 def _finished_at(run: Run) -> str:
@@ -65,14 +65,14 @@ def left_line(runs: list[Run], plan: dict[str, int]) -> str:
     return f"{head} Left: {'; '.join(left)}." if left else f"{head} Nothing is left."
 
 
-def status_block(runs: list[Run], protocol: dict) -> str:
+def status_block(runs: list[Run], protocol: dict) -> list[str]:
     budget, every, plan = protocol["budget"], protocol["settings"]["eval_every"], protocol["plan"]
     header = [
         f"| agent | seed | return at {format_budget(budget)} | evaluations at 0, {format_budget(every)}, ..., {format_budget(budget)} "
         "| finished (UTC) | wall time | CPU | commit |",
         "|---|---:|---:|---|---|---:|---|---|",
     ]
-    return "\n".join([BEGIN, *header, *status_rows(runs, plan), "", left_line(runs, plan), END])
+    return [*header, *status_rows(runs, plan), "", left_line(runs, plan)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,22 +86,10 @@ def main(argv: list[str] | None = None) -> int:
     runs = [r for r in runs if r.task in protocol.get("tasks", [r.task])]
     for problem in problems:
         print(f"status.py: {problem.path}: {problem.message}", file=sys.stderr)
-    text = readme.read_text()
-    if text.count(BEGIN) != 1 or text.count(END) != 1:
-        print(f"status.py: {readme} needs one {BEGIN} and one {END} line around the Status table", file=sys.stderr)
-        return 2
-    head, rest = text.split(BEGIN)
-    _, tail = rest.split(END)
-    new = head + status_block(runs, protocol) + tail
-    if args.check:
-        if new != text:
-            print(
-                f"status.py: {readme}'s Status table is out of date; run {Path(__file__).name} {args.folder}",
-                file=sys.stderr,
-            )
-            return 1
-        return 0
-    readme.write_text(new)
+    rerun = f"python {sys.argv[0]} {args.folder}"
+    done = rewrite(readme, "status", status_block(runs, protocol), check=args.check, tool="status.py", rerun=rerun)
+    if done or args.check:
+        return done
     print(f"status.py: {left_line(runs, protocol['plan'])}")
     return 0
 

@@ -5,8 +5,8 @@
 
 Sections (benchmarks/README.md says what each figure is and which reference it is compared with):
 
-- ``replay``: bytes per transition, and for 100k / 1M transitions, of ``resact_bench.replay.buffer.ReplayBuffer`` against a
-  buffer laid out as the official ResAct code lays it out (computed from the layout), at 84 and 108 px.
+- ``replay``: bytes per transition, and for 100k / 1M transitions, of ``resact_bench.replay.buffer.ReplayBuffer``
+  against a buffer laid out as the official ResAct code lays it out (computed from the layout), at 84 and 108 px.
 - ``augment``: images/s of our batched ``random_crop`` / ``random_translate`` against RAD's per-sample numpy loop
   (``bench_data.py``, marked REFERENCE), at batch 128 and 512.
 - ``env``: ms per agent step (physics + render, action repeat included) of one task per installed suite, at the task
@@ -55,8 +55,8 @@ SECTIONS = ("replay", "augment", "env", "overlap", "learner", "end_to_end")
 
 
 def machine() -> dict[str, Any]:
-    """What the figures were measured on: ``resact_bench.training.provenance``'s facts (those a run's provenance.json states),
-    and what a timing needs beside them."""
+    """What the figures were measured on: ``resact_bench.training.provenance``'s facts (those a run's
+    provenance.json states), and what a timing needs beside them."""
     from resact_bench.perf.precision import bf16_support
     from resact_bench.training import provenance
 

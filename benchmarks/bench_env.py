@@ -208,8 +208,8 @@ def _gil_probe(task: str, seconds: float) -> dict[str, Any]:
         "render releases the GIL: a Python thread runs as fast beside a render thread as beside a render process "
         "(the slowdown is CPU contention)"
         if thread >= 0.8 * process
-        else "render holds the GIL for part of its time: a Python thread runs slower beside a render thread than beside a "
-        "render process"
+        else "render holds the GIL for part of its time: a Python thread runs slower beside a render thread than "
+        "beside a render process"
     )
     return result
 

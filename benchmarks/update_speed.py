@@ -11,11 +11,12 @@ on this checkout's library: the figure is what the agent files' own code changed
 
 One torch thread by default (``--threads``): at two, a loaded 2-core machine measures its scheduler, not the update.
 
-Then, unless ``--no-allocator``, every agent again after ``resact_bench.perf.allocator.keep_freed_memory()``, the policy a
-training run applies (``TrainingRun``): the ``run`` columns are what an update costs inside a run, and ``speed-up in
-a run`` is the reference with glibc's default allocator (as the reference's runs had it) against the current agent
-file with the run's policy. The policy is process-wide and cannot be undone, so every agent's first round comes before
-it; the two rounds are not interleaved with each other, which on a shared machine makes that ratio the noisier one.
+Then, unless ``--no-allocator``, every agent again after ``resact_bench.perf.allocator.keep_freed_memory()``, the
+policy a training run applies (``TrainingRun``): the ``run`` columns are what an update costs inside a run, and
+``speed-up in a run`` is the reference with glibc's default allocator (as the reference's runs had it) against the
+current agent file with the run's policy. The policy is process-wide and cannot be undone, so every agent's first
+round comes before it; the two rounds are not interleaved with each other, which on a shared machine makes that ratio
+the noisier one.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""resact-bench: pixel-based continuous-control tasks and agents around ResAct (Residual Action + Observation Difference Learning).
+"""resact-bench: pixel-based continuous-control tasks and agents around ResAct (Residual Action Learning +
+Observation Difference Learning).
 
     >>> import resact_bench as rb
     >>> "dmc/finger_spin" in rb.list_tasks(group="common6")

@@ -1,4 +1,4 @@
-"""Shared fixtures: tiny fake envs whose observations make wrapper assertions exact, temporary tasks, tiny agent runs."""
+"""Shared fixtures: tiny fake envs whose observations make wrapper assertions exact, temporary tasks, tiny runs."""
 
 from __future__ import annotations
 

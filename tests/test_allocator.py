@@ -1,5 +1,5 @@
-"""The allocator policy (resact_bench.perf.allocator): with it, a freed 100 MB tensor's memory serves the next one without
-page faults; without it, glibc maps and faults it in afresh each time. Each case runs in a fresh interpreter."""
+"""The allocator policy (resact_bench.perf.allocator): with it, a freed 100 MB tensor's memory serves the next one
+without page faults; without it, glibc maps and faults it in afresh each time. Each case runs in a fresh interpreter."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""resact_bench.training.provenance: the facts a run's provenance.json and a benchmark's machine record share, stated once."""
+"""resact_bench.training.provenance: the facts a run's provenance.json and a benchmark's machine record share, said
+once."""
 
 from __future__ import annotations
 

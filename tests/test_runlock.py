@@ -127,8 +127,8 @@ def test_a_sweep_reports_a_locked_run_as_running_and_never_launches_it(live_run,
     out = capsys.readouterr().out
     assert "0 new, 0 to resume, 0 finished (skipped), 1 running in another process (skipped)" in out
     assert (
-        f"skipped, running: sac_pixel dmc/cartpole_swingup seed 1: {run_dir} is being written by a live run (pid {proc.pid} on "
-        in out
+        f"skipped, running: sac_pixel dmc/cartpole_swingup seed 1: {run_dir} is being written by a live run "
+        f"(pid {proc.pid} on " in out
     )
 
 

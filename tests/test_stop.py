@@ -90,7 +90,7 @@ def dmc_flags(out_dir: Path, *extra: str) -> list[str]:
 
 
 def slow_flags(out_dir: Path, *extra: str) -> list[str]:
-    """The slow task: 10 episodes of 20 agent steps, updates from the last step of the first; checkpoints at 160, 320."""
+    """The slow task: 10 episodes of 20 agent steps, updates from the first's last step; checkpoints at 160, 320."""
     return [
         *("--env", SLOW_TASK, "--total-timesteps", "400", "--learning-starts", "40", "--eval-every", "80"),
         *("--eval-episodes", "1", "--image-size", "16", "--checkpoint-every", "160", "--batch-size", "8"),

@@ -1,5 +1,5 @@
-"""The thread policy (resact_bench.perf.threads): passive OpenMP waiting set before torch loads, the intra-op thread count
-and its reason. Each case runs in a fresh interpreter: the wait policy is read once, when torch loads libgomp."""
+"""The thread policy (resact_bench.perf.threads): passive OpenMP waiting set before torch loads, the intra-op thread
+count and its reason. Each case runs in a fresh interpreter: the wait policy is read once, when torch loads libgomp."""
 
 from __future__ import annotations
 

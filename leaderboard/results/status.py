@@ -68,7 +68,8 @@ def left_line(runs: list[Run], plan: dict[str, int]) -> str:
 def status_block(runs: list[Run], protocol: dict) -> list[str]:
     budget, every, plan = protocol["budget"], protocol["settings"]["eval_every"], protocol["plan"]
     header = [
-        f"| agent | seed | return at {format_budget(budget)} | evaluations at 0, {format_budget(every)}, ..., {format_budget(budget)} "
+        f"| agent | seed | return at {format_budget(budget)} "
+        f"| evaluations at 0, {format_budget(every)}, ..., {format_budget(budget)} "
         "| finished (UTC) | wall time | CPU | commit |",
         "|---|---:|---:|---|---|---:|---|---|",
     ]

@@ -181,7 +181,7 @@ def plan_sweep(
 
 
 def run_command(command: Sequence[str], log_path: str | os.PathLike) -> int:
-    """Run one agent process, appending its output to ``log_path``; return its exit code (picklable for Ray/submitit)."""
+    """Run one agent process, appending its output to ``log_path``; its exit code (picklable for Ray/submitit)."""
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "a") as log:

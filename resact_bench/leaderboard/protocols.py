@@ -102,8 +102,8 @@ def read_protocol(path: str | Path, root: str | Path | None = None) -> Protocol:
         raise ValueError(f"{path}: reductions must be a list of str (each says how the protocol departs)")
     if not 0 < data["budget"] <= MAX_STEPS or not data["reductions"]:
         raise ValueError(
-            f"{path}: budget must be > 0 (and at most 10**12) and reductions must say how the protocol departs from the "
-            "paper's (a protocol without reductions is the paper's: leave protocol.json out)"
+            f"{path}: budget must be > 0 (and at most 10**12) and reductions must say how the protocol departs from "
+            "the paper's (a protocol without reductions is the paper's: leave protocol.json out)"
         )
     settings, agent_settings = data.get("settings", {}), data.get("agent_settings", {})
     if (

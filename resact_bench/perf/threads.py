@@ -69,7 +69,7 @@ def _libgomp_loaded() -> bool:
 
 
 def set_openmp_env() -> bool:
-    """``OMP_WAIT_POLICY=PASSIVE`` unless ``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT`` is set; call before ``import torch``.
+    """``OMP_WAIT_POLICY=PASSIVE`` unless ``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT`` is set; call before importing torch.
 
     Returns whether the environment now asks for passive waiting. Calling it after torch (or anything else that loads
     libgomp) was imported still sets the variable for child processes, but not for this one: ``configure_threads``

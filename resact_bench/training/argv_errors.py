@@ -29,7 +29,8 @@ __all__ = ["argv_problems", "parse_or_exit"]
 T = TypeVar("T")
 
 _AGENT_HINTS = {  # flags of resact-bench sweep that an agent is given by mistake
-    "--seeds": "an agent runs one seed (--seed N); for several: resact-bench sweep --agents AGENT --envs TASK --seeds 3",
+    "--seeds": "an agent runs one seed (--seed N); for several: "
+    "resact-bench sweep --agents AGENT --envs TASK --seeds 3",
     "--envs": "an agent runs one task (--env TASK); for several: resact-bench sweep --agents AGENT --envs TASK,TASK",
     "--agents": "this is one agent's file; for several agents: resact-bench sweep --agents A,B --envs TASK",
 }

@@ -35,7 +35,10 @@ def check_finite(losses: Mapping[str, Any], env_steps: int, run_dir: str | os.Pa
         path = Path(run_dir) / CHECKPOINT_NAME
         if path.is_file():
             saved = saved_env_steps(path)
-            where = f" The last good checkpoint is {path} (env step {saved}); it is untouched and --resume continues from it."
+            where = (
+                f" The last good checkpoint is {path} (env step {saved}); it is untouched and --resume continues "
+                "from it."
+            )
         else:
             where = f" No checkpoint was taken yet in {run_dir}."
     names = ", ".join(f"{k}={v}" for k, v in bad.items())

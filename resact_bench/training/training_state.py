@@ -122,7 +122,8 @@ def training_state_problem(state: Mapping[str, Any]) -> str | None:
 
 
 def _numpy(obj: Any) -> Any:
-    """``obj`` with every tensor as a NumPy array again: the replay buffer's state, whose arrays ``checkpoint`` saved as tensors."""
+    """``obj`` with every tensor as a NumPy array again: the replay buffer's state, whose arrays ``checkpoint`` saved
+    as tensors."""
     if isinstance(obj, torch.Tensor):
         return obj.numpy()
     if isinstance(obj, dict):

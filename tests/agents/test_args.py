@@ -76,7 +76,8 @@ def test_every_field_has_a_one_line_help_string(agent, name):
 
 @pytest.mark.parametrize("name", AGENTS)
 def test_defaults_are_the_sources_settings_of_the_default_task(agent, name):
-    """``Args()`` is cartpole's row of the per-task table (RAD and CURL's settings; resact_bench.training.presets.SOURCES)."""
+    """``Args()`` is cartpole's row of the per-task table (RAD and CURL's settings;
+    resact_bench.training.presets.SOURCES)."""
     args = agent(name).Args()
     official = dict(
         batch_size=128,

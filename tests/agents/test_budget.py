@@ -2,8 +2,8 @@
 
 Episodes of 5 environment steps end inside the action repeat (2 or 4), as a crash on ``highway/carla_highway`` does,
 so the count stops being a multiple of the repeat after the first episode; the last agent step is then shortened to
-the steps left (``resact_bench.training.budget``). A budget that is itself no multiple of the repeat is refused before the run
-starts (``tests/agents/test_early_errors.py``).
+the steps left (``resact_bench.training.budget``). A budget that is itself no multiple of the repeat is refused
+before the run starts (``tests/agents/test_early_errors.py``).
 """
 
 from __future__ import annotations

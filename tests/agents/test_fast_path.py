@@ -1,9 +1,9 @@
 """The learner's fast path (--channels-last, --bf16) against plain fp32, on every agent's own update.
 
-``benchmarks/agent_numerics.py``'s ``check_agent_fast_path`` builds an agent's learner (``make_learner``), runs two updates
-(critic only, then with the delayed actor) from the same weights on the same fixed batches in fp32 and in the fast
-setting, and compares every loss (``resact_bench.perf.fp32_check.check_against_fp32``). The benchmark's learner section runs
-the same check at batch 128 beside its timings.
+``benchmarks/agent_numerics.py``'s ``check_agent_fast_path`` builds an agent's learner (``make_learner``), runs two
+updates (critic only, then with the delayed actor) from the same weights on the same fixed batches in fp32 and in the
+fast setting, and compares every loss (``resact_bench.perf.fp32_check.check_against_fp32``). The benchmark's learner
+section runs the same check at batch 128 beside its timings.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ Parent file: rad.py; this file adds the transition and reward losses, nothing el
 import functools
 import os
 from dataclasses import dataclass
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 from resact_bench.perf.threads import set_openmp_env
 
@@ -29,7 +29,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 import torch.optim as optim
 
-from resact_bench.augment import center_crop, center_translate, random_translate
+from resact_bench.augment import center_crop, center_translate, random_crop, random_translate
 from resact_bench.training import presets
 from resact_bench.training.run import Bounds, RunArgs, TrainingRun
 
@@ -71,8 +71,10 @@ class Args(RunArgs):
     """the learning rate of the encoder optimizer of the DeepMDP losses (the critic's encoder; 2e-4 on cheetah)"""
     decoder_lr: Annotated[float, Bounds(gt=0, what="a learning rate")] = 1e-3
     """the learning rate of the transition and reward models (official `--decoder_lr` default)"""
+    augmentation: Literal["translate", "crop"] = "translate"
+    """RAD's data_augs: translate (official ResAct's) or crop (a random --crop-size window; docs/protocol.md)"""
     crop_size: Annotated[int, Bounds(ge=1)] = 100
-    """RAD's translate: side of the central window of the frames that is translated (pre_transform_image_size)"""
+    """side of the window: translate's central one, translated (pre_transform_image_size); crop's random one"""
     translate_size: Annotated[int, Bounds(ge=1)] = 108
     """RAD's translate: side of the zero canvas the window is placed in, at a random offset (the networks' input)"""
 
@@ -255,9 +257,12 @@ def update(
 ):
     """One gradient step of the critic; of the actor and temperature, and the targets, at their frequencies."""
     target_entropy = -float(batch.action.shape[1])  # -|A|
-    # ALGO LOGIC: RAD's translate, the same random offset for o_t and o_{t+1} of a sample
-    obs, next_obs = center_crop(batch.obs, batch.next_obs, out_size=args.crop_size)
-    obs, next_obs = random_translate(obs, next_obs, out_size=args.translate_size)
+    # ALGO LOGIC: RAD's translate (or crop), the same random offset for o_t and o_{t+1} of a sample
+    if args.augmentation == "crop":
+        obs, next_obs = random_crop(batch.obs, batch.next_obs, out_size=args.crop_size)
+    else:
+        obs, next_obs = center_crop(batch.obs, batch.next_obs, out_size=args.crop_size)
+        obs, next_obs = random_translate(obs, next_obs, out_size=args.translate_size)
     obs, next_obs = scaled(obs, args.channels_last), scaled(next_obs, args.channels_last)  # once each
     alpha = log_alpha.exp().detach()
     with torch.no_grad():
@@ -312,8 +317,10 @@ def update(
 
 def network_input(args, frames):
     """The frames (a batch of stacks, as stored) as the networks see them when acting: RAD's translate at the centre,
-    the central `crop_size` window in the middle of the `translate_size` canvas (an update's is at random)."""
-    return center_translate(center_crop(frames, out_size=args.crop_size), out_size=args.translate_size)
+    the central `crop_size` window in the middle of the `translate_size` canvas (an update's is at random); RAD's crop:
+    the central window."""
+    central = center_crop(frames, out_size=args.crop_size)
+    return central if args.augmentation == "crop" else center_translate(central, out_size=args.translate_size)
 
 
 def act(actor, args, obs, deterministic, device):

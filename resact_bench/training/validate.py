@@ -200,6 +200,10 @@ def _check_sizes(fields: dict[str, Any], task: TaskSpec, bad: Callable[[str, str
         return
     if image >= 1 and crop > image:  # RAD's translate: the central crop of the rendered frame, placed in a canvas
         bad("crop_size", f"must be at most the rendered frames' side (--image-size {image})")
+    if fields.get("augmentation") == "crop":  # RAD's crop: the window is the networks' input, no canvas
+        if 1 <= crop < MIN_NETWORK_INPUT:
+            bad("crop_size", f"must be >= {MIN_NETWORK_INPUT} px with --augmentation crop (the networks' input)")
+        return
     if canvas is not None and crop >= 1 and canvas < crop:
         bad("translate_size", f"must be at least --crop-size ({crop}): the canvas the crop is placed in")
     if canvas is not None and 1 <= canvas < MIN_NETWORK_INPUT:

@@ -77,7 +77,9 @@ CASES = [Case(agent, task) for agent in AGENTS for task in TASKS]
 CASES[AGENTS.index("sac_pixel_resact") * 2 + 1] = Case("sac_pixel_resact", "dmc/finger_spin", ("--capture-video",))
 ABLATION = Case("deeprad_resact", "dmc/cartpole_swingup", ("--no-ral", "--no-odl"), "no-ral-no-odl")
 REPEAT = Case("deeprad_resact", "dmc/cartpole_swingup", (), "repeat")  # the same run again, for determinism
-ALL_CASES = [*CASES, ABLATION, REPEAT]
+# RAD's crop (its cartpole script: render 100, a random 84 window), shrunk: a random 32 window of the 36 px frame
+CROP = [Case(a, "dmc/cartpole_swingup", ("--augmentation", "crop"), "crop") for a in ("rad", "deeprad_resact")]
+ALL_CASES = [*CASES, ABLATION, REPEAT, *CROP]
 
 
 class Finished(NamedTuple):
@@ -115,7 +117,7 @@ def tensorboard_tags(run_dir: Path) -> set[str]:
     return set(events.Tags()["scalars"])
 
 
-@pytest.mark.parametrize("case", [*CASES, ABLATION], ids=lambda case: case.id)
+@pytest.mark.parametrize("case", [*CASES, ABLATION, *CROP], ids=lambda case: case.id)
 def test_agent_runs_end_to_end(finished_runs, case):
     run = finished_runs[case]
     assert run.returncode == 0, run.output
@@ -139,6 +141,9 @@ def test_agent_runs_end_to_end(finished_runs, case):
     assert config["args"]["total_timesteps"] == total and config["args"]["learning_starts"] == learning_starts
     assert config["task_spec"]["episode_env_steps"] == episode  # the overrides the run used, not the table's
     assert config["task_spec"]["image_size"] == (36 if "rad" in case.agent else 32)
+    assert config["args"].get("augmentation") == (
+        "crop" if case in CROP else "translate" if "rad" in case.agent else None
+    )
     provenance = json.loads((run.run_dir / "provenance.json").read_text())
     assert provenance["device"] == "cpu" and provenance["precision"] == "fp32"  # the default, whatever the CPU
     if (

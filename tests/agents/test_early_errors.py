@@ -64,6 +64,14 @@ RAD_CASES = {
         "--crop-size 120: must be at most the rendered frames' side (--image-size 108)",
     ),
     "canvas": (["--translate-size", "90"], "--translate-size 90: must be at least --crop-size (100)"),
+    "crop-input": (
+        ["--augmentation", "crop", "--crop-size", "12"],
+        "--crop-size 12: must be >= 15 px with --augmentation crop (the networks' input)",
+    ),
+    "crop-beyond-frame": (
+        ["--augmentation", "crop", "--crop-size", "120"],
+        "--crop-size 120: must be at most the rendered frames' side (--image-size 108)",
+    ),
 }
 
 
@@ -94,6 +102,15 @@ def test_rad_sizes_are_checked(case, agent, tmp_path, monkeypatch, capsys):
     flags, expected = RAD_CASES[case]
     line = refused(agent("deeprad_resact").Args, ["--env", TASK, *flags], tmp_path, monkeypatch, capsys)
     assert line.startswith(expected), line
+
+
+def test_rad_crop_has_no_canvas_to_check(agent):
+    """With --augmentation crop the networks see the window itself: a window above the canvas' default is fine."""
+    args = cli(
+        agent("rad").Args, ["--env", TASK, "--augmentation", "crop", "--image-size", "128", "--crop-size", "116"]
+    )
+    check_args(args)
+    assert (args.augmentation, args.crop_size, args.translate_size) == ("crop", 116, 108)
 
 
 def test_cuda_on_a_machine_without_it_is_refused(agent, tmp_path, monkeypatch, capsys):

@@ -179,3 +179,17 @@ def test_deepmdp_heads(agent, name):
 def test_log_std_bounds_are_rads(agent, name):
     m = agent(name)
     assert (m.LOG_STD_MIN, m.LOG_STD_MAX) == (-10, 2)
+
+
+@pytest.mark.parametrize("name", ("rad", "rad_resact", "deeprad", "deeprad_resact"))
+def test_rad_acts_on_the_central_window_placed_as_its_augmentation_places_it(agent, name):
+    """Acting and evaluation see what an update sees, without the randomness: translate puts the central --crop-size
+    window in the middle of a zero --translate-size canvas; crop (RAD's cartpole reading) is the central window."""
+    module = agent(name)
+    frames = torch.randint(0, 256, (2, 9, 36, 36), dtype=torch.uint8)
+    central = frames[..., 2:34, 2:34]
+    crop = module.network_input(module.Args(augmentation="crop", crop_size=32, translate_size=40), frames)
+    assert torch.equal(crop, central)
+    translate = module.network_input(module.Args(crop_size=32, translate_size=40), frames)
+    assert translate.shape == (2, 9, 40, 40) and torch.equal(translate[..., 4:36, 4:36], central)
+    assert translate.sum() == central.sum()  # the rest of the canvas is zeros

@@ -81,7 +81,8 @@ def pair_lines(runs: list[Run], protocol: dict, mean_from: int | None) -> list[s
                 values = by_figure[key][agent]
                 spread = _spread(values) if key != "curve" else f"{statistics.mean(values):.1f}"
                 parts.append(f"{text}: {spread} ({_values(values)})")
-            lines.append(f"{agent}: {len(by_figure['at'][agent])} runs; " + "; ".join(parts))
+            n = len(by_figure["at"][agent])
+            lines.append(f"{agent}: {n} run{'s' if n != 1 else ''}; " + "; ".join(parts))
         if twin not in by_figure["at"] and twin not in protocol.get("plan", {}):
             continue  # a campaign of the baseline alone (the pilot)
         if min(len(by_figure["at"].get(a, [])) for a in (base, twin)) < 2:

@@ -68,7 +68,7 @@ def test_pairs_waits_for_two_runs_of_each_before_comparing(campaign):
         summary.write_text(json.dumps({"schema": 1, "finished": False, "env_steps": 100_000, "wall_time_s": 1.0}))
     done = _script("pairs.py", campaign)
     assert done.returncode == 0, done.stderr
-    assert "deeprad_resact: 1 runs; at 100,000: 800.0 (800.0)" in done.stdout
+    assert "deeprad_resact: 1 run; at 100,000: 800.0 (800.0)" in done.stdout
     assert "not compared yet (each needs at least 2 finished runs)" in done.stdout
     assert "Mann-Whitney" not in done.stdout
 

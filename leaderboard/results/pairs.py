@@ -53,12 +53,23 @@ def _tests(x: list[float], y: list[float]) -> str:
 
 
 def pair_lines(runs: list[Run], protocol: dict, mean_from: int | None) -> list[str]:
+    """The figures of every agent and pair, task by task (a heading line per task where there are several)."""
+    budget = protocol["budget"]
+    done = [r for r in runs if r.finished and (e := r.at_budget(budget)) is not None and e.env_steps == budget]
+    tasks = sorted({r.task for r in done})
+    lines = []
+    for task in tasks:
+        lines += [f"{task}:"] if len(tasks) > 1 else []
+        lines += _task_lines([r for r in done if r.task == task], task, protocol, mean_from)
+    return lines or [f"no finished runs at {budget:,} environment steps yet"]
+
+
+def _task_lines(done: list[Run], task: str, protocol: dict, mean_from: int | None) -> list[str]:
     budget = protocol["budget"]
     figures = [("at", "final", f"at {budget:,}")]
     secondary = protocol.get("figures", {}).get("secondary")
     if secondary:
         figures.append(("secondary", secondary, f"mean of the last {figure_last(secondary)} evaluations"))
-    done = [r for r in runs if r.finished and (e := r.at_budget(budget)) is not None and e.env_steps == budget]
     by_figure: dict[str, dict[str, list[float]]] = {}
     for key, name, _ in figures:
         for agent in sorted({r.agent for r in done}):
@@ -69,51 +80,48 @@ def pair_lines(runs: list[Run], protocol: dict, mean_from: int | None) -> list[s
         for run in sorted(done, key=lambda r: (r.agent, r.seed)):
             late = [e.return_mean for e in run.evals if mean_from <= e.env_steps <= budget]
             by_figure.setdefault("curve", {}).setdefault(run.agent, []).append(statistics.mean(late))
-    paper = load_paper(find_paper_dir())
+    finals = by_figure["at"]
     lines = []
-    for base in sorted(a for a in by_figure.get("at", {}) if not a.endswith("_resact")):
+    for base in sorted({a.removesuffix("_resact") for a in finals}):
         twin = f"{base}_resact"
         for agent in (base, twin):
-            if agent not in by_figure["at"]:
+            if agent not in finals:
                 continue
             parts = []
             for key, _, text in figures:
                 values = by_figure[key][agent]
                 spread = _spread(values) if key != "curve" else f"{statistics.mean(values):.1f}"
                 parts.append(f"{text}: {spread} ({_values(values)})")
-            n = len(by_figure["at"][agent])
-            lines.append(f"{agent}: {n} run{'s' if n != 1 else ''}; " + "; ".join(parts))
-        if twin not in by_figure["at"] and twin not in protocol.get("plan", {}):
+            lines.append(
+                f"{agent}: {len(finals[agent])} run{'s' if len(finals[agent]) != 1 else ''}; " + "; ".join(parts)
+            )
+        if twin not in finals and twin not in protocol.get("plan", {}):
             continue  # a campaign of the baseline alone (the pilot)
-        if min(len(by_figure["at"].get(a, [])) for a in (base, twin)) < 2:
+        if min(len(finals.get(a, [])) for a in (base, twin)) < 2:
             lines.append(f"  {twin} vs {base}: not compared yet (each needs at least 2 finished runs)")
             continue
         for key, _, text in figures[: 2 if secondary else 1]:
             x, y = by_figure[key][twin], by_figure[key][base]
             gap = statistics.mean(x) - statistics.mean(y)
             lines.append(f"  {twin} vs {base}, {text}: gap {gap:+.1f}; {_tests(x, y)}")
-        lines += _paper_lines(paper, protocol, base, twin, by_figure["at"])
-    return lines or [f"no finished runs at {budget:,} environment steps yet"]
+        lines.append(_paper_line(task, budget, base, twin, finals))
+    return lines
 
 
-def _paper_lines(paper, protocol: dict, base: str, twin: str, finals: dict[str, list[float]]) -> list[str]:
-    budget, out = protocol["budget"], []
-    for task in protocol.get("tasks", []):
-        scores = [
-            paper.score(PAPER_TABLE, paper.method_of_agent(PAPER_TABLE, a) or "", task, budget) for a in (base, twin)
-        ]
-        if None in scores:
-            out.append(f"  paper: no {format_budget(budget)} score of both on {task} in {PAPER_TABLE}")
-            continue
-        ours = statistics.mean(finals[twin]) - statistics.mean(finals[base])
-        theirs = scores[1].mean - scores[0].mean
-        direction = "the paper's direction" if ours * theirs > 0 else "not the paper's direction"
-        out.append(
-            f"  paper ({PAPER_TABLE}, {task}, {format_budget(budget)}): {scores[0].method} {scores[0].cell}, "
-            f"{scores[1].method} {scores[1].cell}: gap {theirs:+.0f}; here {ours:+.1f} at {budget:,}: {direction}, "
-            f"{ours / theirs:.2f} of its size"
-        )
-    return out
+def _paper_line(task: str, budget: int, base: str, twin: str, finals: dict[str, list[float]]) -> str:
+    """The paper's two scores of the pair on ``task`` at ``budget`` (Table 1), its gap, and ours beside it."""
+    paper = load_paper(find_paper_dir())
+    scores = [paper.score(PAPER_TABLE, paper.method_of_agent(PAPER_TABLE, a) or "", task, budget) for a in (base, twin)]
+    if None in scores:
+        return f"  paper: no {format_budget(budget)} score of both on {task} in {PAPER_TABLE}"
+    ours = statistics.mean(finals[twin]) - statistics.mean(finals[base])
+    theirs = scores[1].mean - scores[0].mean
+    direction = "the paper's direction" if ours * theirs > 0 else "not the paper's direction"
+    return (
+        f"  paper ({PAPER_TABLE}, {task}, {format_budget(budget)}): {scores[0].method} {scores[0].cell}, "
+        f"{scores[1].method} {scores[1].cell}: gap {theirs:+.0f}; here {ours:+.1f} at {budget:,}: {direction}, "
+        f"{ours / theirs:.2f} of its size"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -103,3 +103,28 @@ def test_each_committed_campaigns_status_table_is_its_records(name):
 def test_cpu_100k_pair_figures_are_its_records():
     done = _script("pairs.py", RESULTS / "cpu-100k", "--check")
     assert done.returncode == 0, done.stderr
+
+
+def test_pairs_lists_a_twin_whose_baseline_has_not_finished(campaign):
+    for seed in (1, 2, 3):
+        summary = campaign / "deeprad" / "dmc__cartpole_swingup" / f"seed{seed}" / "summary.json"
+        summary.write_text(json.dumps({"schema": 1, "finished": False, "env_steps": 100_000, "wall_time_s": 1.0}))
+    done = _script("pairs.py", campaign)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("deeprad_resact: 3 runs; at 100,000: 796.7 ± 35.1")
+    assert "not compared yet" in done.stdout
+    assert not any(line.startswith("deeprad:") for line in done.stdout.splitlines())
+
+
+def test_pairs_keeps_each_task_apart(campaign, write):
+    for seed in (1, 2):
+        write(campaign, "deeprad", "dmc/finger_spin", seed, [(k * 10_000, 900.0 + seed) for k in range(11)])
+    protocol = json.loads((campaign / "protocol.json").read_text())
+    protocol["tasks"].append("dmc/finger_spin")
+    (campaign / "protocol.json").write_text(json.dumps(protocol))
+    done = _script("pairs.py", campaign)
+    assert done.returncode == 0, done.stderr
+    cartpole, finger = done.stdout.split("dmc/finger_spin:\n")
+    assert cartpole.startswith("dmc/cartpole_swingup:\n") and "deeprad: 3 runs; at 100,000: 690.0" in cartpole
+    assert finger.startswith("deeprad: 2 runs; at 100,000: 901.5 ± 0.7 (901.0, 902.0)")
+    assert "deeprad_resact vs deeprad: not compared yet" in finger  # no +ResAct run on finger: nothing to test

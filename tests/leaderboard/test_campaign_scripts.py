@@ -100,8 +100,16 @@ def test_each_committed_campaigns_status_table_is_its_records(name):
     assert done.returncode == 0, done.stderr
 
 
-def test_cpu_100k_pair_figures_are_its_records():
-    done = _script("pairs.py", RESULTS / "cpu-100k", "--check")
+WITH_PAIRS = [name for name in CAMPAIGNS if "<!-- pairs:begin -->" in (RESULTS / name / "README.md").read_text()]
+
+
+def test_cpu_100k_has_a_pairs_block():
+    assert "cpu-100k" in WITH_PAIRS
+
+
+@pytest.mark.parametrize("name", WITH_PAIRS)
+def test_each_committed_campaigns_pairs_block_is_its_records(name):
+    done = _script("pairs.py", RESULTS / name, "--check")
     assert done.returncode == 0, done.stderr
 
 

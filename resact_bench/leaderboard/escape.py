@@ -1,4 +1,5 @@
-"""Strings from records into markdown, inert: what a run directory or a ``protocol.json`` says is shown, never obeyed.
+"""Strings from records into markdown and CSV, inert: what a run directory or a ``protocol.json`` says is shown, never
+obeyed.
 
 Identifiers (agents, tasks, groups, protocol names) are validated as slugs when read (``runs.SLUG``, ``runs.TASK``);
 every other string from a record that reaches the document goes through one of these:
@@ -11,16 +12,19 @@ every other string from a record that reaches the document goes through one of t
   (their content is literal in markdown) when the backticks pair up; otherwise ``md_text`` of all of it.
 - ``md_code(text)``: an inline code span holding ``text`` literally (a problem's ``path:line: message``), fenced with
   more backticks than ``text`` holds in a row.
+- ``csv_text(text)``: a cell of ``evals.csv``: control characters as spaces (no terminal escape sequence reaches a
+  ``cat`` of the file), and a leading ``=``, ``+``, ``-``, ``@`` behind a ``'`` (a spreadsheet never reads the cell
+  as a formula: OWASP's CSV-injection advice).
 """
 
 from __future__ import annotations
 
 import re
 
-__all__ = ["md_text", "md_prose", "md_code"]
+__all__ = ["csv_text", "md_code", "md_prose", "md_text"]
 
 _SPECIAL = re.compile(r"([\\|<>\[\]`])")
-_CONTROL = re.compile(r"[\x00-\x1f\x7f\u2028\u2029]+")
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]+")  # C0, DEL, C1 (a terminal's 8-bit CSI) and breaks
 _LEADING = re.compile(r"^(\s*)([#\-+=])")
 
 
@@ -62,3 +66,16 @@ def md_code(text: str) -> str:
         return f"`{text}`"
     fence = "`" * (longest + 1)
     return f"{fence} {text} {fence}"
+
+
+_FORMULA = re.compile(r"^[=+\-@]")
+
+
+def csv_text(text: str) -> str:
+    """``text`` as an inert CSV cell, on one line.
+
+    >>> csv_text("runs/\\x1b[2Jseed1"), csv_text("=HYPERLINK(1)"), csv_text("CPU: AMD EPYC")
+    ('runs/ [2Jseed1', "'=HYPERLINK(1)", 'CPU: AMD EPYC')
+    """
+    flat = _flat(text)
+    return "'" + flat if _FORMULA.match(flat) else flat

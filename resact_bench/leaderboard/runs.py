@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from resact_bench.errors import InputError
+from resact_bench.leaderboard.escape import csv_text
 from resact_bench.training import records
 
 __all__ = [
@@ -696,7 +697,8 @@ EVALS_CSV_COLUMNS = (
 
 
 def write_evals_csv(runs: list[Run], path: str | Path, relative_to: str | Path | None = None) -> Path:
-    """Every evaluation record of ``runs`` as one long CSV table (one row per run and evaluation step).
+    """Every evaluation record of ``runs`` as one long CSV table (one row per run and evaluation step); its strings
+    (a folder's name, a provenance's hardware) inert (``escape.csv_text``).
 
     Columns: ``EVALS_CSV_COLUMNS``, then one ``metric:<name>`` column per evaluation metric any run reports.
     """
@@ -707,29 +709,28 @@ def write_evals_csv(runs: list[Run], path: str | Path, relative_to: str | Path |
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="", encoding="utf-8") as f:
         writer = csv.writer(f, lineterminator="\n")
-        writer.writerow([*EVALS_CSV_COLUMNS, *(f"metric:{m}" for m in metric_names)])
+        writer.writerow([*EVALS_CSV_COLUMNS, *(csv_text(f"metric:{m}") for m in metric_names)])
         for run in runs:
             prov = run.provenance or {}
             run_dir = os.path.relpath(run.path, relative_to) if relative_to is not None else str(run.path)
             for r in run.evals:
-                writer.writerow(
-                    [
-                        run.agent,
-                        run.task,
-                        run.seed,
-                        r.env_steps,
-                        r.agent_steps,
-                        r.return_mean,
-                        r.return_std,
-                        r.episodes,
-                        r.mad_mean,
-                        r.wall_time_s,
-                        run.hardware,
-                        prov.get("device"),
-                        prov.get("git_commit"),
-                        prov.get("git_dirty"),
-                        Path(run_dir).as_posix(),
-                        *(r.metrics.get(m, "") for m in metric_names),
-                    ]
-                )
+                row = [
+                    run.agent,
+                    run.task,
+                    run.seed,
+                    r.env_steps,
+                    r.agent_steps,
+                    r.return_mean,
+                    r.return_std,
+                    r.episodes,
+                    r.mad_mean,
+                    r.wall_time_s,
+                    run.hardware,
+                    prov.get("device"),
+                    prov.get("git_commit"),
+                    prov.get("git_dirty"),
+                    Path(run_dir).as_posix(),
+                    *(r.metrics.get(m, "") for m in metric_names),
+                ]
+                writer.writerow([csv_text(cell) if isinstance(cell, str) else cell for cell in row])
     return path

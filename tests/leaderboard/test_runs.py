@@ -110,6 +110,21 @@ def test_long_csv_has_one_row_per_evaluation(tmp_path, write):
     assert rows[0]["run_dir"] == "runs/rad/dmc__finger_spin/seed2"
 
 
+def test_long_csv_strings_from_records_are_inert(tmp_path, write):
+    """A folder's name or a provenance's hardware from someone else's tree reaches the CSV without a terminal escape
+    sequence or a spreadsheet formula."""
+    provenance = {"gpu": '=HYPERLINK("http://x")', "device": "@cuda\x1b]0;owned\x07", "git_commit": None}
+    run = write(tmp_path / "runs\x1b[2J\x9b31m", "rad", "dmc/finger_spin", 1, [(0, 4.0)], provenance=provenance)
+    runs, _ = load_runs([tmp_path])
+    assert [r.path for r in runs] == [run]
+    path = write_evals_csv(runs, tmp_path / "evals.csv", relative_to=tmp_path)
+    text = path.read_text(encoding="utf-8")
+    assert not any(ch in text for ch in "\x1b\x07\x9b"), repr(text)
+    (row,) = csv.DictReader(open(path, encoding="utf-8"))
+    assert row["hardware"] == '\'=HYPERLINK("http://x")' and row["device"] == "'@cuda ]0;owned "
+    assert row["run_dir"] == "runs [2J 31m/rad/dmc__finger_spin/seed1"
+
+
 def test_reads_what_runlog_writes(tmp_path):
     """The writer of the run records (resact_bench.training.runlog) and this reader agree on the schema."""
     import dataclasses

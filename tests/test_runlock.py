@@ -216,3 +216,63 @@ def test_a_resume_that_checks_first_writes_nothing_into_the_lock(tmp_path):
     lock.release()
     lock.release()
     assert (tmp_path / LOCK_NAME).read_bytes() == b""
+
+
+@pytest.mark.parametrize(
+    "entry, kind",
+    [
+        ("replay/undo-0.bin", "symlink"),  # a resume truncates the undo log it reopens
+        ("replay/frames.npy", "symlink"),  # the ring is mapped read-write, or made anew in its place
+        ("evals.jsonl", "symlink"),  # a resume appends its evaluations
+        ("tb", "symlink"),  # TensorBoard writes its event files there
+        ("evals.jsonl", "fifo"),  # opening it for appending waits for a reader forever
+    ],
+)
+def test_a_run_file_that_leads_outside_the_run_directory_is_never_opened(tmp_path, entry, kind):
+    from resact_bench.errors import ResumeError
+    from resact_bench.training.records import run_status
+    from resact_bench.training.validate import arg_problems
+
+    @dataclasses.dataclass
+    class AgentArgs:
+        exp_name: str = "sac_pixel"
+        env: str = "dmc/cartpole_swingup"
+        seed: int = 1
+        out_dir: str = str(tmp_path / "runs")
+        device: str = "cpu"
+        resume: bool = True
+
+    precious = tmp_path / "precious"
+    precious.mkdir()
+    (precious / "notes.txt").write_text("the user's data\n")
+    log = RunLogger(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1, Args())
+    log.log_eval(1000, 125, RESULT)
+    log.close(finished=False)
+    run_dir = log.run_dir
+    (run_dir / "checkpoint.pt").write_bytes(b"a checkpoint")  # a killed run's, to resume
+    (run_dir / "replay").mkdir()
+    path = run_dir / entry
+    if path.is_dir():
+        path.rename(tmp_path / "moved")
+    else:
+        path.unlink(missing_ok=True)
+    if kind == "fifo":
+        os.mkfifo(path)
+        what = "is not a regular file (a folder, FIFO, device or socket)"
+    else:
+        target = precious if entry == "tb" else precious / "notes.txt"
+        path.symlink_to(target)
+        what = f"is a symlink (to {target})"
+    message = f"{path} {what}, where a run keeps a"
+    status = run_status(run_dir)
+    assert status.state == "broken" and status.has_results and status.reason.startswith(message), status
+    with pytest.raises(ResumeError, match=re.escape(message)):
+        resume_checkpoint(run_dir)
+    (problem,) = arg_problems(AgentArgs())  # --resume: refused in one line, before anything is built
+    assert problem.startswith(f"--resume: {message}"), problem
+    (problem,) = arg_problems(AgentArgs(resume=False))  # a fresh start too
+    assert problem.startswith(f"--seed 1: {message}"), problem
+    plan = plan_sweep(["sac_pixel"], ["dmc/cartpole_swingup"], [1], tmp_path / "runs")
+    assert [(run.status, run.reason) for run in plan] == [("broken", status.reason)]  # the sweep skips it
+    assert sorted(p.name for p in precious.iterdir()) == ["notes.txt"]
+    assert (precious / "notes.txt").read_text() == "the user's data\n"

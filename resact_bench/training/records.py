@@ -6,6 +6,8 @@ the learning stack; ``resact_bench.training.runlog`` writes them.
 - ``run_status(run_dir)``: ``new``, ``resumable``, ``running``, ``finished`` or ``broken`` (with the reason), and
   whether a fresh start would overwrite results: the one answer the sweep, ``--resume``, the flag check and the run
   logger go by.
+- ``unsafe_entry_problem(run_dir)``: a file or folder a run opens there that is a symlink, a FIFO or a device (a
+  ``broken`` run: never opened, so a run directory from elsewhere cannot make a run write outside it), or None.
 - ``summary_problem(summary)``, ``is_finished(summary)``: what ``run_status`` (and the leaderboard, reading files of
   a results folder its own way) decides a ``summary.json`` by: a malformed one never says finished.
 - ``CHECKPOINT_NAME``, ``PREVIOUS_CHECKPOINT_NAME``: the checkpoints' file names (``resact_bench.training.checkpoint``).
@@ -19,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -41,6 +44,7 @@ __all__ = [
     "run_dir_for",
     "run_status",
     "summary_problem",
+    "unsafe_entry_problem",
 ]
 
 SCHEMA_VERSION = 1
@@ -144,7 +148,8 @@ class RunStatus(NamedTuple):
     """``new``: no run there yet. ``resumable``: an unfinished run; ``--resume`` continues it from its checkpoint, or
     starts it afresh if it stopped before its first checkpoint and evaluation. ``running``: a live process holds its
     lock. ``finished``: its ``summary.json`` says so. ``broken``: neither resumable nor known to be finished (a
-    ``summary.json`` that cannot be read or is malformed, evaluations without a checkpoint, an unsafe ``run.lock``)."""
+    ``summary.json`` that cannot be read or is malformed, evaluations without a checkpoint, an unsafe ``run.lock``, a
+    file or folder of the run that is a symlink, a FIFO or a device: ``unsafe_entry_problem``)."""
     reason: str
     """The state in words, naming the directory: for ``broken`` and ``running``, what is wrong and who holds it."""
     has_results: bool
@@ -175,7 +180,57 @@ def run_status(run_dir: str | os.PathLike, *, locked: bool = False) -> RunStatus
     return files
 
 
+_RUN_FILES = (
+    "config.json",
+    "provenance.json",
+    "summary.json",
+    "evals.jsonl",
+    CHECKPOINT_NAME,
+    PREVIOUS_CHECKPOINT_NAME,
+)
+_RUN_FOLDERS = ("tb", "replay", "videos")
+"""What a run opens in its directory: files it reads, appends to or maps (the replay ring's in ``replay/``), folders it
+writes into."""
+
+
+def unsafe_entry_problem(run_dir: str | os.PathLike) -> str | None:
+    """Why a file or folder that a run opens in ``run_dir`` (``_RUN_FILES``, ``_RUN_FOLDERS`` and the files in
+    ``replay/``) is not its own regular file or folder (a symlink, a FIFO, a device), or None. Opening one would write
+    through it (an evaluation appended, the replay ring mapped, an undo log truncated) to a file outside the run."""
+    run_dir = Path(run_dir)
+    entries = [(run_dir / name, False) for name in _RUN_FILES] + [(run_dir / name, True) for name in _RUN_FOLDERS]
+    replay = run_dir / "replay"
+    if replay.is_dir() and not replay.is_symlink():
+        try:
+            entries += [(Path(entry.path), False) for entry in os.scandir(replay)]
+        except OSError:
+            pass  # unreadable: the resume says so
+    for path, folder in entries:
+        try:
+            mode = os.lstat(path).st_mode
+        except OSError:
+            continue  # absent
+        if stat.S_ISLNK(mode):
+            what = f"a symlink (to {os.readlink(path)})"
+        elif folder and not stat.S_ISDIR(mode):
+            what = "not a folder"
+        elif not folder and not stat.S_ISREG(mode):
+            what = "not a regular file (a folder, FIFO, device or socket)"
+        else:
+            continue
+        kind = "folder" if folder else "file"
+        return (
+            f"{path} is {what}, where a run keeps a {'folder' if folder else 'regular file'} of its own: it is never "
+            f"opened, so that a run directory from elsewhere cannot make a run write outside it. Replace it with the "
+            f"{kind} itself, or move the run directory away"
+        )
+    return None
+
+
 def _files_status(run_dir: Path) -> RunStatus:
+    unsafe = unsafe_entry_problem(run_dir)
+    if unsafe is not None:
+        return RunStatus("broken", unsafe, True)
     summary, problem = _read_summary(run_dir)
     evals = run_dir / "evals.jsonl"
     evaluated = evals.is_file() and evals.stat().st_size > 0

@@ -1,6 +1,7 @@
 """Sweeps: planning (groups, seeds, skip/resume), the three launchers, and failures reported with their logs."""
 
 import json
+import os
 import re
 import textwrap
 
@@ -264,3 +265,20 @@ def test_a_real_sweep_completes_and_its_rerun_skips_it(tmp_path, launcher, optio
     rerun = sweep.plan_sweep(["sac_pixel", "sac_pixel_resact"], ["dmc/cartpole_swingup"], [1, 2], out, TINY_AGENT_FLAGS)
     assert [r.status for r in rerun] == ["finished"] * 4
     assert sweep.run_sweep(rerun, launcher, **options).returncodes == {}
+
+
+def test_a_log_that_leads_outside_the_out_dir_is_never_appended_to(agents_dir, tmp_path, capsys):
+    out = tmp_path / "runs"
+    precious = tmp_path / "precious.txt"
+    precious.write_text("the user's data\n")
+    log_1 = run_dir_for(out.resolve(), "fake", "dmc/finger_spin", 1).parent / "seed1.log"
+    log_1.parent.mkdir(parents=True)
+    log_1.symlink_to(precious)
+    os.mkfifo(log_1.parent / "seed2.log")  # appending waits for a reader forever
+    runs = sweep.plan_sweep(["fake"], ["dmc/finger_spin"], [1, 2, 3], out, agents_dir=agents_dir)
+    assert [r.status for r in runs] == ["broken", "broken", "new"]
+    assert runs[0].reason.startswith(f"its log {log_1} is a symlink (to {precious}), where the sweep appends to")
+    assert runs[1].reason.startswith(f"its log {log_1.parent / 'seed2.log'} is not a regular file (a FIFO, device)")
+    result = sweep.run_sweep(runs, "local")
+    assert result.failed == [] and list(result.returncodes) == ["fake dmc/finger_spin seed 3"]
+    assert precious.read_text() == "the user's data\n"

@@ -9,7 +9,8 @@
   finished run is skipped, an unfinished one resumes (``--resume``), so a sweep can be restarted after an outage and
   picks up where it stopped. A run whose directory a live process holds (another sweep, or a run started by hand) is
   ``running``: skipped and never resumed under that process; a ``broken`` one (a ``summary.json`` that cannot be read,
-  evaluations without a checkpoint) is skipped and reported with the reason.
+  evaluations without a checkpoint, a file of the run or its log that is a symlink) is skipped and reported with the
+  reason.
 - ``launch_local`` (subprocesses, ``--jobs`` at once), ``launch_ray`` (one Ray task per run with its CPU/GPU request;
   fractional GPUs share a device), ``launch_slurm`` (submitit job array; ``--slurm-cluster local|debug`` runs the same
   path without a cluster).
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import stat
 import subprocess
 import sys
 import threading
@@ -125,6 +127,22 @@ _STATUS = {"new": "new", "resumable": "resume", "running": "running", "finished"
 """A sweep's status for each ``records.run_status`` state."""
 
 
+def _log_problem(log_path: Path) -> str | None:
+    """Why the run's log file, which ``run_command`` appends to, is not a regular file of its own (a symlink, a
+    FIFO, a device: appending would write outside the out-dir, or wait forever), or None."""
+    try:
+        mode = os.lstat(log_path).st_mode
+    except OSError:
+        return None  # absent: run_command makes it
+    if stat.S_ISREG(mode):
+        return None
+    what = f"a symlink (to {os.readlink(log_path)})" if stat.S_ISLNK(mode) else "not a regular file (a FIFO, device)"
+    return (
+        f"its log {log_path} is {what}, where the sweep appends to a regular file of its own: it is never opened, so "
+        "that an out-dir from elsewhere cannot make the sweep write outside it. Replace it with a file, or remove it"
+    )
+
+
 def plan_sweep(
     agents: Sequence[str],
     envs: Sequence[str],
@@ -150,8 +168,12 @@ def plan_sweep(
         for task in tasks:
             for agent in agents:
                 run_dir = run_dir_for(out_dir, agent, task, seed)
+                log_path = run_dir.parent / f"{run_dir.name}.log"
                 found = run_status(run_dir)
-                status = _STATUS[found.state]
+                status, reason = _STATUS[found.state], found.reason
+                unsafe = _log_problem(log_path) if status not in SKIPPED else None
+                if unsafe is not None:
+                    status, reason = "broken", unsafe
                 command = [
                     python,
                     str(agents_dir / f"{agent}.py"),
@@ -171,10 +193,10 @@ def plan_sweep(
                         task,
                         seed,
                         run_dir,
-                        run_dir.parent / f"{run_dir.name}.log",
+                        log_path,
                         tuple(command),
                         status,
-                        found.reason,
+                        reason,
                     )
                 )
     return runs

@@ -2,6 +2,7 @@
 schedule, and the stop on NaN losses."""
 
 import json
+import math
 import random
 import re
 
@@ -129,13 +130,17 @@ def test_training_state_round_trip(tmp_path):
 
 
 def training_like_state(env_steps):
-    """The keys and types of ``training_state``'s, with nothing in them: what ``resume_checkpoint`` checks."""
+    """The keys and types of ``training_state``'s, with as little in them as ``resume_checkpoint`` checks."""
+
+    def bits():
+        return np.random.default_rng(0).bit_generator.state
+
     return {
         **Counters(env_steps, 0, 0, 0, 0)._asdict(),
         "learner": {},
-        "rng": {},
-        "action_space_rng": {},
-        "replay_buffer": {},
+        "rng": rng_state(),
+        "action_space_rng": bits(),
+        "replay_buffer": {"next_g": 0, "num_anchors_live": 0, "episode_open": False, "last_obs": None, "rng": bits()},
         "log": {"evals": 0, "wall_time_s": 0.0, "env_steps": env_steps},
     }
 
@@ -444,3 +449,27 @@ def test_an_old_checkpoint_that_would_run_code_is_not_converted(tmp_path, capsys
     assert "holds more than tensors, plain data and NumPy arrays" in capsys.readouterr().err
     assert not marker.exists() and path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt", "config.json", "run.lock"]
+
+
+@pytest.mark.parametrize(
+    "change, why",
+    [
+        (lambda s: s["rng"].update(python=5), "its RNG state ('rng') cannot be put back (TypeError: "),
+        (lambda s: s["rng"].update(torch=torch.zeros(3, dtype=torch.uint8)), "its RNG state ('rng') cannot be put"),
+        (lambda s: s.update(action_space_rng={"bit_generator": "MT19937", "state": 1}), "its action space's RNG"),
+        (lambda s: s["replay_buffer"]["rng"]["state"].update(state="x"), "its replay buffer's RNG state cannot be"),
+        (lambda s: s["replay_buffer"].pop("episode_open"), "its replay buffer's 'episode_open' is None, where a bool"),
+        (lambda s: s.update(episodes=-3), "its 'episodes' < 0, where a count belongs"),
+        (lambda s: s["log"].update(wall_time_s=math.inf), "its log's 'wall_time_s' is inf, where a finite number"),
+    ],
+)
+def test_a_state_that_cannot_be_put_back_is_refused_before_anything_is_restored(tmp_path, change, why):
+    """A checkpoint the safe loader reads, of the right keys and types, whose RNG or replay state cannot be restored
+    (or would give records of null wall times): one line from the resume, before the lock or the ring is touched,
+    never a traceback from restore_training_state."""
+    state = training_like_state(10)
+    change(state)
+    save_checkpoint(tmp_path, state)
+    message = f"checkpoint {tmp_path / 'checkpoint.pt'} cannot be resumed: {why}"
+    with pytest.raises(CheckpointError, match=re.escape(message)):
+        resume_checkpoint(tmp_path)

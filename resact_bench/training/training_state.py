@@ -4,20 +4,22 @@
 - ``training_state(counters, learner, ...)``: the checkpoint's content: the counters, the learner's states, every RNG
   (``rng_state``), the replay buffer's and the run log's state.
 - ``restore_training_state(checkpoint, learner, ...)``: put them back; returns the counters.
-- ``training_state_problem(state)``: what a resume would miss in a loaded checkpoint, or None.
+- ``training_state_problem(state)``: what a resume would miss in a loaded checkpoint (a key, a type, an RNG state
+  that cannot be put back), or None.
 
 ``checkpoint`` writes and reads the file; this module knows what is in it.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import torch
 
 from resact_bench.errors import CheckpointError
-from resact_bench.training.rng_state import rng_state, set_rng_state
+from resact_bench.training.rng_state import bit_generator_problem, rng_state, rng_state_problem, set_rng_state
 
 __all__ = ["Counters", "restore_training_state", "training_state", "training_state_problem"]
 
@@ -92,14 +94,23 @@ def restore_training_state(
                 f"the checkpoint's {name!r} does not fit this agent's ({first}): it is of another agent or of other "
                 "network sizes"
             ) from None
-    replay_buffer.load_state_dict(_numpy(checkpoint["replay_buffer"]))  # its arrays were saved as tensors
-    action_space.np_random.bit_generator.state = checkpoint["action_space_rng"]
-    set_rng_state(checkpoint["rng"])
+    try:  # training_state_problem checked these; a state made to pass it still ends in one line
+        replay_buffer.load_state_dict(_numpy(checkpoint["replay_buffer"]))  # its arrays were saved as tensors
+        action_space.np_random.bit_generator.state = checkpoint["action_space_rng"]
+        set_rng_state(checkpoint["rng"])
+    except (RuntimeError, KeyError, TypeError, ValueError, IndexError, OverflowError) as err:
+        first = str(err).strip().splitlines()[0][:200] if str(err).strip() else type(err).__name__
+        raise CheckpointError(
+            f"the checkpoint's replay buffer or RNG state cannot be put back ({type(err).__name__}: {first}): it was "
+            "not written by resact-bench's training loop for this run"
+        ) from None
     return Counters(*(int(checkpoint[name]) for name in Counters._fields))
 
 
 def training_state_problem(state: Mapping[str, Any]) -> str | None:
-    """What a resume would miss in ``state`` (``training_state``'s keys and their types), or None."""
+    """What a resume would miss in ``state`` (``training_state``'s keys and their types, counts >= 0, RNG states that
+    can be put back: ``restore_training_state`` would fail on them after the lock and the replay ring were taken),
+    or None."""
     kinds = {
         **{name: int for name in Counters._fields},
         "learner": Mapping,
@@ -118,6 +129,30 @@ def training_state_problem(state: Mapping[str, Any]) -> str | None:
     for key, kind in (("evals", int), ("env_steps", int), ("wall_time_s", (int, float))):
         if isinstance(log.get(key), bool) or not isinstance(log.get(key), kind):
             return f"its log's {key!r} is {log.get(key)!r}, where a number belongs"
+    negative = [name for name in Counters._fields if state[name] < 0] + [
+        k for k in ("evals", "env_steps") if log[k] < 0
+    ]
+    if negative:
+        return f"its {', '.join(map(repr, negative))} < 0, where a count belongs"
+    if not math.isfinite(log["wall_time_s"]) or log["wall_time_s"] < 0:  # its records would hold null wall times
+        return f"its log's 'wall_time_s' is {log['wall_time_s']!r}, where a finite number of seconds >= 0 belongs"
+    buffer = state["replay_buffer"]
+    for key, kind in (("next_g", int), ("num_anchors_live", int), ("episode_open", bool)):
+        value = buffer.get(key)
+        if not isinstance(value, kind) or (kind is int and (isinstance(value, bool) or value < 0)):
+            what = "a bool" if kind is bool else "a count"
+            return f"its replay buffer's {key!r} is {str(value)[:40]}, where {what} belongs"
+    if not (buffer.get("last_obs") is None or isinstance(buffer["last_obs"], torch.Tensor)):
+        return (
+            f"its replay buffer's 'last_obs' is a {type(buffer['last_obs']).__name__}, where a tensor or None belongs"
+        )
+    for where, problem in (
+        ("RNG state ('rng')", rng_state_problem(state["rng"])),
+        ("action space's RNG state", bit_generator_problem(state["action_space_rng"])),
+        ("replay buffer's RNG state", bit_generator_problem(buffer.get("rng"))),
+    ):
+        if problem is not None:
+            return f"its {where} {problem}"
     return None
 
 

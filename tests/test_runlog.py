@@ -361,3 +361,28 @@ def test_each_resume_is_recorded_in_provenance(tmp_path):
     assert one["env_steps"] == 0 and one["changed_flags"] == {"out_dir": ["runs", str(tmp_path / "runs")]}
     assert two["env_steps"] is None and two["changed_flags"] == {}
     assert "schema" not in one and one["git_commit"] == first["git_commit"] and one["started_at"] >= first["started_at"]
+
+
+def test_records_nested_too_deep_for_json_are_problems_never_a_crash(tmp_path):
+    """A provenance.json, config.json or evals.jsonl line nested past Python's recursion limit (a hostile copy): the
+    resume leaves provenance.json as it is, the flag check has no config to compare with, and read_evals skips the
+    line, naming it; none of them raises."""
+    from resact_bench.training.records import flag_changes
+
+    deep = "[" * 100_000 + "]" * 100_000
+    log = make_logger(tmp_path)
+    log.log_eval(0, 0, RESULT)
+    state = log.state_dict()
+    log.close(finished=False)
+    run_dir = log.run_dir
+    (run_dir / "provenance.json").write_text(f'{{"schema": 1, "deep": {deep}}}')
+    with make_logger(tmp_path, resume_state=state) as resumed:
+        resumed.log_eval(1000, 125, RESULT)
+    assert (run_dir / "provenance.json").read_text() == f'{{"schema": 1, "deep": {deep}}}'
+    (run_dir / "config.json").write_text(f'{{"args": {{"deep": {deep}}}}}')
+    assert flag_changes(run_dir, {"seed": 3}) is None
+    with open(run_dir / "evals.jsonl", "a") as f:
+        f.write(deep + "\n")
+    records, problems = read_evals(run_dir)
+    assert [r["env_steps"] for r in records] == [0, 1000]
+    assert [str(p) for p in problems] == [f"{run_dir / 'evals.jsonl'}:3: not valid JSON here: nested too deep"]

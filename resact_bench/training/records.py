@@ -331,6 +331,8 @@ def read_evals(run_dir: str | os.PathLike) -> tuple[list[dict[str, Any]], list[E
             problem = f"not UTF-8: {err.reason} (byte {err.start + 1})"
         except json.JSONDecodeError as err:
             problem = f"not valid JSON: {err.msg} (column {err.colno})" if raw.strip() else "empty line"
+        except RecursionError:
+            problem = "not valid JSON here: nested too deep"
         else:
             problem = check_record(record)
             if problem is None:
@@ -362,7 +364,7 @@ def flag_changes(run_dir: str | os.PathLike, args: dict[str, Any]) -> FlagChange
     """
     try:
         recorded = json.loads((Path(run_dir) / "config.json").read_text())["args"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):  # RecursionError: JSON nested too deep
         return None
     if not isinstance(recorded, dict):
         return None

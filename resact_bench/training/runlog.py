@@ -265,7 +265,7 @@ class RunLogger:
         path = self.run_dir / "provenance.json"
         try:
             recorded = json.loads(path.read_text())
-        except (OSError, ValueError):
+        except (OSError, ValueError, RecursionError):  # RecursionError: JSON nested too deep
             return  # unreadable: left as it is, as before (the leaderboard reports it)
         if not isinstance(recorded, dict):
             return

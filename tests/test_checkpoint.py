@@ -473,3 +473,24 @@ def test_a_state_that_cannot_be_put_back_is_refused_before_anything_is_restored(
     message = f"checkpoint {tmp_path / 'checkpoint.pt'} cannot be resumed: {why}"
     with pytest.raises(CheckpointError, match=re.escape(message)):
         resume_checkpoint(tmp_path)
+
+
+def test_an_undo_log_of_slots_outside_the_ring_is_a_checkpoint_error(tmp_path):
+    """replay/undo-<since>.bin is data from the run directory: a record naming a slot past the ring ends the resume in
+    one line (a CheckpointError, which the run prints), never in an IndexError's traceback."""
+    from resact_bench.replay.buffer import ReplayBuffer
+
+    buffer = ReplayBuffer(8, (3, 2, 2), 1, 1, seed=0, storage_dir=tmp_path / "replay")
+    buffer.reset(np.zeros((3, 2, 2), np.uint8))
+    space = gym.spaces.Box(-1, 1, (1,), np.float32)
+    state = training_state(Counters(8, 1, 0, 0, 8), {}, replay_buffer=buffer, log=FakeLog(), action_space=space)
+    save_checkpoint(tmp_path, state)
+    checkpoint = load_checkpoint(tmp_path)
+    undo = tmp_path / "replay" / f"undo-{checkpoint['replay_buffer']['next_g']}.bin"
+    record = np.zeros(1, buffer._storage.undo.dtype)
+    record["slot"] = 10**9
+    undo.write_bytes(record.tobytes())
+    again = ReplayBuffer(8, (3, 2, 2), 1, 1, seed=0, storage_dir=tmp_path / "replay")
+    message = "the checkpoint's replay buffer or RNG state cannot be put back (IndexError: index 1000000000 is out of"
+    with pytest.raises(CheckpointError, match=re.escape(message)):
+        restore_training_state(checkpoint, {}, replay_buffer=again, action_space=space)

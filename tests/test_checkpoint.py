@@ -451,6 +451,22 @@ def test_an_old_checkpoint_that_would_run_code_is_not_converted(tmp_path, capsys
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt", "config.json", "run.lock"]
 
 
+@pytest.mark.parametrize("occupant", ["folder", "symlink"])
+def test_an_old_checkpoint_is_not_converted_where_its_original_cannot_be_kept(tmp_path, capsys, occupant):
+    from resact_bench.cli import main as cli_main
+
+    write_config(tmp_path)
+    path = write_format_2(tmp_path, {**training_like_state(10)})
+    before = path.read_bytes()
+    kept, outside = tmp_path / "checkpoint.pt.format2", tmp_path.parent / f"{tmp_path.name}-outside"
+    outside.write_text("keep me")
+    kept.mkdir() if occupant == "folder" else kept.symlink_to(outside)
+    assert cli_main(["upgrade-checkpoint", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert f"{kept}, where the original of {path} would be kept, is not a regular file" in err, err
+    assert path.read_bytes() == before and outside.read_text() == "keep me"
+
+
 @pytest.mark.parametrize(
     "change, why",
     [

@@ -115,6 +115,11 @@ def upgrade_run_dir(run_dir: str | os.PathLike) -> list[str]:
             _numpy_rng_as_lists(state)
             payload = _plain({**state, "run": identity}, "")
             kept = path.with_name(f"{name}.format{version}")
+            if os.path.lexists(kept) and (kept.is_symlink() or not kept.is_file()):
+                raise CheckpointError(
+                    f"{kept}, where the original of {path} would be kept, is not a regular file (a folder, a symlink "
+                    "or a device): move it away and run this again; nothing of that file is changed"
+                )
             with atomic_replace(path) as tmp:
                 _write_payload(tmp, payload, state["env_steps"])
                 kept.unlink(missing_ok=True)

@@ -276,3 +276,24 @@ def test_a_run_file_that_leads_outside_the_run_directory_is_never_opened(tmp_pat
     assert [(run.status, run.reason) for run in plan] == [("broken", status.reason)]  # the sweep skips it
     assert sorted(p.name for p in precious.iterdir()) == ["notes.txt"]
     assert (precious / "notes.txt").read_text() == "the user's data\n"
+
+
+@pytest.mark.parametrize("name", ["config.json", "provenance.json", "summary.json", "evals.jsonl"])
+def test_a_record_larger_than_any_run_writes_is_never_read(tmp_path, name):
+    from resact_bench.errors import ResumeError
+    from resact_bench.training.records import MAX_RECORD_BYTES, run_status
+
+    log = RunLogger(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1, Args())
+    log.log_eval(1000, 125, RESULT)
+    log.close(finished=False)
+    run_dir = log.run_dir
+    (run_dir / "checkpoint.pt").write_bytes(b"a checkpoint")  # a killed run's, to resume
+    with open(run_dir / name, "ab") as f:
+        f.truncate(MAX_RECORD_BYTES[name] + 1)  # sparse: over the limit on paper, nothing on disk
+    message = f"{run_dir / name} holds {MAX_RECORD_BYTES[name] + 1:,} bytes, more than the"
+    status = run_status(run_dir)
+    assert status.state == "broken" and status.reason.startswith(message), status
+    with pytest.raises(ResumeError, match=re.escape(message)):
+        resume_checkpoint(run_dir)
+    plan = plan_sweep(["sac_pixel"], ["dmc/cartpole_swingup"], [1], tmp_path / "runs")
+    assert [(run.status, run.reason) for run in plan] == [("broken", status.reason)]

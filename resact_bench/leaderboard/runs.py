@@ -62,15 +62,9 @@ SCHEMA = 1
 PROTOCOL_FILE = "protocol.json"
 """A results folder's declaration of the stated protocol of the runs below it (``protocols``)."""
 
-MAX_BYTES = {
-    "config.json": 1 << 20,
-    "provenance.json": 1 << 20,
-    "summary.json": 1 << 16,
-    "evals.jsonl": 64 << 20,
-    PROTOCOL_FILE: 1 << 20,
-}
-"""The most bytes each file may hold: far above what a run writes (a config.json is a few KB, an evals.jsonl about
-1 KB per evaluation), far below what would exhaust memory; a larger file is refused unread."""
+MAX_BYTES = {**records.MAX_RECORD_BYTES, PROTOCOL_FILE: 1 << 20}
+"""The most bytes each file may hold (a run's records: ``records.MAX_RECORD_BYTES``, what a resume refuses too); a
+larger file is refused unread."""
 MAX_JSON_DEPTH = 32
 """The deepest nesting of objects and lists a file may have (the repository's records reach 5, a resumed run's
 provenance.json; an analysis' numbers 7, attention maps)."""

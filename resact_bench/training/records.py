@@ -6,8 +6,9 @@ the learning stack; ``resact_bench.training.runlog`` writes them.
 - ``run_status(run_dir)``: ``new``, ``resumable``, ``running``, ``finished`` or ``broken`` (with the reason), and
   whether a fresh start would overwrite results: the one answer the sweep, ``--resume``, the flag check and the run
   logger go by.
-- ``unsafe_entry_problem(run_dir)``: a file or folder a run opens there that is a symlink, a FIFO or a device (a
-  ``broken`` run: never opened, so a run directory from elsewhere cannot make a run write outside it), or None.
+- ``unsafe_entry_problem(run_dir)``: a file or folder a run opens there that is a symlink, a FIFO or a device, or a
+  record over ``MAX_RECORD_BYTES`` (a ``broken`` run: never opened, so a run directory from elsewhere cannot make a
+  run write outside it or exhaust memory), or None.
 - ``summary_problem(summary)``, ``is_finished(summary)``: what ``run_status`` (and the leaderboard, reading files of
   a results folder its own way) decides a ``summary.json`` by: a malformed one never says finished.
 - ``CHECKPOINT_NAME``, ``PREVIOUS_CHECKPOINT_NAME``: the checkpoints' file names (``resact_bench.training.checkpoint``).
@@ -30,6 +31,7 @@ from resact_bench.training.runlock import describe_holder, lock_file_problem, ru
 __all__ = [
     "CHECKPOINT_NAME",
     "COMMAND_FLAGS",
+    "MAX_RECORD_BYTES",
     "PREVIOUS_CHECKPOINT_NAME",
     "RESUME_MAY_CHANGE",
     "RUN_STATES",
@@ -191,12 +193,22 @@ _RUN_FILES = (
 _RUN_FOLDERS = ("tb", "replay", "videos")
 """What a run opens in its directory: files it reads, appends to or maps (the replay ring's in ``replay/``), folders it
 writes into."""
+MAX_RECORD_BYTES = {
+    "config.json": 1 << 20,
+    "provenance.json": 1 << 20,
+    "summary.json": 1 << 16,
+    "evals.jsonl": 64 << 20,
+}
+"""The most bytes each record file may hold: far above what a run writes (a config.json is a few KB, an evals.jsonl
+about 1 KB per evaluation), far below what would exhaust memory; a larger one is never read (a resume refuses the
+run, the leaderboard leaves it out)."""
 
 
 def unsafe_entry_problem(run_dir: str | os.PathLike) -> str | None:
     """Why a file or folder that a run opens in ``run_dir`` (``_RUN_FILES``, ``_RUN_FOLDERS`` and the files in
-    ``replay/``) is not its own regular file or folder (a symlink, a FIFO, a device), or None. Opening one would write
-    through it (an evaluation appended, the replay ring mapped, an undo log truncated) to a file outside the run."""
+    ``replay/``) is not its own regular file or folder (a symlink, a FIFO, a device), or a record larger than
+    ``MAX_RECORD_BYTES``, or None. Opening one would write through it (an evaluation appended, the replay ring mapped,
+    an undo log truncated) to a file outside the run, or read gigabytes into memory."""
     run_dir = Path(run_dir)
     entries = [(run_dir / name, False) for name in _RUN_FILES] + [(run_dir / name, True) for name in _RUN_FOLDERS]
     replay = run_dir / "replay"
@@ -207,9 +219,15 @@ def unsafe_entry_problem(run_dir: str | os.PathLike) -> str | None:
             pass  # unreadable: the resume says so
     for path, folder in entries:
         try:
-            mode = os.lstat(path).st_mode
+            info = os.lstat(path)
         except OSError:
             continue  # absent
+        mode, limit = info.st_mode, MAX_RECORD_BYTES.get(path.name) if path.parent == run_dir else None
+        if stat.S_ISREG(mode) and limit is not None and info.st_size > limit:
+            return (
+                f"{path} holds {info.st_size:,} bytes, more than the {limit:,} a run writes there at most: it is never "
+                "read, so that a run directory from elsewhere cannot exhaust memory. Move the run directory away"
+            )
         if stat.S_ISLNK(mode):
             what = f"a symlink (to {os.readlink(path)})"
         elif folder and not stat.S_ISDIR(mode):

@@ -102,7 +102,7 @@ def restore_training_state(
         first = str(err).strip().splitlines()[0][:200] if str(err).strip() else type(err).__name__
         raise CheckpointError(
             f"the checkpoint's replay buffer or RNG state cannot be put back ({type(err).__name__}: {first}): it was "
-            "not written by resact-bench's training loop for this run"
+            "not written by resact-bench's training loop for this run. Move it away"
         ) from None
     return Counters(*(int(checkpoint[name]) for name in Counters._fields))
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import stat
 import subprocess
 import sys
 import threading
@@ -38,7 +37,7 @@ from pathlib import Path
 from resact_bench.agent_files import AGENTS_DIR
 from resact_bench.envs import registry as rb
 from resact_bench.errors import UnknownTaskError
-from resact_bench.training.records import run_dir_for, run_status
+from resact_bench.training.records import entry_kind_problem, run_dir_for, run_status
 
 __all__ = [
     "PlannedRun",
@@ -134,9 +133,9 @@ def _log_problem(log_path: Path) -> str | None:
         mode = os.lstat(log_path).st_mode
     except OSError:
         return None  # absent: run_command makes it
-    if stat.S_ISREG(mode):
+    what = entry_kind_problem(log_path, mode)
+    if what is None:
         return None
-    what = f"a symlink (to {os.readlink(log_path)})" if stat.S_ISLNK(mode) else "not a regular file (a FIFO, device)"
     return (
         f"its log {log_path} is {what}, where the sweep appends to a regular file of its own: it is never opened, so "
         "that an out-dir from elsewhere cannot make the sweep write outside it. Replace it with a file, or remove it"

@@ -204,6 +204,19 @@ about 1 KB per evaluation), far below what would exhaust memory; a larger one is
 run, the leaderboard leaves it out)."""
 
 
+def entry_kind_problem(path: str | os.PathLike, mode: int, folder: bool = False) -> str | None:
+    """What ``path`` (of ``lstat`` mode ``mode``) is, where a run or sweep opens its own regular file (or folder,
+    with ``folder``) there: "a symlink (to ...)", "not a folder", "not a regular file (...)", or None when it is one.
+    Writing through anything else would reach outside the run, or wait forever on a FIFO."""
+    if stat.S_ISLNK(mode):
+        return f"a symlink (to {os.readlink(path)})"
+    if folder and not stat.S_ISDIR(mode):
+        return "not a folder"
+    if not folder and not stat.S_ISREG(mode):
+        return "not a regular file (a folder, FIFO, device or socket)"
+    return None
+
+
 def unsafe_entry_problem(run_dir: str | os.PathLike) -> str | None:
     """Why a file or folder that a run opens in ``run_dir`` (``_RUN_FILES``, ``_RUN_FOLDERS`` and the files in
     ``replay/``) is not its own regular file or folder (a symlink, a FIFO, a device), or a record larger than
@@ -228,13 +241,8 @@ def unsafe_entry_problem(run_dir: str | os.PathLike) -> str | None:
                 f"{path} holds {info.st_size:,} bytes, more than the {limit:,} a run writes there at most: it is never "
                 "read, so that a run directory from elsewhere cannot exhaust memory. Move the run directory away"
             )
-        if stat.S_ISLNK(mode):
-            what = f"a symlink (to {os.readlink(path)})"
-        elif folder and not stat.S_ISDIR(mode):
-            what = "not a folder"
-        elif not folder and not stat.S_ISREG(mode):
-            what = "not a regular file (a folder, FIFO, device or socket)"
-        else:
+        what = entry_kind_problem(path, mode, folder)
+        if what is None:
             continue
         kind = "folder" if folder else "file"
         return (

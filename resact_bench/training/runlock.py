@@ -61,7 +61,7 @@ def _open_lock(path: Path, flags: int) -> int:
     regular file with one link."""
     try:
         fd = os.open(path, flags | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
-    except OSError as err:
+    except OSError:
         if path.is_symlink():
             raise _unsafe(path, f"a symlink (to {os.readlink(path)})") from None
         raise

@@ -31,7 +31,7 @@ def make_pendulum(spec):
     return env
 
 
-rb.register_backend("classic_control", make_pendulum, extra="classic-control", override=True)
+rb.register_backend("classic_control", make_pendulum, extra="gymnasium[classic-control]", override=True)
 rb.register("mine/pendulum", backend="classic_control", kwargs={"g": 9.81}, action_repeat=2,
             episode_env_steps=200, budgets=[100_000], override=True)
 '''

@@ -219,10 +219,31 @@ def test_missing_simulator_names_the_pip_command(temporary_tasks):
         SimulatorNotInstalledError,
         match=re.escape(
             "task fake/task needs the fakesim simulator, which could not be imported (No module named "
-            "'no_such_simulator_module_xyz'). Install it with: pip install \"resact-bench[fakesim]\""
+            "'no_such_simulator_module_xyz'). Install it with: pip install \"fakesim\""
         ),
     ):
         rb.make("fake/task")
+
+
+@pytest.mark.parametrize(
+    "missing",
+    [ImportError("No module named 'pygame'"), gym.error.DependencyNotInstalled("pygame is not installed")],
+    ids=["ImportError", "DependencyNotInstalled"],
+)
+def test_a_factory_that_cannot_import_its_simulator_names_the_pip_command(temporary_tasks, missing):
+    """A callable factory imports its simulator's pieces when it builds (Gymnasium's renderers import pygame then)."""
+
+    def needs_pygame(spec):
+        raise missing
+
+    rb.register_backend("needs_pygame", needs_pygame, extra="gymnasium[classic-control]", override=True)
+    temporary_tasks.append("fake/pygame_task")
+    rb.register("fake/pygame_task", backend="needs_pygame")
+    with pytest.raises(SimulatorNotInstalledError, match=re.escape(f"({missing}). Install it with: pip install")):
+        rb.make("fake/pygame_task")
+    rb.register_backend("needs_pygame", needs_pygame, override=True)  # no extra: the error says what to do anyway
+    with pytest.raises(SimulatorNotInstalledError, match="could not be imported .*Install the package it names$"):
+        rb.make("fake/pygame_task")
 
 
 def test_tables_from_the_environment_variable(tmp_path):

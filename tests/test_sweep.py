@@ -278,7 +278,9 @@ def test_a_log_that_leads_outside_the_out_dir_is_never_appended_to(agents_dir, t
     runs = sweep.plan_sweep(["fake"], ["dmc/finger_spin"], [1, 2, 3], out, agents_dir=agents_dir)
     assert [r.status for r in runs] == ["broken", "broken", "new"]
     assert runs[0].reason.startswith(f"its log {log_1} is a symlink (to {precious}), where the sweep appends to")
-    assert runs[1].reason.startswith(f"its log {log_1.parent / 'seed2.log'} is not a regular file (a folder, FIFO, device")
+    assert runs[1].reason.startswith(
+        f"its log {log_1.parent / 'seed2.log'} is not a regular file (a folder, FIFO, device"
+    )
     result = sweep.run_sweep(runs, "local")
     assert result.failed == [] and list(result.returncodes) == ["fake dmc/finger_spin seed 3"]
     assert precious.read_text() == "the user's data\n"

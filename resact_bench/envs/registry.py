@@ -131,14 +131,20 @@ keyword."""
 
 _POSITIVE_INTS = ("action_repeat", "image_size", "frame_stack", "episode_env_steps")
 
-# Backend name -> module path (imported on first use) or factory. Modules define EXTRA and make_env(spec).
+# Backend name -> module path (imported on first use) or factory. Modules define make_env(spec).
 _BACKENDS: dict[str, str | Callable[[TaskSpec], gym.Env]] = {
     "dmc": "resact_bench.envs.backends.dmc",
     "highway": "resact_bench.envs.backends.highway",
     "metaworld": "resact_bench.envs.backends.metaworld",
     "pybullet": "resact_bench.envs.backends.pybullet",
 }
-_BACKEND_EXTRAS = {"dmc": None, "highway": "highway", "metaworld": "metaworld", "pybullet": "pybullet"}
+# Backend name -> the command that installs its simulator, named when it cannot be imported.
+_BACKEND_INSTALL: dict[str, str | None] = {
+    "dmc": "pip install resact-bench",
+    "highway": 'pip install "resact-bench[highway]"',
+    "metaworld": 'pip install "resact-bench[metaworld]"',
+    "pybullet": 'pip install "resact-bench[pybullet]"',
+}
 # Backend name -> wrapper class adding info["episode_metrics"] (placed above the TimeLimit, so it sees truncation).
 # Module backends declare theirs as EPISODE_METRICS.
 _BACKEND_METRICS: dict[str, Callable[[gym.Env], gym.Env] | None] = {}
@@ -219,8 +225,10 @@ def register_backend(
     """Add a simulator backend: ``factory(spec)`` returns a Gymnasium env rendering rgb_array frames.
 
     ``factory`` may also be a module path whose module defines ``make_env(spec)`` (and optionally
-    ``EPISODE_METRICS``). ``extra`` names the pip extra (or package) that installs the simulator, for the error
-    message when its import fails. ``episode_metrics`` is a wrapper class (e.g. a subclass of
+    ``EPISODE_METRICS``). ``extra`` is the pip requirement that installs the simulator (e.g.
+    ``"gymnasium[classic-control]"``): when the module cannot be imported, or the factory raises ImportError or
+    Gymnasium's DependencyNotInstalled, ``make()`` raises ``SimulatorNotInstalledError`` naming ``pip install``
+    with it. ``episode_metrics`` is a wrapper class (e.g. a subclass of
     ``resact_bench.envs.backends.metrics.EpisodeMetrics``) that ``make()`` places directly above the time limit, so it
     sees every simulator step and the end of every episode.
     """
@@ -229,7 +237,7 @@ def register_backend(
     if not (callable(factory) or isinstance(factory, str)):
         raise TypeError(f"register_backend: factory must be a callable or a module path, got {factory!r}")
     _BACKENDS[name] = factory
-    _BACKEND_EXTRAS[name] = extra
+    _BACKEND_INSTALL[name] = f'pip install "{extra}"' if extra else None
     _BACKEND_METRICS[name] = episode_metrics
 
 
@@ -376,13 +384,18 @@ def _backend(task: TaskSpec) -> tuple[Callable[[TaskSpec], gym.Env], Callable[[g
     try:
         module = importlib.import_module(factory)
     except ImportError as err:
-        extra = _BACKEND_EXTRAS.get(task.backend)
-        install = f'pip install "resact-bench[{extra}]"' if extra else "pip install resact-bench"
-        raise SimulatorNotInstalledError(
-            f"task {task.name} needs the {task.backend} simulator, which could not be imported ({err}). "
-            f"Install it with: {install}"
-        ) from err
+        raise _not_installed(task, err) from err
     return module.make_env, getattr(module, "EPISODE_METRICS", None)
+
+
+def _not_installed(task: TaskSpec, err: Exception) -> SimulatorNotInstalledError:
+    """The error for a backend whose simulator (or a package it needs) could not be imported: what failed, and the
+    command that installs it where the backend names one."""
+    install = _BACKEND_INSTALL.get(task.backend)
+    fix = f"Install it with: {install}" if install else "Install the package it names"
+    return SimulatorNotInstalledError(
+        f"task {task.name} needs the {task.backend} simulator, which could not be imported ({err}). {fix}"
+    )
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -482,6 +495,10 @@ def make(
     factory, episode_metrics = _backend(task)
     try:
         env = factory(task)
+    except SimulatorNotInstalledError:
+        raise
+    except (ImportError, gym.error.DependencyNotInstalled) as err:  # a package the factory imports when it builds
+        raise _not_installed(task, err) from err
     except TypeError as err:
         raise TypeError(
             f"backend {task.backend!r} failed to build {task.name} with kwargs {dict(task.kwargs)}: {err}"

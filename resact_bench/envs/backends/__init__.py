@@ -1,8 +1,8 @@
-"""Simulator backends: one module per simulator, each with ``EXTRA`` and ``make_env(spec)``.
+"""Simulator backends: one module per simulator, each with ``make_env(spec)``.
 
 ``make_env`` returns the raw simulator as a Gymnasium env with ``render_mode="rgb_array"`` whose ``render()`` gives an
 upright ``(image_size, image_size, 3)`` uint8 frame from ``spec.camera``; ``resact_bench.envs.registry.make`` adds the
-common wrapper stack. ``EXTRA`` names the pip extra that installs the simulator (``None`` for core ones). Every
+common wrapper stack; the registry's ``_BACKEND_INSTALL`` names the pip command that installs each simulator. Every
 ``make_env`` refuses kwargs it does not know and an ``image_size`` above its bound, saying why (``check_image_size``).
 
 - ``check_image_size(spec, limit, reason)``: the bound check, one message for every backend.

@@ -20,9 +20,7 @@ from shimmy.dm_control_compatibility import DmControlCompatibilityV0  # noqa: E4
 from resact_bench.envs.backends import check_image_size, mark_gl_rendered, refuse_fork_after_gl_render  # noqa: E402
 from resact_bench.errors import InvalidOverrideError  # noqa: E402
 
-EXTRA = None
-
-__all__ = ["EXTRA", "make_env"]
+__all__ = ["make_env"]
 
 _KWARGS = ("domain", "task")
 

@@ -53,10 +53,9 @@ from resact_bench.envs.backends import check_image_size  # noqa: E402
 from resact_bench.envs.backends.metrics import DrivingMetrics  # noqa: E402
 from resact_bench.errors import InvalidOverrideError  # noqa: E402
 
-EXTRA = "highway"
 EPISODE_METRICS = DrivingMetrics  # placed above the time limit by resact_bench.make
 
-__all__ = ["EXTRA", "DEFAULTS", "CAMERAS", "MAX_IMAGE_SIZE", "CarlaHighwayEnv", "CarlaActionOrder", "make_env"]
+__all__ = ["DEFAULTS", "CAMERAS", "MAX_IMAGE_SIZE", "CarlaHighwayEnv", "CarlaActionOrder", "make_env"]
 
 DEFAULTS: dict[str, Any] = {
     "ticks_per_second": 20,  # simulator ticks per second (DBC's CARLA runs at 20 FPS)

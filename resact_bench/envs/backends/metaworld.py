@@ -44,10 +44,9 @@ from resact_bench.envs.backends import check_image_size, mark_gl_rendered, refus
 from resact_bench.envs.backends.metrics import SuccessMetric  # noqa: E402
 from resact_bench.errors import InvalidOverrideError  # noqa: E402
 
-EXTRA = "metaworld"
 EPISODE_METRICS = SuccessMetric  # placed above the time limit by resact_bench.make
 
-__all__ = ["EXTRA", "ENV_NAMES", "MAX_IMAGE_SIZE", "MAX_PATH_LENGTH", "MetaWorldPixels", "make_env"]
+__all__ = ["ENV_NAMES", "MAX_IMAGE_SIZE", "MAX_PATH_LENGTH", "MetaWorldPixels", "make_env"]
 
 ENV_NAMES = tuple(metaworld.MT1.ENV_NAMES)
 """Every Meta-World v3 task name (``reach-v3``, ...)."""

@@ -40,11 +40,9 @@ from resact_bench.envs.backends import check_image_size
 from resact_bench.envs.backends.metrics import SuccessMetric
 from resact_bench.errors import InvalidOverrideError
 
-EXTRA = "pybullet"
 EPISODE_METRICS = SuccessMetric  # placed above the time limit by resact_bench.make
 
 __all__ = [
-    "EXTRA",
     "MAX_IMAGE_SIZE",
     "TASKS",
     "BulletPixelEnv",

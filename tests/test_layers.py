@@ -29,7 +29,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 )
 LAYER = {key: rank for rank, keys in enumerate(LAYERS) for key in keys}
 
-# What an agent file may import from the library: the documented surface (docs/design.md, "Writing an agent").
+# What an agent file may import from the library (docs/design.md, "The package, layer by layer").
 AGENT_SURFACE = {
     "resact_bench.perf.threads",
     "resact_bench.training.presets",

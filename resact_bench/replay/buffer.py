@@ -9,7 +9,7 @@
 Why: a transition with three stacked observations at 84x84, ``k = 3`` costs 190 KB when stored whole; one frame costs
 21 KB, and the previous observation ResAct needs comes for free.
 With ``storage_dir`` the ring lives memory-mapped on disk, so a checkpoint (``state_dict()``) holds only counters and
-never copies the frames; ``docs/run_records.md`` ("Checkpoint and resume") says what that costs.
+never copies the frames; ``docs/run_records.md`` ("checkpoint.pt and replay/") says what that costs.
 
 This module checks what the buffer is fed and puts the parts together, one concern each:
 ``resact_bench.replay.timeline`` (which slots form a valid ``(o_{t-1}, o_t, o_{t+1})`` sample: episode starts, the

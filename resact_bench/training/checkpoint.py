@@ -22,7 +22,7 @@
 What a checkpoint holds is ``training_state``'s (counters, learner, RNGs, the replay buffer's and the log's state).
 The replay buffer is not in ``checkpoint.pt``: it lives memory-mapped in the run directory (``ReplayBuffer(...,
 storage_dir=...)``), and the checkpoint holds only its counters (``buffer.state_dict()``), so a checkpoint costs
-kilobytes and milliseconds whatever the buffer's size (``docs/run_records.md``, "Checkpoint and resume").
+kilobytes and milliseconds whatever the buffer's size (``docs/run_records.md``, "checkpoint.pt and replay/").
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
 """Print a campaign's per-pair figures that its README quotes and the leaderboard does not compute.
 
 Per agent, over its finished runs (seed order): the return at the budget and the protocol's secondary figure when its
-``protocol.json`` names one (``figures``, e.g. ``mean_last_3``), each as mean ± sample std (ddof 1, as the
-leaderboard's tables) and run by run; with ``--mean-from STEPS``, the mean of each run's evaluations from STEPS to the
-budget too. Per pair (a baseline and its ``_resact`` twin, each with at least 2 runs), for each figure: the gap of the
-means, the exact Mann-Whitney test and Welch's t-test of +ResAct against its baseline (``scipy.stats``); and, where the
-paper reports the task at the budget (Table 1), its two scores, its gap, and whether this campaign's gap at the budget
-has the paper's direction and what share of its size. The leaderboard's IQMs and probabilities of improvement are in
-``leaderboard/README.md``.
+``protocol.json`` names one (``figures``, e.g. ``mean_last_3``), each as mean ± sample std (ddof 1, as the leaderboard's
+tables) and run by run; with ``--mean-from STEPS``, the mean of each run's evaluations from STEPS to the budget too. Per
+pair (a baseline and its ``_resact`` twin, each with at least 2 runs), for each figure: the gap of the means, the exact
+Mann-Whitney test and Welch's t-test of +ResAct against its baseline (``scipy.stats``), marked interim while either side
+has fewer finished runs than the protocol's ``plan``; and, where the paper reports the task at the budget (Table 1), its
+two scores, its gap, and whether this campaign's gap at the budget has the paper's direction and what share of its size.
+The leaderboard's IQMs and probabilities of improvement are in ``leaderboard/README.md``.
 
     python leaderboard/results/pairs.py FOLDER [--mean-from STEPS] [--write | --check]
 
@@ -104,8 +104,23 @@ def _task_lines(done: list[Run], task: str, protocol: dict, mean_from: int | Non
             x, y = by_figure[key][twin], by_figure[key][base]
             gap = statistics.mean(x) - statistics.mean(y)
             lines.append(f"  {twin} vs {base}, {text}: gap {gap:+.1f}; {_tests(x, y)}")
+        lines += _interim_line(protocol.get("plan", {}), base, twin, finals)
         lines.append(_paper_line(task, budget, base, twin, finals))
     return lines
+
+
+def _interim_line(plan: dict[str, int], base: str, twin: str, finals: dict[str, list[float]]) -> list[str]:
+    """Where either side has fewer finished runs than the plan: a line saying the tests above are an interim look
+    (each finished run adds one), not the verdict the plan's runs give."""
+    if base not in plan or twin not in plan:
+        return []
+    have, planned = (len(finals[twin]), len(finals[base])), (plan[twin], plan[base])
+    if all(h >= p for h, p in zip(have, planned)):
+        return []
+    return [
+        f"  interim: {have[0]} vs {have[1]} of the planned {planned[0]} vs {planned[1]} runs; each finished run is "
+        "another look, and these p-values are not corrected for the looks: the verdict is read at the planned runs"
+    ]
 
 
 def _paper_line(task: str, budget: int, base: str, twin: str, finals: dict[str, list[float]]) -> str:

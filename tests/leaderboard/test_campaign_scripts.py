@@ -62,6 +62,16 @@ def test_pairs_prints_both_figures_the_tests_and_the_papers_gap(campaign):
     assert f"here {gap:+.1f} at 100,000: the paper's direction, {gap / 116:.2f} of its size" in out
 
 
+def test_pairs_marks_a_comparison_before_the_planned_runs_as_interim(campaign):
+    assert "interim" not in _script("pairs.py", campaign).stdout  # 3 vs 3 of the planned 3 vs 3: the verdict's look
+    summary = campaign / "deeprad" / "dmc__cartpole_swingup" / "seed3" / "summary.json"
+    summary.write_text(json.dumps({"schema": 1, "finished": False, "env_steps": 90_000, "wall_time_s": 1.0}))
+    done = _script("pairs.py", campaign)
+    assert done.returncode == 0, done.stderr
+    assert "  interim: 3 vs 2 of the planned 3 vs 3 runs; each finished run is another look" in done.stdout
+    assert done.stdout.index("interim") < done.stdout.index("paper (table1")  # under the tests it qualifies
+
+
 def test_pairs_waits_for_two_runs_of_each_before_comparing(campaign):
     for seed in (2, 3):
         summary = campaign / "deeprad_resact" / "dmc__cartpole_swingup" / f"seed{seed}" / "summary.json"

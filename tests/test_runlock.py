@@ -278,6 +278,59 @@ def test_a_run_file_that_leads_outside_the_run_directory_is_never_opened(tmp_pat
     assert (precious / "notes.txt").read_text() == "the user's data\n"
 
 
+@pytest.mark.parametrize("entry", ["evals.jsonl", "replay/frames.npy", "replay/undo-0.bin"])
+def test_a_file_a_run_writes_in_place_that_has_another_name_is_never_opened(tmp_path, entry):
+    """A hard link (a `cp -al` backup of the run, say): appending to it, or mapping it read-write, would change the
+    other copy too."""
+    from resact_bench.errors import ResumeError
+    from resact_bench.training.records import run_status
+
+    log = RunLogger(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1, Args())
+    log.log_eval(1000, 125, RESULT)
+    log.close(finished=False)
+    run_dir = log.run_dir
+    (run_dir / "checkpoint.pt").write_bytes(b"a checkpoint")  # a killed run's, to resume
+    (run_dir / "replay").mkdir()
+    path = run_dir / entry
+    if not path.exists():
+        path.write_bytes(b"the ring")
+    backup = tmp_path / "backup"
+    backup.mkdir()
+    os.link(path, backup / path.name)
+    before = (backup / path.name).read_bytes()
+    message = f"{path} has 2 names (a hard link: another path shares its contents"
+    status = run_status(run_dir)
+    assert status.state == "broken" and status.has_results and status.reason.startswith(message), status
+    assert f"cp {path} {path}.own && mv {path}.own {path}" in status.reason  # what to do about it
+    with pytest.raises(ResumeError, match=re.escape(message)):
+        resume_checkpoint(run_dir)
+    plan = plan_sweep(["sac_pixel"], ["dmc/cartpole_swingup"], [1], tmp_path / "runs")
+    assert [(run.status, run.reason) for run in plan] == [("broken", status.reason)]
+    assert (backup / path.name).read_bytes() == before
+    subprocess.run(f"cp {path} {path}.own && mv {path}.own {path}", shell=True, check=True)  # the fix it names
+    assert run_status(run_dir).state == "resumable"
+
+
+def test_files_a_run_only_reads_or_replaces_whole_may_share_their_contents(tmp_path):
+    """A kill between the checkpoint's second name and its replacement leaves checkpoint.pt and checkpoint.prev.pt one
+    file; a finished run is never written, so a hard-linked copy of it is still finished."""
+    from resact_bench.training.records import PREVIOUS_CHECKPOINT_NAME, run_status
+
+    log = RunLogger(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1, Args())
+    log.log_eval(1000, 125, RESULT)
+    log.close(finished=False)
+    run_dir = log.run_dir
+    (run_dir / "checkpoint.pt").write_bytes(b"a checkpoint")
+    os.link(run_dir / "checkpoint.pt", run_dir / PREVIOUS_CHECKPOINT_NAME)
+    os.link(run_dir / "config.json", tmp_path / "config-backup.json")
+    assert run_status(run_dir).state == "resumable"
+    finished = RunLogger(tmp_path / "more", "sac_pixel", "dmc/cartpole_swingup", 1, Args())
+    finished.log_eval(1000, 125, RESULT)
+    finished.close(finished=True)
+    os.link(finished.run_dir / "evals.jsonl", tmp_path / "evals-backup.jsonl")
+    assert run_status(finished.run_dir).state == "finished"
+
+
 @pytest.mark.parametrize("name", ["config.json", "provenance.json", "summary.json", "evals.jsonl"])
 def test_a_record_larger_than_any_run_writes_is_never_read(tmp_path, name):
     from resact_bench.errors import ResumeError

@@ -9,6 +9,8 @@ the learning stack; ``resact_bench.training.runlog`` writes them.
 - ``unsafe_entry_problem(run_dir)``: a file or folder a run opens there that is a symlink, a FIFO or a device, or a
   record over ``MAX_RECORD_BYTES`` (a ``broken`` run: never opened, so a run directory from elsewhere cannot make a
   run write outside it or exhaust memory), or None.
+- ``shared_file_problem(run_dir)``: a file an unfinished run writes in place that has another name (a hard link), so
+  that writing it would change another copy too (a ``broken`` run), or None.
 - ``summary_problem(summary)``, ``is_finished(summary)``: what ``run_status`` (and the leaderboard, reading files of
   a results folder its own way) decides a ``summary.json`` by: a malformed one never says finished.
 - ``CHECKPOINT_NAME``, ``PREVIOUS_CHECKPOINT_NAME``: the checkpoints' file names (``resact_bench.training.checkpoint``).
@@ -45,6 +47,7 @@ __all__ = [
     "read_evals",
     "run_dir_for",
     "run_status",
+    "shared_file_problem",
     "summary_problem",
     "unsafe_entry_problem",
 ]
@@ -151,7 +154,8 @@ class RunStatus(NamedTuple):
     starts it afresh if it stopped before its first checkpoint and evaluation. ``running``: a live process holds its
     lock. ``finished``: its ``summary.json`` says so. ``broken``: neither resumable nor known to be finished (a
     ``summary.json`` that cannot be read or is malformed, evaluations without a checkpoint, an unsafe ``run.lock``, a
-    file or folder of the run that is a symlink, a FIFO or a device: ``unsafe_entry_problem``)."""
+    file or folder of the run that is a symlink, a FIFO or a device: ``unsafe_entry_problem``; in an unfinished run, a
+    file it writes in place that has another name: ``shared_file_problem``)."""
     reason: str
     """The state in words, naming the directory: for ``broken`` and ``running``, what is wrong and who holds it."""
     has_results: bool
@@ -217,6 +221,18 @@ def entry_kind_problem(path: str | os.PathLike, mode: int, folder: bool = False)
     return None
 
 
+def _replay_entries(run_dir: Path) -> list[Path]:
+    """What ``run_dir/replay`` holds, in name order: nothing when it is absent, a symlink (``unsafe_entry_problem``
+    says so) or unreadable (the resume says so)."""
+    replay = run_dir / "replay"
+    if not replay.is_dir() or replay.is_symlink():
+        return []
+    try:
+        return sorted(Path(entry.path) for entry in os.scandir(replay))
+    except OSError:
+        return []
+
+
 def unsafe_entry_problem(run_dir: str | os.PathLike) -> str | None:
     """Why a file or folder that a run opens in ``run_dir`` (``_RUN_FILES``, ``_RUN_FOLDERS`` and the files in
     ``replay/``) is not its own regular file or folder (a symlink, a FIFO, a device), or a record larger than
@@ -224,12 +240,7 @@ def unsafe_entry_problem(run_dir: str | os.PathLike) -> str | None:
     an undo log truncated) to a file outside the run, or read gigabytes into memory."""
     run_dir = Path(run_dir)
     entries = [(run_dir / name, False) for name in _RUN_FILES] + [(run_dir / name, True) for name in _RUN_FOLDERS]
-    replay = run_dir / "replay"
-    if replay.is_dir() and not replay.is_symlink():
-        try:
-            entries += [(Path(entry.path), False) for entry in os.scandir(replay)]
-        except OSError:
-            pass  # unreadable: the resume says so
+    entries += [(path, False) for path in _replay_entries(run_dir)]
     for path, folder in entries:
         try:
             info = os.lstat(path)
@@ -253,6 +264,27 @@ def unsafe_entry_problem(run_dir: str | os.PathLike) -> str | None:
     return None
 
 
+def shared_file_problem(run_dir: str | os.PathLike) -> str | None:
+    """Why a file a run writes in place in ``run_dir`` (``evals.jsonl``, appended; the files in ``replay/``, mapped
+    read-write and truncated) has another name (a hard link: a ``cp -al`` copy of the run, say), or None. Writing it
+    would change the other copy too. Files a run only reads and replaces whole (the checkpoints, the JSON records)
+    may share their contents: a replacement is a new file."""
+    run_dir = Path(run_dir)
+    for path in [run_dir / "evals.jsonl", *_replay_entries(run_dir)]:
+        try:
+            info = os.lstat(path)
+        except OSError:
+            continue  # absent
+        if stat.S_ISREG(info.st_mode) and info.st_nlink > 1:
+            return (
+                f"{path} has {info.st_nlink} names (a hard link: another path shares its contents, as in a `cp -al` "
+                "copy of the run), where a run writes into a file of its own in place: it is never opened, so that "
+                f"running here cannot change the other copy. Give it contents of its own (cp {path} {path}.own && "
+                f"mv {path}.own {path}), or move the run directory away"
+            )
+    return None
+
+
 def _files_status(run_dir: Path) -> RunStatus:
     unsafe = unsafe_entry_problem(run_dir)
     if unsafe is not None:
@@ -264,6 +296,9 @@ def _files_status(run_dir: Path) -> RunStatus:
         return RunStatus("broken", f"{problem}: whether the run finished is unknown", True)
     if summary is not None and summary["finished"]:
         return RunStatus("finished", f"{run_dir} holds a finished run", True)
+    shared = shared_file_problem(run_dir)  # a finished run is never written: only the others
+    if shared is not None:
+        return RunStatus("broken", shared, True)
     checkpoint = run_dir / CHECKPOINT_NAME
     if checkpoint.exists() or checkpoint.is_symlink():  # a damaged one too: the resume says what is wrong with it
         return RunStatus(

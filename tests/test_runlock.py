@@ -218,6 +218,15 @@ def test_a_resume_that_checks_first_writes_nothing_into_the_lock(tmp_path):
     assert (tmp_path / LOCK_NAME).read_bytes() == b""
 
 
+def _killed_run(out_dir):
+    """The directory of a run killed after one evaluation and a checkpoint: resumable."""
+    log = RunLogger(out_dir, "sac_pixel", "dmc/cartpole_swingup", 1, Args())
+    log.log_eval(1000, 125, RESULT)
+    log.close(finished=False)
+    (log.run_dir / "checkpoint.pt").write_bytes(b"a checkpoint")  # a killed run's, to resume
+    return log.run_dir
+
+
 @pytest.mark.parametrize(
     "entry, kind",
     [
@@ -245,11 +254,7 @@ def test_a_run_file_that_leads_outside_the_run_directory_is_never_opened(tmp_pat
     precious = tmp_path / "precious"
     precious.mkdir()
     (precious / "notes.txt").write_text("the user's data\n")
-    log = RunLogger(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1, Args())
-    log.log_eval(1000, 125, RESULT)
-    log.close(finished=False)
-    run_dir = log.run_dir
-    (run_dir / "checkpoint.pt").write_bytes(b"a checkpoint")  # a killed run's, to resume
+    run_dir = _killed_run(tmp_path / "runs")
     (run_dir / "replay").mkdir()
     path = run_dir / entry
     if path.is_dir():
@@ -285,11 +290,7 @@ def test_a_file_a_run_writes_in_place_that_has_another_name_is_never_opened(tmp_
     from resact_bench.errors import ResumeError
     from resact_bench.training.records import run_status
 
-    log = RunLogger(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1, Args())
-    log.log_eval(1000, 125, RESULT)
-    log.close(finished=False)
-    run_dir = log.run_dir
-    (run_dir / "checkpoint.pt").write_bytes(b"a checkpoint")  # a killed run's, to resume
+    run_dir = _killed_run(tmp_path / "runs")
     (run_dir / "replay").mkdir()
     path = run_dir / entry
     if not path.exists():
@@ -316,11 +317,7 @@ def test_files_a_run_only_reads_or_replaces_whole_may_share_their_contents(tmp_p
     file; a finished run is never written, so a hard-linked copy of it is still finished."""
     from resact_bench.training.records import PREVIOUS_CHECKPOINT_NAME, run_status
 
-    log = RunLogger(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1, Args())
-    log.log_eval(1000, 125, RESULT)
-    log.close(finished=False)
-    run_dir = log.run_dir
-    (run_dir / "checkpoint.pt").write_bytes(b"a checkpoint")
+    run_dir = _killed_run(tmp_path / "runs")
     os.link(run_dir / "checkpoint.pt", run_dir / PREVIOUS_CHECKPOINT_NAME)
     os.link(run_dir / "config.json", tmp_path / "config-backup.json")
     assert run_status(run_dir).state == "resumable"
@@ -336,11 +333,7 @@ def test_a_record_larger_than_any_run_writes_is_never_read(tmp_path, name):
     from resact_bench.errors import ResumeError
     from resact_bench.training.records import MAX_RECORD_BYTES, run_status
 
-    log = RunLogger(tmp_path / "runs", "sac_pixel", "dmc/cartpole_swingup", 1, Args())
-    log.log_eval(1000, 125, RESULT)
-    log.close(finished=False)
-    run_dir = log.run_dir
-    (run_dir / "checkpoint.pt").write_bytes(b"a checkpoint")  # a killed run's, to resume
+    run_dir = _killed_run(tmp_path / "runs")
     with open(run_dir / name, "ab") as f:
         f.truncate(MAX_RECORD_BYTES[name] + 1)  # sparse: over the limit on paper, nothing on disk
     message = f"{run_dir / name} holds {MAX_RECORD_BYTES[name] + 1:,} bytes, more than the"

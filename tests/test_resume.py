@@ -376,7 +376,9 @@ def write_code_checkpoint(path: Path, marker: Path) -> None:
     path.write_bytes(_header(meta) + data)
 
 
-@pytest.mark.parametrize("case", ["no replay", "another seed's checkpoint", "code in the checkpoint", "evals cut"])
+@pytest.mark.parametrize(
+    "case", ["no replay", "another seed's checkpoint", "code in the checkpoint", "evals cut", "a budget it is past"]
+)
 def test_a_refused_resume_leaves_the_run_directory_byte_for_byte(runs, tmp_path, case):
     agent = AGENTS[0]
     seed = 4 if case == "another seed's checkpoint" else SEED
@@ -394,12 +396,15 @@ def test_a_refused_resume_leaves_the_run_directory_byte_for_byte(runs, tmp_path,
     elif case == "evals cut":
         (run_dir / "evals.jsonl").write_bytes((run_dir / "evals.jsonl").read_bytes().split(b"\n")[0] + b"\n")
     before = file_hashes(out_dir)
-    code, output = run(agent, flags(agent, out_dir, "--resume", "--seed", str(seed)))
+    extra = ["--resume-with-changes", "--total-timesteps", "64"] if case == "a budget it is past" else []
+    code, output = run(agent, flags(agent, out_dir, "--resume", "--seed", str(seed), *extra))
+    steps = runs[agent]["resumed"]["checkpoint"]["env_steps"]
     expected = {
         "no replay": "it has no readable storage_id (the directory was not copied with the run",
         "another seed's checkpoint": f"is not this run's: it is of agent {agent}, task {TASK}, seed 3",
         "code in the checkpoint": "it holds more than tensors and plain data",
         "evals cut": "holds 1 valid evaluations, but the checkpoint was taken after",
+        "a budget it is past": f"it was taken at env step {steps:,}, past this run's budget of 64 (--total-timesteps)",
     }[case]
     assert code == 2 and expected in output, output[-3000:]
     assert f".py: error: --resume: checkpoint {run_dir / 'checkpoint.pt'}" in output and "Traceback" not in output

@@ -585,6 +585,13 @@ class TrainingRun:
                 action_dim=self.action_dim,
                 storage_dir=self.run_dir / "replay" if args.checkpoint_every else None,
             )
+            steps = int(checkpoint["env_steps"])
+            if problem is None and steps > self.total_env_steps:  # it would end at once, "finished" past its budget
+                problem = (
+                    f"it was taken at env step {steps:,}, past this run's budget of {self.total_env_steps:,} "
+                    "(--total-timesteps): a run cannot go back. Give a budget of at least that, or start afresh "
+                    "elsewhere (another --out-dir)"
+                )
             if problem is not None:
                 raise CheckpointError(f"checkpoint {self.run_dir / 'checkpoint.pt'} cannot be resumed: {problem}")
         except (CheckpointError, ResumeError, RunDirLockedError, UnsafeLockFileError) as err:

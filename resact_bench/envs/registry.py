@@ -30,6 +30,7 @@ from typing import Any
 import gymnasium as gym
 from gymnasium.wrappers import FrameStackObservation, ReshapeObservation, TimeLimit
 
+from resact_bench.envs.stored_import_errors import forget_import_error_tracebacks
 from resact_bench.envs.wrappers import (
     ActionRepeat,
     CheckAction,
@@ -381,10 +382,13 @@ def _backend(task: TaskSpec) -> tuple[Callable[[TaskSpec], gym.Env], Callable[[g
     factory = _BACKENDS[task.backend]
     if callable(factory):
         return factory, _BACKEND_METRICS.get(task.backend)
+    before = set(sys.modules)
     try:
         module = importlib.import_module(factory)
     except ImportError as err:
         raise _not_installed(task, err) from err
+    # the ImportErrors its packages keep would keep this call's callers, and the env they make, alive till exit
+    forget_import_error_tracebacks(sys.modules.get(name) for name in set(sys.modules) - before)
     return module.make_env, getattr(module, "EPISODE_METRICS", None)
 
 

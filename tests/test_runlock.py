@@ -254,7 +254,7 @@ def test_a_run_file_that_leads_outside_the_run_directory_is_never_opened(tmp_pat
     precious = tmp_path / "precious"
     precious.mkdir()
     (precious / "notes.txt").write_text("the user's data\n")
-    run_dir = _killed_run(tmp_path / "runs")
+    run_dir = _killed_run(tmp_path / "my runs")  # a space, so the fix it names must quote its paths
     (run_dir / "replay").mkdir()
     path = run_dir / entry
     if path.is_dir():
@@ -290,7 +290,7 @@ def test_a_file_a_run_writes_in_place_that_has_another_name_is_never_opened(tmp_
     from resact_bench.errors import ResumeError
     from resact_bench.training.records import run_status
 
-    run_dir = _killed_run(tmp_path / "runs")
+    run_dir = _killed_run(tmp_path / "my runs")  # a space, so the fix it names must quote its paths
     (run_dir / "replay").mkdir()
     path = run_dir / entry
     if not path.exists():
@@ -302,13 +302,15 @@ def test_a_file_a_run_writes_in_place_that_has_another_name_is_never_opened(tmp_
     message = f"{path} has 2 names (a hard link: another path shares its contents"
     status = run_status(run_dir)
     assert status.state == "broken" and status.has_results and status.reason.startswith(message), status
-    assert f"cp {path} {path}.own && mv {path}.own {path}" in status.reason  # what to do about it
+    fix = re.search(r"\(cp (.+) && mv (.+)\), or move the run directory away$", status.reason)
+    assert fix is not None, status.reason  # what to do about it
     with pytest.raises(ResumeError, match=re.escape(message)):
         resume_checkpoint(run_dir)
-    plan = plan_sweep(["sac_pixel"], ["dmc/cartpole_swingup"], [1], tmp_path / "runs")
+    plan = plan_sweep(["sac_pixel"], ["dmc/cartpole_swingup"], [1], tmp_path / "my runs")
     assert [(run.status, run.reason) for run in plan] == [("broken", status.reason)]
     assert (backup / path.name).read_bytes() == before
-    subprocess.run(f"cp {path} {path}.own && mv {path}.own {path}", shell=True, check=True)  # the fix it names
+    subprocess.run(f"cp {fix[1]} && mv {fix[2]}", shell=True, check=True)  # the fix it names, as written
+    assert (backup / path.name).read_bytes() == before and os.stat(path).st_nlink == 1
     assert run_status(run_dir).state == "resumable"
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shlex
 import stat
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -276,11 +277,12 @@ def shared_file_problem(run_dir: str | os.PathLike) -> str | None:
         except OSError:
             continue  # absent
         if stat.S_ISREG(info.st_mode) and info.st_nlink > 1:
+            own, shared = shlex.quote(f"{path}.own"), shlex.quote(str(path))
             return (
                 f"{path} has {info.st_nlink} names (a hard link: another path shares its contents, as in a `cp -al` "
                 "copy of the run), where a run writes into a file of its own in place: it is never opened, so that "
-                f"running here cannot change the other copy. Give it contents of its own (cp {path} {path}.own && "
-                f"mv {path}.own {path}), or move the run directory away"
+                f"running here cannot change the other copy. Give it contents of its own (cp {shared} {own} && "
+                f"mv {own} {shared}), or move the run directory away"
             )
     return None
 

@@ -382,13 +382,10 @@ def _backend(task: TaskSpec) -> tuple[Callable[[TaskSpec], gym.Env], Callable[[g
     factory = _BACKENDS[task.backend]
     if callable(factory):
         return factory, _BACKEND_METRICS.get(task.backend)
-    before = set(sys.modules)
     try:
         module = importlib.import_module(factory)
     except ImportError as err:
         raise _not_installed(task, err) from err
-    # the ImportErrors its packages keep would keep this call's callers, and the env they make, alive till exit
-    forget_import_error_tracebacks(sys.modules.get(name) for name in set(sys.modules) - before)
     return module.make_env, getattr(module, "EPISODE_METRICS", None)
 
 
@@ -496,8 +493,9 @@ def make(
         )
     task = _resolve(name, overrides, "make", " and previous_step")
 
-    factory, episode_metrics = _backend(task)
+    before = set(sys.modules)
     try:
+        factory, episode_metrics = _backend(task)
         env = factory(task)
     except SimulatorNotInstalledError:
         raise
@@ -507,6 +505,10 @@ def make(
         raise TypeError(
             f"backend {task.backend!r} failed to build {task.name} with kwargs {dict(task.kwargs)}: {err}"
         ) from err
+    finally:
+        # what the backend's module or its factory first imported: the ImportErrors those packages keep would keep
+        # this call's callers, and the env they make, alive till exit
+        forget_import_error_tracebacks(sys.modules.get(module) for module in set(sys.modules) - before)
     env = TimeLimit(env, max_episode_steps=task.episode_env_steps)
     if episode_metrics is not None:
         env = episode_metrics(env)

@@ -3,7 +3,7 @@
 Some packages keep the ImportError of an optional dependency they lack, to raise an install hint later: shimmy (a
 module global, ``GYM_IMPORT_ERROR``, and one ``NotInstallClass`` per missing extra), PyOpenGL (``_IMPORT_ERROR`` when
 its accelerator is absent). Each error's traceback holds the frame it was raised in, and that frame its callers
-(``f_back``), up to the code that first imported the package: through the backend import in
+(``f_back``), up to the code that first imported the package: through the backend (its module or its factory) in
 ``resact_bench.make``, the caller of the first ``make()`` in a process. A frame kept after its function returned keeps
 that function's locals, so the first env a process made was never freed: a test's, or a user's ``main()``'s. Its GL
 context was then finalized at interpreter exit, after EGL's own exit hook had terminated the display: EGL errors

@@ -19,6 +19,15 @@ SCRIPT = textwrap.dedent(
     import gc, sys, weakref
     import resact_bench as rb
 
+    if sys.argv[1] == "mine/cartpole":  # a backend of the user's own, a callable that imports dm_control when called
+        def make_lazily(spec):
+            from resact_bench.envs.backends import dmc
+
+            return dmc.make_env(spec)
+
+        rb.register_backend("mine_lazy", make_lazily)
+        rb.register("mine/cartpole", backend="mine_lazy", kwargs={"domain": "cartpole", "task": "swingup"})
+
     def main():
         env = rb.make(sys.argv[1], image_size=16)
         env.reset(seed=0)
@@ -32,10 +41,10 @@ SCRIPT = textwrap.dedent(
 )
 
 
-@pytest.mark.parametrize("task", FIRST_TASKS)
+@pytest.mark.parametrize("task", [*FIRST_TASKS, "mine/cartpole"])
 def test_the_first_env_a_process_makes_is_freed_when_its_maker_returns(task):
     try:
-        rb.make(task, image_size=16).close()  # its simulator is installed (each process imports it once)
+        rb.make(task if task in FIRST_TASKS else "dmc/cartpole_swingup", image_size=16).close()  # it is installed
     except SimulatorNotInstalledError as err:
         pytest.skip(str(err))
     done = subprocess.run(

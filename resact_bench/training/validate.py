@@ -90,7 +90,9 @@ class Bounds:
 
 
 def declared_bounds(args: Any) -> dict[str, tuple[Bounds, str]]:
-    """``field -> (its Bounds, "an int" or "a number")`` for the fields of ``args``'s dataclass declared with one."""
+    """``field -> (its Bounds, "an int" or "a number")`` for the fields of ``args``'s dataclass declared with one.
+
+    A field declared with two is refused (TypeError): which of them would hold is not what its reader would guess."""
     if not dataclasses.is_dataclass(args):
         return {}
     hints = typing.get_type_hints(type(args), include_extras=True)
@@ -101,7 +103,14 @@ def declared_bounds(args: Any) -> dict[str, tuple[Bounds, str]]:
             continue
         base, *metadata = typing.get_args(hint)
         kind = "an int" if int in (base, *typing.get_args(base)) else "a number"
-        declared.update({field.name: (meta, kind) for meta in metadata if isinstance(meta, Bounds)})
+        bounds = [meta for meta in metadata if isinstance(meta, Bounds)]
+        if len(bounds) > 1:
+            raise TypeError(
+                f"{type(args).__name__}.{field.name} is declared with {len(bounds)} Bounds ({bounds}); declare one, "
+                "with every limit the flag has: Bounds(ge=..., le=...)"
+            )
+        if bounds:
+            declared[field.name] = (bounds[0], kind)
     return declared
 
 

@@ -8,16 +8,18 @@ before its first update, leaves no directory that would block its rerun.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import json
 import os
 import textwrap
+from typing import Annotated
 
 import pytest
 
 from resact_bench.agent_files import AGENTS
 from resact_bench.training.presets import cli
 from resact_bench.training.runlog import run_dir_for
-from resact_bench.training.validate import check_args
+from resact_bench.training.validate import Bounds, check_args, declared_bounds
 
 TASK = "dmc/cartpole_swingup"  # action repeat 8, frame stack 3, largest budget 500K
 
@@ -307,3 +309,23 @@ def test_a_resume_goes_on_with_the_flags_the_run_started_with(agent, tmp_path, m
     assert "its config.json does not record this flag (the run was started by an older commit" in line
     line = refused(Args, [*start, "--resume"], tmp_path, monkeypatch, capsys)  # its default may not be the old code's
     assert line.startswith("--gamma 0.99: a resumed run goes on with the flags it started with"), line
+
+
+def test_a_flag_declared_with_two_ranges_is_refused():
+    """Which of two ``Bounds`` would hold is not what its reader would guess: one per field, every limit in it."""
+
+    @dataclasses.dataclass
+    class TwoRanges:
+        tau: Annotated[float, Bounds(gt=0), Bounds(le=1)] = 0.01
+
+    @dataclasses.dataclass
+    class OneRange:
+        tau: Annotated[float, Bounds(gt=0, le=1)] = 0.01
+        gamma: Annotated[float, Bounds(ge=0, le=1, what="a discount")] = 0.99
+
+    with pytest.raises(TypeError, match=r"TwoRanges.tau is declared with 2 Bounds .*declare one, with every limit"):
+        declared_bounds(TwoRanges())
+    assert declared_bounds(OneRange()) == {
+        "tau": (Bounds(gt=0, le=1), "a number"),
+        "gamma": (Bounds(ge=0, le=1, what="a discount"), "a number"),
+    }

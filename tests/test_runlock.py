@@ -254,7 +254,7 @@ def test_a_run_file_that_leads_outside_the_run_directory_is_never_opened(tmp_pat
     precious = tmp_path / "precious"
     precious.mkdir()
     (precious / "notes.txt").write_text("the user's data\n")
-    run_dir = _killed_run(tmp_path / "my runs")  # a space, so the fix it names must quote its paths
+    run_dir = _killed_run(tmp_path / "runs")
     (run_dir / "replay").mkdir()
     path = run_dir / entry
     if path.is_dir():

@@ -284,3 +284,86 @@ def test_a_log_that_leads_outside_the_out_dir_is_never_appended_to(agents_dir, t
     result = sweep.run_sweep(runs, "local")
     assert result.failed == [] and list(result.returncodes) == ["fake dmc/finger_spin seed 3"]
     assert precious.read_text() == "the user's data\n"
+
+
+# A stand-in agent that waits to be stopped: it notes each SIGINT/SIGTERM it gets, and exits as a stopped agent does.
+STOPPABLE_AGENT = textwrap.dedent("""
+    import argparse, json, os, signal, sys, time
+    from pathlib import Path
+    p = argparse.ArgumentParser()
+    p.add_argument("--env"); p.add_argument("--seed", type=int); p.add_argument("--out-dir")
+    p.add_argument("--resume", action="store_true")
+    a = p.parse_args()
+    d = Path(a.out_dir) / "stoppable" / a.env.replace("/", "__") / f"seed{a.seed}"
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "config.json").write_text("{}")
+    got = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda signum, frame: got.append(signum))
+    (d / "started").write_text("resumed" if a.resume else "new")
+    t0 = time.time()
+    while "STOPPABLE_WAIT" in os.environ and not got and time.time() - t0 < 60:
+        time.sleep(0.02)
+    if got:
+        time.sleep(1.0)  # a second signal, if one is sent, arrives here
+        (d / "signals.json").write_text(json.dumps(got))
+        (d / "evals.jsonl").write_text('{"env_steps": 0}\\n')
+        (d / "checkpoint.pt").write_bytes(b"a checkpoint")  # what a stopped agent leaves: a resumable run
+        sys.exit(128 + got[0])
+    (d / "summary.json").write_text(json.dumps({"finished": True}))
+""")
+
+
+@pytest.mark.parametrize(
+    "signals, to_group",
+    [(["SIGTERM"], False), (["SIGINT"], True), (["SIGINT", "SIGINT"], True)],
+    ids=["kill-the-sweep", "ctrl-c", "ctrl-c-twice"],
+)
+def test_a_stopped_sweep_passes_each_signal_on_once_and_starts_nothing_new(tmp_path, signals, to_group):
+    """`kill <sweep>`, or Ctrl-C in its terminal (the signal reaches the whole foreground process group): each running
+    run gets each signal exactly once (the first stops it at the end of its episode with a checkpoint, a second at
+    once), no new run starts, the sweep exits 128 + the signal's number and names the command that goes on."""
+    import signal as signals_module
+    import subprocess
+    import sys
+    import time
+
+    agents = tmp_path / "agents"
+    agents.mkdir()
+    (agents / "stoppable.py").write_text(STOPPABLE_AGENT)
+    out = tmp_path / "runs"
+    argv = ["sweep", "--agents", "stoppable", "--envs", "dmc/finger_spin", "--seeds", "3", "--jobs", "2"]
+    argv += ["--agents-dir", str(agents), "--out-dir", str(out)]
+    sweeper = subprocess.Popen(
+        [sys.executable, "-m", "resact_bench", *argv],
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal gives a command
+        env={**os.environ, "STOPPABLE_WAIT": "1"},  # its runs wait to be stopped
+    )
+    dirs = [run_dir_for(out.resolve(), "stoppable", "dmc/finger_spin", seed) for seed in (1, 2, 3)]
+    deadline = time.time() + 60
+    while not all((d / "started").exists() for d in dirs[:2]) and time.time() < deadline and sweeper.poll() is None:
+        time.sleep(0.05)
+    for name in signals:
+        signum = getattr(signals_module, name)
+        os.killpg(sweeper.pid, signum) if to_group else sweeper.send_signal(signum)
+        time.sleep(0.3)
+    printed, _ = sweeper.communicate(timeout=60)
+    expected = [getattr(signals_module, name) for name in signals]
+    assert sweeper.returncode == 128 + expected[0], printed
+    assert [json.loads((d / "signals.json").read_text()) for d in dirs[:2]] == [expected, expected], printed
+    assert not dirs[2].exists()  # never started
+    first = signals[0] + (" (Ctrl-C)" if signals[0] == "SIGINT" else "")
+    assert f"{first}: no new run starts (1 not started); passed on to the 2 running" in printed
+    assert f"stopped stoppable dmc/finger_spin seed 1 (exit {128 + expected[0]}, {first})" in printed
+    assert "FAILED" not in printed
+    rerun = printed.splitlines()[-1].strip()
+    assert printed.splitlines()[-2].startswith(
+        f"[sweep] stopped by {first}: 0 ok, 0 failed, 2 stopped with a checkpoint, 1 not started. Rerun the same"
+    )
+    assert rerun == "resact-bench " + " ".join(argv)
+    again = subprocess.run([sys.executable, "-m", "resact_bench", *argv], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert [(d / "started").read_text() for d in dirs] == ["resumed", "resumed", "new"]
+    assert all(json.loads((d / "summary.json").read_text())["finished"] for d in dirs)

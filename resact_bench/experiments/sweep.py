@@ -11,11 +11,13 @@
   ``running``: skipped and never resumed under that process; a ``broken`` one (a ``summary.json`` that cannot be read,
   evaluations without a checkpoint, a file of the run or its log that is a symlink) is skipped and reported with the
   reason.
-- ``launch_local`` (subprocesses, ``--jobs`` at once), ``launch_ray`` (one Ray task per run with its CPU/GPU request;
+- ``launch_local`` (subprocesses, ``--jobs`` at once; SIGINT or SIGTERM to the sweep starts no new run and is passed
+  on once to each running one, which stops at the end of its episode with a checkpoint), ``launch_ray`` (one Ray task per run with its CPU/GPU request;
   fractional GPUs share a device), ``launch_slurm`` (submitit job array; ``--slurm-cluster local|debug`` runs the same
   path without a cluster).
 - ``main``: the command line. A failing run never stops the sweep; it is reported with its log path, and the exit
-  status is 1 if any run failed.
+  status is 1 if any run failed. A local sweep stopped by a signal ends with the command that goes on, exit 130 or
+  143.
 
 Agent flags the sweep does not know (``--total-timesteps 100000``) pass through to every run; hyperparameters stay in
 the agents' ``Args`` (CleanRL's ``benchmark/`` convention): a sweep chooses agents, tasks and seeds.
@@ -25,19 +27,22 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
+import signal
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO, Any
 
 from resact_bench.agent_files import AGENTS_DIR
 from resact_bench.envs import registry as rb
 from resact_bench.errors import UnknownTaskError
 from resact_bench.training.records import entry_kind_problem, run_dir_for, run_status
+from resact_bench.training.stopping import exit_status, signal_name
 
 __all__ = [
     "PlannedRun",
@@ -74,10 +79,14 @@ class PlannedRun:
 
 @dataclass
 class SweepResult:
-    """What happened to each run: return codes by label, and the failures with their log paths."""
+    """What happened to each run: return codes by label, and the failures with their log paths; for a local sweep
+    stopped by a signal, the signal, the runs it stopped (resumable) and those it kept from starting."""
 
     returncodes: dict[str, int] = field(default_factory=dict)
     failed: list[PlannedRun] = field(default_factory=list)
+    signal: int | None = None
+    stopped: list[PlannedRun] = field(default_factory=list)
+    not_started: list[PlannedRun] = field(default_factory=list)
 
 
 def expand_envs(envs: Sequence[str]) -> list[str]:
@@ -201,13 +210,19 @@ def plan_sweep(
     return runs
 
 
-def run_command(command: Sequence[str], log_path: str | os.PathLike) -> int:
-    """Run one agent process, appending its output to ``log_path``; its exit code (picklable for Ray/submitit)."""
+def _open_log(command: Sequence[str], log_path: str | os.PathLike) -> IO[str]:
+    """``log_path`` opened for appending, a line with the time and the command written first."""
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(log_path, "a") as log:
-        log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} $ {' '.join(command)}\n")
-        log.flush()
+    log = open(log_path, "a")  # noqa: SIM115 - the caller closes it when the process ends
+    log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} $ {' '.join(command)}\n")
+    log.flush()
+    return log
+
+
+def run_command(command: Sequence[str], log_path: str | os.PathLike) -> int:
+    """Run one agent process, appending its output to ``log_path``; its exit code (picklable for Ray/submitit)."""
+    with _open_log(command, log_path) as log:
         return subprocess.run(list(command), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL).returncode
 
 
@@ -216,15 +231,18 @@ class _Progress:
 
     def __init__(self, runs: Sequence[PlannedRun], skipped: int):
         self.total, self.skipped = len(runs), skipped
-        self.running = self.done = self.failed = 0
+        self.running = self.done = self.failed = self.stopped = 0
+        self.signals: list[int] = []
+        """The signals the sweep got and passed on (a local sweep's)."""
         self._lock = threading.Lock()
         self._t0 = time.time()
 
     def _line(self, event: str) -> None:
-        pending = self.total - self.running - self.done - self.failed
+        pending = self.total - self.running - self.done - self.failed - self.stopped
         print(
             f"[sweep {time.time() - self._t0:7.0f}s] {self.done}/{self.total} done, {self.running} running, "
-            f"{self.failed} failed, {pending} pending ({self.skipped} skipped: finished earlier, running "
+            f"{self.failed} failed, " + (f"{self.stopped} stopped, " if self.stopped else "") + f"{pending} pending "
+            f"({self.skipped} skipped: finished earlier, running "
             f"elsewhere or broken) | {event}",
             flush=True,
         )
@@ -240,26 +258,93 @@ class _Progress:
             if returncode == 0:
                 self.done += 1
                 self._line(f"finished {run.label}")
+            elif returncode in self.stop_codes:
+                self.stopped += 1
+                self._line(
+                    f"stopped {run.label} (exit {returncode}, {signal_name(returncode - 128)}), log: {run.log_path}"
+                )
             else:
                 self.failed += 1
                 self._line(f"FAILED {run.label} (exit {returncode}), log: {run.log_path}")
 
+    def stopping(self, signum: int, running: Sequence[PlannedRun], not_started: int) -> None:
+        """A signal reached the sweep: say what happens to the runs under way and to those not started."""
+        with self._lock:
+            first = not self.signals
+            self.signals.append(signum)
+            name = signal_name(signum)
+            if first:
+                self._line(
+                    f"{name}: no new run starts ({not_started} not started); passed on to the {len(running)} running "
+                    "(" + "; ".join(r.label for r in running) + "), which stop at the end of their episode with a "
+                    f"checkpoint. A second {name} stops them at once, losing that episode. Rerun the same command "
+                    "to resume them."
+                )
+            else:
+                self._line(f"{name} again: passed on to the {len(running)} running, which stop at once")
+
+    @property
+    def stop_codes(self) -> set[int]:
+        """The exit statuses of a run stopped by a signal the sweep passed on (130, 143)."""
+        return {exit_status(s) for s in self.signals}
+
+
+class _Signals:
+    """SIGINT and SIGTERM, noted while a local sweep runs (and only in the main thread, where handlers can be set):
+    the loop, not the handler, passes them on and prints, so a signal never lands in the middle of a print."""
+
+    def __init__(self) -> None:
+        self.received: list[int] = []
+        self._before: dict[int, Any] = {}
+
+    def __enter__(self) -> _Signals:
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self._before[signum] = signal.signal(signum, lambda signum, _frame: self.received.append(signum))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for signum, handler in self._before.items():
+            signal.signal(signum, handler)
+
 
 def launch_local(runs: Sequence[PlannedRun], jobs: int = 1, progress: _Progress | None = None) -> dict[str, int]:
-    """Run in subprocesses, ``jobs`` at a time."""
+    """Run in subprocesses, ``jobs`` at a time; the exit code of each run started.
+
+    Each run is a session of its own, so a terminal's Ctrl-C or a signal to the sweep's process group reaches the
+    sweep alone, and the sweep passes each SIGINT or SIGTERM on to the running runs exactly once: the first makes them
+    stop at the end of their episode with a checkpoint (a second would stop them at once), and no new run starts.
+    Runs not started are absent from the result."""
     if jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
     progress = progress or _Progress(runs, 0)
-
-    def one(run: PlannedRun) -> int:
-        progress.started(run)
-        code = run_command(run.command, run.log_path)
-        progress.ended(run, code)
-        return code
-
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
-        codes = list(pool.map(one, runs))
-    return {run.label: code for run, code in zip(runs, codes)}
+    pending, live, codes = list(runs), {}, {}
+    with _Signals() as signals:
+        while live or (pending and not progress.signals):
+            while signals.received:
+                signum = signals.received.pop(0)
+                progress.stopping(signum, [run for run, _ in live.values()], len(pending))
+                for process in live:
+                    process.send_signal(signum)
+            while pending and len(live) < jobs and not progress.signals:
+                run = pending.pop(0)
+                progress.started(run)
+                log = _open_log(run.command, run.log_path)
+                process = subprocess.Popen(
+                    list(run.command),
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
+                live[process] = (run, log)
+            for process in [p for p in live if p.poll() is not None]:
+                run, log = live.pop(process)
+                log.close()
+                codes[run.label] = process.returncode
+                progress.ended(run, process.returncode)
+            time.sleep(0.05)
+    return codes
 
 
 def launch_ray(
@@ -365,8 +450,12 @@ def run_sweep(
     progress = _Progress(todo, len(runs) - len(todo))
     launch = launch or {"local": launch_local, "ray": launch_ray, "slurm": launch_slurm}[launcher]
     codes = launch(todo, progress=progress, **options) if todo else {}
-    result = SweepResult(returncodes=codes, failed=[r for r in todo if codes.get(r.label, -1) != 0])
-    return result
+    if not progress.signals:
+        return SweepResult(returncodes=codes, failed=[r for r in todo if codes.get(r.label, -1) != 0])
+    stopped = [r for r in todo if codes.get(r.label) in progress.stop_codes]
+    not_started = [r for r in todo if r.label not in codes]
+    failed = [r for r in todo if r.label in codes and codes[r.label] != 0 and r not in stopped]
+    return SweepResult(codes, failed, progress.signals[0], stopped, not_started)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -456,6 +545,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"[sweep] failed: {run.label} (exit {result.returncodes.get(run.label)}), log: {run.log_path}",
             file=sys.stderr,
         )
+    if result.signal is not None:
+        ok = len(result.returncodes) - len(result.failed) - len(result.stopped)
+        print(
+            f"[sweep] stopped by {signal_name(result.signal)}: {ok} ok, {len(result.failed)} failed, "
+            f"{len(result.stopped)} stopped with a checkpoint, {len(result.not_started)} not started. Rerun the same "
+            "command to resume the stopped runs and start the others:\n  "
+            + shlex.join(["resact-bench", "sweep", *(sys.argv[1:] if argv is None else argv)])
+        )
+        return exit_status(result.signal)
     print(
         f"[sweep] done: {len(result.returncodes) - len(result.failed)} ok, {len(result.failed)} failed, "
         f"{counts['finished']} finished earlier, {counts['running']} running elsewhere, {counts['broken']} broken. "

@@ -12,9 +12,9 @@
   evaluations without a checkpoint, a file of the run or its log that is a symlink) is skipped and reported with the
   reason.
 - ``launch_local`` (subprocesses, ``--jobs`` at once; SIGINT or SIGTERM to the sweep starts no new run and is passed
-  on once to each running one, which stops at the end of its episode with a checkpoint), ``launch_ray`` (one Ray task per run with its CPU/GPU request;
-  fractional GPUs share a device), ``launch_slurm`` (submitit job array; ``--slurm-cluster local|debug`` runs the same
-  path without a cluster).
+  on once to each running one, which stops at the end of its episode with a checkpoint), ``launch_ray`` (one Ray task
+  per run with its CPU/GPU request; fractional GPUs share a device), ``launch_slurm`` (submitit job array;
+  ``--slurm-cluster local|debug`` runs the same path without a cluster).
 - ``main``: the command line. A failing run never stops the sweep; it is reported with its log path, and the exit
   status is 1 if any run failed. A local sweep stopped by a signal ends with the command that goes on, exit 130 or
   143.

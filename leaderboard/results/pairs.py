@@ -4,7 +4,8 @@ Per agent, over its finished runs (seed order): the return at the budget and the
 ``protocol.json`` names one (``figures``, e.g. ``mean_last_3``), each as mean ± sample std (ddof 1, as the leaderboard's
 tables) and run by run; with ``--mean-from STEPS``, the mean of each run's evaluations from STEPS to the budget too. Per
 pair (a baseline and its ``_resact`` twin, each with at least 2 runs), for each figure: the gap of the means, the exact
-Mann-Whitney test and Welch's t-test of +ResAct against its baseline (``scipy.stats``), marked interim while either side
+Mann-Whitney test and Welch's t-test of +ResAct against its baseline, with Welch's 95% interval of the gap of the means
+(``scipy.stats``; where the paper's gap lies against it is its size's test), marked interim while either side
 has fewer finished runs than the protocol's ``plan``; and, where the paper reports the task at the budget (Table 1), its
 two scores, its gap, and whether this campaign's gap at the budget has the paper's direction and what share of its size.
 The leaderboard's IQMs and probabilities of improvement are in ``leaderboard/README.md``.
@@ -46,9 +47,11 @@ def _tests(x: list[float], y: list[float]) -> str:
     one = stats.mannwhitneyu(x, y, alternative="greater", method="exact")
     two = stats.mannwhitneyu(x, y, alternative="two-sided", method="exact")
     welch = stats.ttest_ind(x, y, equal_var=False)
+    low, high = welch.confidence_interval(0.95)
     return (
         f"Mann-Whitney U = {one.statistic:.0f}, p = {one.pvalue:.2f} one-sided, {two.pvalue:.2f} two-sided; "
-        f"Welch t = {welch.statistic:.2f} ({welch.df:.1f} df), p = {welch.pvalue:.3f} two-sided"
+        f"Welch t = {welch.statistic:.2f} ({welch.df:.1f} df), p = {welch.pvalue:.3f} two-sided, 95% interval of the "
+        f"gap [{low:+.1f}, {high:+.1f}]"
     )
 
 

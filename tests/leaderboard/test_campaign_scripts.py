@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "leaderboard" / "results"
@@ -57,6 +58,11 @@ def test_pairs_prints_both_figures_the_tests_and_the_papers_gap(campaign):
     gap = statistics.mean(FINALS["deeprad_resact"]) - statistics.mean(FINALS["deeprad"])
     assert f"deeprad_resact vs deeprad, at 100,000: gap {gap:+.1f}; Mann-Whitney U = 9, p = 0.05 one-sided" in out
     assert f"gap {gap * 0.9:+.1f}" in out  # the secondary figure's gap
+    # Welch's interval by hand: the gap -+ t(0.975, Welch-Satterthwaite df) x its standard error
+    v1, v2 = (statistics.variance(FINALS[a]) / 3 for a in ("deeprad_resact", "deeprad"))
+    df = (v1 + v2) ** 2 / (v1**2 / 2 + v2**2 / 2)
+    half = stats.t.ppf(0.975, df) * (v1 + v2) ** 0.5
+    assert f"two-sided, 95% interval of the gap [{gap - half:+.1f}, {gap + half:+.1f}]" in out
     # the paper's Table 1 at 100K: DeepRAD 703 ± 36, +ResAct 819 ± 44
     assert "DeepRAD 703 ± 36, DeepRAD +ResAct 819 ± 44: gap +116" in out
     assert f"here {gap:+.1f} at 100,000: the paper's direction, {gap / 116:.2f} of its size" in out

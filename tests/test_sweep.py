@@ -367,3 +367,14 @@ def test_a_stopped_sweep_passes_each_signal_on_once_and_starts_nothing_new(tmp_p
     assert again.returncode == 0, again.stdout + again.stderr
     assert [(d / "started").read_text() for d in dirs] == ["resumed", "resumed", "new"]
     assert all(json.loads((d / "summary.json").read_text())["finished"] for d in dirs)
+
+
+def test_a_run_that_cannot_start_is_a_failed_run_and_the_others_go_on(agents_dir, tmp_path, capsys):
+    out = tmp_path / "runs"
+    broken = sweep.plan_sweep(["fake"], ["dmc/finger_spin"], [1], out, agents_dir=agents_dir, python="/no/such/python")
+    fine = sweep.plan_sweep(["fake"], ["dmc/finger_spin"], [2], out, agents_dir=agents_dir)
+    result = sweep.run_sweep(broken + fine, "local", jobs=2)
+    assert [r.seed for r in result.failed] == [1] and result.returncodes == {broken[0].label: -1, fine[0].label: 0}
+    assert re.search(r"FAILED fake dmc/finger_spin seed 1 \(exit -1\), log: .*seed1\.log", capsys.readouterr().out)
+    assert "could not start this run: [Errno 2] No such file or directory" in broken[0].log_path.read_text()
+    assert json.loads((fine[0].run_dir / "summary.json").read_text())["finished"]

@@ -320,30 +320,40 @@ def launch_local(runs: Sequence[PlannedRun], jobs: int = 1, progress: _Progress 
     progress = progress or _Progress(runs, 0)
     pending, live, codes = list(runs), {}, {}
     with _Signals() as signals:
-        while live or (pending and not progress.signals):
-            while signals.received:
-                signum = signals.received.pop(0)
-                progress.stopping(signum, [run for run, _ in live.values()], len(pending))
-                for process in live:
-                    process.send_signal(signum)
-            while pending and len(live) < jobs and not progress.signals:
-                run = pending.pop(0)
-                progress.started(run)
-                log = _open_log(run.command, run.log_path)
-                process = subprocess.Popen(
-                    list(run.command),
-                    stdout=log,
-                    stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL,
-                    start_new_session=True,
-                )
-                live[process] = (run, log)
-            for process in [p for p in live if p.poll() is not None]:
-                run, log = live.pop(process)
-                log.close()
-                codes[run.label] = process.returncode
-                progress.ended(run, process.returncode)
-            time.sleep(0.05)
+        try:
+            while live or (pending and not progress.signals):
+                while signals.received:
+                    signum = signals.received.pop(0)
+                    progress.stopping(signum, list(live.values()), len(pending))
+                    for process in live:
+                        process.send_signal(signum)
+                while pending and len(live) < jobs and not progress.signals:
+                    run = pending.pop(0)
+                    progress.started(run)
+                    with _open_log(run.command, run.log_path) as log:  # the child keeps its own copy
+                        try:
+                            process = subprocess.Popen(
+                                list(run.command),
+                                stdout=log,
+                                stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL,
+                                start_new_session=True,
+                            )
+                        except OSError as err:  # a run that cannot start is a failed run, as one that exits 1
+                            log.write(f"[sweep] could not start this run: {err}\n")
+                            codes[run.label] = -1
+                            progress.ended(run, -1)
+                            continue
+                    live[process] = run
+                for process in [p for p in live if p.poll() is not None]:
+                    run = live.pop(process)
+                    codes[run.label] = process.returncode
+                    progress.ended(run, process.returncode)
+                time.sleep(0.05)
+        except BaseException:
+            for process in live:  # the sweep itself failed: its runs stop as at a SIGTERM, not orphaned mid-episode
+                process.terminate()
+            raise
     return codes
 
 

@@ -214,7 +214,7 @@ def _open_log(command: Sequence[str], log_path: str | os.PathLike) -> IO[str]:
     """``log_path`` opened for appending, a line with the time and the command written first."""
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    log = open(log_path, "a")  # noqa: SIM115 - the caller closes it when the process ends
+    log = open(log_path, "a")  # noqa: SIM115 - returned open; callers use it in a with block
     log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} $ {' '.join(command)}\n")
     log.flush()
     return log

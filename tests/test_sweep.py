@@ -301,6 +301,7 @@ STOPPABLE_AGENT = textwrap.dedent("""
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda signum, frame: got.append(signum))
     (d / "started").write_text("resumed" if a.resume else "new")
+    (d / "blocked.json").write_text(json.dumps(sorted(int(s) for s in signal.pthread_sigmask(signal.SIG_BLOCK, []))))
     t0 = time.time()
     while "STOPPABLE_WAIT" in os.environ and not got and time.time() - t0 < 60:
         time.sleep(0.02)
@@ -315,24 +316,35 @@ STOPPABLE_AGENT = textwrap.dedent("""
 
 
 @pytest.mark.parametrize(
-    "signals, to_group",
-    [(["SIGTERM"], False), (["SIGINT"], True), (["SIGINT", "SIGINT"], True)],
-    ids=["kill-the-sweep", "ctrl-c", "ctrl-c-twice"],
+    "launcher, signals, to_group",
+    [
+        ("local", ["SIGTERM"], False),
+        ("local", ["SIGINT"], True),
+        ("local", ["SIGINT", "SIGINT"], True),
+        ("ray", ["SIGTERM"], False),
+        ("ray", ["SIGINT", "SIGINT"], True),
+    ],
+    ids=["kill-the-sweep", "ctrl-c", "ctrl-c-twice", "ray-kill-the-sweep", "ray-ctrl-c-twice"],
 )
-def test_a_stopped_sweep_passes_each_signal_on_once_and_starts_nothing_new(tmp_path, signals, to_group):
+def test_a_stopped_sweep_passes_each_signal_on_once_and_starts_nothing_new(tmp_path, launcher, signals, to_group):
     """`kill <sweep>`, or Ctrl-C in its terminal (the signal reaches the whole foreground process group): each running
     run gets each signal exactly once (the first stops it at the end of its episode with a checkpoint, a second at
-    once), no new run starts, the sweep exits 128 + the signal's number and names the command that goes on."""
+    once), no new run starts, the sweep exits 128 + the signal's number and names the command that goes on. A Ray
+    sweep cancels its tasks instead: the queued one never starts, the running ones' agents get SIGTERM (one for each
+    signal); each agent starts with no signal blocked (a Ray worker blocks SIGINT, and a child inherits that)."""
     import signal as signals_module
     import subprocess
     import sys
     import time
 
+    if launcher == "ray":
+        pytest.importorskip("ray")
     agents = tmp_path / "agents"
     agents.mkdir()
     (agents / "stoppable.py").write_text(STOPPABLE_AGENT)
     out = tmp_path / "runs"
-    argv = ["sweep", "--agents", "stoppable", "--envs", "dmc/finger_spin", "--seeds", "3", "--jobs", "2"]
+    argv = ["sweep", "--agents", "stoppable", "--envs", "dmc/finger_spin", "--seeds", "3"]
+    argv += ["--jobs", "2"] if launcher == "local" else ["--launcher", "ray", "--num-cpus", "2", "--cpus-per-run", "1"]
     argv += ["--agents-dir", str(agents), "--out-dir", str(out)]
     sweeper = subprocess.Popen(
         [sys.executable, "-m", "resact_bench", *argv],
@@ -351,19 +363,26 @@ def test_a_stopped_sweep_passes_each_signal_on_once_and_starts_nothing_new(tmp_p
         time.sleep(0.3)
     printed, _ = sweeper.communicate(timeout=60)
     expected = [getattr(signals_module, name) for name in signals]
+    passed_on = expected if launcher == "local" else [signals_module.SIGTERM] * len(expected)
     assert sweeper.returncode == 128 + expected[0], printed
-    assert [json.loads((d / "signals.json").read_text()) for d in dirs[:2]] == [expected, expected], printed
+    assert [json.loads((d / "signals.json").read_text()) for d in dirs[:2]] == [passed_on, passed_on], printed
+    assert [json.loads((d / "blocked.json").read_text()) for d in dirs[:2]] == [[], []]
     assert not dirs[2].exists()  # never started
     first = signals[0] + (" (Ctrl-C)" if signals[0] == "SIGINT" else "")
-    assert f"{first}: no new run starts (1 not started); passed on to the 2 running" in printed
-    assert f"stopped stoppable dmc/finger_spin seed 1 (exit {128 + expected[0]}, {first})" in printed
+    if launcher == "local":
+        assert f"{first}: no new run starts (1 not started); passed on to the 2 running" in printed
+    else:
+        assert f"{first}: Ray cancels the 3 runs it holds: those still queued never start" in printed
+        assert "not started: stoppable dmc/finger_spin seed 3" in printed
+    stopped_by = signals[0] if launcher == "local" else "SIGTERM"
+    assert f"stopped stoppable dmc/finger_spin seed 1 (exit {128 + passed_on[0]}, {stopped_by}" in printed
     assert "FAILED" not in printed
     rerun = printed.splitlines()[-1].strip()
     assert printed.splitlines()[-2].startswith(
         f"[sweep] stopped by {first}: 0 ok, 0 failed, 2 stopped with a checkpoint, 1 not started. Rerun the same"
     )
     assert rerun == "resact-bench " + " ".join(argv)
-    again = subprocess.run([sys.executable, "-m", "resact_bench", *argv], capture_output=True, text=True, timeout=60)
+    again = subprocess.run([sys.executable, "-m", "resact_bench", *argv], capture_output=True, text=True, timeout=120)
     assert again.returncode == 0, again.stdout + again.stderr
     assert [(d / "started").read_text() for d in dirs] == ["resumed", "resumed", "new"]
     assert all(json.loads((d / "summary.json").read_text())["finished"] for d in dirs)

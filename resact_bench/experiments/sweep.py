@@ -13,11 +13,12 @@
   reason.
 - ``launch_local`` (subprocesses, ``--jobs`` at once; SIGINT or SIGTERM to the sweep starts no new run and is passed
   on once to each running one, which stops at the end of its episode with a checkpoint), ``launch_ray`` (one Ray task
-  per run with its CPU/GPU request; fractional GPUs share a device), ``launch_slurm`` (submitit job array;
+  per run with its CPU/GPU request; fractional GPUs share a device; SIGINT or SIGTERM cancels the tasks: a queued run
+  never starts, a running one's agent gets SIGTERM from ``run_command``), ``launch_slurm`` (submitit job array;
   ``--slurm-cluster local|debug`` runs the same path without a cluster).
 - ``main``: the command line. A failing run never stops the sweep; it is reported with its log path, and the exit
-  status is 1 if any run failed. A local sweep stopped by a signal ends with the command that goes on, exit 130 or
-  143.
+  status is 1 if any run failed. A local or Ray sweep stopped by a signal ends with the command that goes on, exit 130
+  or 143.
 
 Agent flags the sweep does not know (``--total-timesteps 100000``) pass through to every run; hyperparameters stay in
 the agents' ``Args`` (CleanRL's ``benchmark/`` convention): a sweep chooses agents, tasks and seeds.
@@ -42,7 +43,7 @@ from resact_bench.agent_files import AGENTS_DIR
 from resact_bench.envs import registry as rb
 from resact_bench.errors import UnknownTaskError
 from resact_bench.training.records import entry_kind_problem, run_dir_for, run_status
-from resact_bench.training.stopping import exit_status, signal_name
+from resact_bench.training.stopping import SIGNALS, exit_status, signal_name
 
 __all__ = [
     "PlannedRun",
@@ -79,7 +80,7 @@ class PlannedRun:
 
 @dataclass
 class SweepResult:
-    """What happened to each run: return codes by label, and the failures with their log paths; for a local sweep
+    """What happened to each run: return codes by label, and the failures with their log paths; for a local or Ray sweep
     stopped by a signal, the signal, the runs it stopped (resumable) and those it kept from starting."""
 
     returncodes: dict[str, int] = field(default_factory=dict)
@@ -220,10 +221,35 @@ def _open_log(command: Sequence[str], log_path: str | os.PathLike) -> IO[str]:
     return log
 
 
+def _start_agent(command: Sequence[str], log: IO[str]) -> subprocess.Popen:
+    """The agent's process, in a session of its own (a terminal's Ctrl-C reaches its launcher, which passes it on once)
+    and with SIGINT and SIGTERM unblocked: a Ray worker runs its tasks with SIGINT blocked, and a child inherits the
+    mask, so an agent started there would never see a SIGINT and stop with a checkpoint."""
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, SIGNALS)
+    try:
+        return subprocess.Popen(
+            list(command), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+        )
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+
+
 def run_command(command: Sequence[str], log_path: str | os.PathLike) -> int:
-    """Run one agent process, appending its output to ``log_path``; its exit code (picklable for Ray/submitit)."""
+    """Run one agent process, appending its output to ``log_path``; its exit code (picklable for Ray/submitit).
+
+    A KeyboardInterrupt while it runs (how Ray cancels a running task, which a stopped Ray sweep does) is passed on to
+    the agent as SIGTERM and the wait goes on: the agent stops at the end of its episode with a checkpoint (at a second,
+    at once) and exits 143, which is returned as any exit status."""
     with _open_log(command, log_path) as log:
-        return subprocess.run(list(command), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL).returncode
+        process = _start_agent(command, log)
+    while True:
+        try:
+            while process.poll() is None:
+                time.sleep(0.1)  # not wait(): Ray's KeyboardInterrupt lands only between Python bytecodes
+            return process.returncode
+        except KeyboardInterrupt:
+            process.send_signal(signal.SIGTERM)
 
 
 class _Progress:
@@ -233,7 +259,9 @@ class _Progress:
         self.total, self.skipped = len(runs), skipped
         self.running = self.done = self.failed = self.stopped = 0
         self.signals: list[int] = []
-        """The signals the sweep got and passed on (a local sweep's)."""
+        """The signals the sweep got (a local or a Ray sweep's)."""
+        self.passed_on: list[int] = []
+        """The signals its runs got from it in turn: the same for a local sweep; SIGTERM for a Ray sweep's."""
         self._lock = threading.Lock()
         self._t0 = time.time()
 
@@ -272,6 +300,7 @@ class _Progress:
         with self._lock:
             first = not self.signals
             self.signals.append(signum)
+            self.passed_on.append(signum)
             name = signal_name(signum)
             if first:
                 self._line(
@@ -283,10 +312,32 @@ class _Progress:
             else:
                 self._line(f"{name} again: passed on to the {len(running)} running, which stop at once")
 
+    def cancelling(self, signum: int, held: int) -> None:
+        """A signal reached a Ray sweep: Ray cancels the runs it holds, queued or running (which it does not say)."""
+        with self._lock:
+            first = not self.signals
+            self.signals.append(signum)
+            self.passed_on.append(signal.SIGTERM)
+            name = signal_name(signum)
+            if first:
+                self._line(
+                    f"{name}: Ray cancels the {held} runs it holds: those still queued never start, those running "
+                    "get SIGTERM and stop at the end of their episode with a checkpoint. A second "
+                    f"{name} stops them at once, losing that episode. Rerun the same command to resume them."
+                )
+            else:
+                self._line(f"{name} again: the {held} runs Ray still holds get SIGTERM again and stop at once")
+
+    def not_started(self, run: PlannedRun) -> None:
+        """A run that was queued (counted as running) and is cancelled before it started."""
+        with self._lock:
+            self.running -= 1
+            self._line(f"not started: {run.label}")
+
     @property
     def stop_codes(self) -> set[int]:
         """The exit statuses of a run stopped by a signal the sweep passed on (130, 143)."""
-        return {exit_status(s) for s in self.signals}
+        return {exit_status(s) for s in self.passed_on}
 
 
 class _Signals:
@@ -299,7 +350,7 @@ class _Signals:
 
     def __enter__(self) -> _Signals:
         if threading.current_thread() is threading.main_thread():
-            for signum in (signal.SIGINT, signal.SIGTERM):
+            for signum in SIGNALS:
                 self._before[signum] = signal.signal(signum, lambda signum, _frame: self.received.append(signum))
         return self
 
@@ -332,13 +383,7 @@ def launch_local(runs: Sequence[PlannedRun], jobs: int = 1, progress: _Progress 
                     progress.started(run)
                     with _open_log(run.command, run.log_path) as log:  # the child keeps its own copy
                         try:
-                            process = subprocess.Popen(
-                                list(run.command),
-                                stdout=log,
-                                stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL,
-                                start_new_session=True,
-                            )
+                            process = _start_agent(run.command, log)
                         except OSError as err:  # a run that cannot start is a failed run, as one that exits 1
                             log.write(f"[sweep] could not start this run: {err}\n")
                             codes[run.label] = -1
@@ -389,16 +434,25 @@ def launch_ray(
             progress.started(run)  # queued with Ray; it schedules them as resources free up
         codes: dict[str, int] = {}
         pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            run = refs[ready[0]]
-            try:
-                code = ray.get(ready[0])
-            except ray.exceptions.RayError as err:  # the worker died: report it as a failed run
-                print(f"[sweep] Ray error for {run.label}: {err}", file=sys.stderr)
-                code = -1
-            codes[run.label] = code
-            progress.ended(run, code)
+        with _Signals() as signals:  # set after ray.init, whose own SIGTERM handler ends the driver at once
+            while pending:
+                while signals.received:  # cancel: a queued run never starts, a running one's agent gets SIGTERM
+                    progress.cancelling(signals.received.pop(0), len(pending))
+                    for ref in pending:
+                        ray.cancel(ref)
+                ready, pending = ray.wait(pending, num_returns=1, timeout=0.2)
+                for ref in ready:
+                    run = refs[ref]
+                    try:
+                        code = ray.get(ref)
+                    except ray.exceptions.TaskCancelledError:
+                        progress.not_started(run)
+                        continue
+                    except ray.exceptions.RayError as err:  # the worker died: report it as a failed run
+                        print(f"[sweep] Ray error for {run.label}: {err}", file=sys.stderr)
+                        code = -1
+                    codes[run.label] = code
+                    progress.ended(run, code)
         return codes
     finally:
         if started_here:

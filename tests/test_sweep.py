@@ -303,7 +303,8 @@ STOPPABLE_AGENT = textwrap.dedent("""
     (d / "started").write_text("resumed" if a.resume else "new")
     (d / "blocked.json").write_text(json.dumps(sorted(int(s) for s in signal.pthread_sigmask(signal.SIG_BLOCK, []))))
     t0 = time.time()
-    while "STOPPABLE_WAIT" in os.environ and not got and time.time() - t0 < 60:
+    release = Path(a.out_dir) / "release"  # a test's way to let a run finish as if never signalled
+    while "STOPPABLE_WAIT" in os.environ and not got and time.time() - t0 < 60 and not release.exists():
         time.sleep(0.02)
     if got:
         time.sleep(1.0)  # a second signal, if one is sent, arrives here
@@ -385,6 +386,50 @@ def test_a_stopped_sweep_passes_each_signal_on_once_and_starts_nothing_new(tmp_p
     again = subprocess.run([sys.executable, "-m", "resact_bench", *argv], capture_output=True, text=True, timeout=120)
     assert again.returncode == 0, again.stdout + again.stderr
     assert [(d / "started").read_text() for d in dirs] == ["resumed", "resumed", "new"]
+    assert all(json.loads((d / "summary.json").read_text())["finished"] for d in dirs)
+
+
+def test_a_signal_to_a_slurm_sweep_ends_its_wait_and_leaves_the_jobs_to_the_cluster(tmp_path):
+    """A SLURM job is the cluster's, not the terminal's: SIGTERM (or Ctrl-C) to the sweep stops its waiting, with each
+    unfinished run's job id and the scancel that stops them, exit 143; the jobs go on (here: submitit's local
+    executor) and finish on their own. It was: a KeyboardInterrupt traceback, or for SIGTERM a silent death."""
+    import subprocess
+    import sys
+    import time
+
+    pytest.importorskip("submitit")
+    agents = tmp_path / "agents"
+    agents.mkdir()
+    (agents / "stoppable.py").write_text(STOPPABLE_AGENT)
+    out = tmp_path / "runs"
+    argv = ["sweep", "--agents", "stoppable", "--envs", "dmc/finger_spin", "--seeds", "2", "--launcher", "slurm"]
+    argv += ["--slurm-cluster", "local", "--agents-dir", str(agents), "--out-dir", str(out)]
+    printed_to = tmp_path / "sweep.out"  # a file, not a pipe: the local executor's jobs, left running, hold it open
+    with open(printed_to, "w") as stdout:
+        sweeper = subprocess.Popen(
+            [sys.executable, "-m", "resact_bench", *argv],
+            stdout=stdout,
+            start_new_session=True,
+            env={**os.environ, "STOPPABLE_WAIT": "1"},
+        )
+    dirs = [run_dir_for(out.resolve(), "stoppable", "dmc/finger_spin", seed) for seed in (1, 2)]
+    deadline = time.time() + 60
+    while not all((d / "started").exists() for d in dirs) and time.time() < deadline and sweeper.poll() is None:
+        time.sleep(0.05)
+    sweeper.terminate()
+    sweeper.wait(timeout=60)
+    printed = printed_to.read_text()
+    assert sweeper.returncode == 143, printed
+    job_ids = re.findall(r"stoppable dmc/finger_spin seed \d: job (\S+?)[;)]", printed)
+    assert len(job_ids) == 2, printed
+    assert f"Follow them with squeue; stop them with: scancel {' '.join(job_ids)}" in printed
+    assert "[sweep] stopped waiting by SIGTERM: 0 ok, 0 failed, 2 left to SLURM" in printed
+    assert printed.splitlines()[-1].strip() == "resact-bench " + " ".join(argv)
+    assert not any((d / "signals.json").exists() for d in dirs)  # the jobs were not signalled
+    (out / "release").write_text("")
+    deadline = time.time() + 60
+    while not all((d / "summary.json").exists() for d in dirs) and time.time() < deadline:
+        time.sleep(0.1)
     assert all(json.loads((d / "summary.json").read_text())["finished"] for d in dirs)
 
 

@@ -15,10 +15,10 @@
   on once to each running one, which stops at the end of its episode with a checkpoint), ``launch_ray`` (one Ray task
   per run with its CPU/GPU request; fractional GPUs share a device; SIGINT or SIGTERM cancels the tasks: a queued run
   never starts, a running one's agent gets SIGTERM from ``run_command``), ``launch_slurm`` (submitit job array;
-  ``--slurm-cluster local|debug`` runs the same path without a cluster).
+  ``--slurm-cluster local|debug`` runs the same path without a cluster; a signal ends the wait, not the jobs, which
+  are the cluster's: it names them and the ``scancel`` that stops them).
 - ``main``: the command line. A failing run never stops the sweep; it is reported with its log path, and the exit
-  status is 1 if any run failed. A local or Ray sweep stopped by a signal ends with the command that goes on, exit 130
-  or 143.
+  status is 1 if any run failed. A sweep stopped by a signal ends with the command that goes on, exit 130 or 143.
 
 Agent flags the sweep does not know (``--total-timesteps 100000``) pass through to every run; hyperparameters stay in
 the agents' ``Args`` (CleanRL's ``benchmark/`` convention): a sweep chooses agents, tasks and seeds.
@@ -88,6 +88,8 @@ class SweepResult:
     signal: int | None = None
     stopped: list[PlannedRun] = field(default_factory=list)
     not_started: list[PlannedRun] = field(default_factory=list)
+    left: list[PlannedRun] = field(default_factory=list)
+    """A SLURM sweep's: the runs whose jobs go on under SLURM after the sweep stopped waiting for them."""
 
 
 def expand_envs(envs: Sequence[str]) -> list[str]:
@@ -262,6 +264,8 @@ class _Progress:
         """The signals the sweep got (a local or a Ray sweep's)."""
         self.passed_on: list[int] = []
         """The signals its runs got from it in turn: the same for a local sweep; SIGTERM for a Ray sweep's."""
+        self.left: list[PlannedRun] = []
+        """The runs a SLURM sweep stopped waiting for, which go on under SLURM."""
         self._lock = threading.Lock()
         self._t0 = time.time()
 
@@ -327,6 +331,17 @@ class _Progress:
                 )
             else:
                 self._line(f"{name} again: the {held} runs Ray still holds get SIGTERM again and stop at once")
+
+    def left_to_cluster(self, signum: int, jobs: dict[str, PlannedRun]) -> None:
+        """A signal reached a SLURM sweep: it stops waiting; the jobs not finished, by job id, go on under SLURM."""
+        with self._lock:
+            self.signals.append(signum)
+            self.left = list(jobs.values())
+            self._line(
+                f"{signal_name(signum)}: the sweep stops waiting; its {len(jobs)} jobs not finished go on under SLURM "
+                "(" + "; ".join(f"{run.label}: job {job_id}" for job_id, run in jobs.items()) + "). "
+                f"Follow them with squeue; stop them with: scancel {' '.join(jobs)}"
+            )
 
     def not_started(self, run: PlannedRun) -> None:
         """A run that was queued (counted as running) and is cancelled before it started."""
@@ -495,14 +510,24 @@ def launch_slurm(
     for run in runs:
         progress.started(run)
     codes: dict[str, int] = {}
-    for run, job in zip(runs, jobs):
-        try:
-            code = job.result()
-        except Exception as err:  # noqa: BLE001 - submitit re-raises whatever killed the job; keep the sweep going
-            print(f"[sweep] job {job.job_id} for {run.label} failed: {err}", file=sys.stderr)
-            code = -1
-        codes[run.label] = code
-        progress.ended(run, code)
+    waiting = dict(zip(jobs, runs))
+    with _Signals() as signals:  # the jobs are the cluster's: a signal to the sweep ends its wait, not the jobs
+        while waiting and not signals.received:
+            for job in list(waiting):
+                try:
+                    if not job.done():  # submitit's debug executor runs the job here
+                        continue
+                    code = job.result()
+                except Exception as err:  # noqa: BLE001 - submitit re-raises whatever killed the job; keep going
+                    print(f"[sweep] job {job.job_id} for {waiting[job].label} failed: {err}", file=sys.stderr)
+                    code = -1
+                run = waiting.pop(job)
+                codes[run.label] = code
+                progress.ended(run, code)
+            if waiting:
+                time.sleep(0.5)
+        if signals.received:
+            progress.left_to_cluster(signals.received[0], {job.job_id: run for job, run in waiting.items()})
     return codes
 
 
@@ -517,9 +542,9 @@ def run_sweep(
     if not progress.signals:
         return SweepResult(returncodes=codes, failed=[r for r in todo if codes.get(r.label, -1) != 0])
     stopped = [r for r in todo if codes.get(r.label) in progress.stop_codes]
-    not_started = [r for r in todo if r.label not in codes]
+    not_started = [r for r in todo if r.label not in codes and r not in progress.left]
     failed = [r for r in todo if r.label in codes and codes[r.label] != 0 and r not in stopped]
-    return SweepResult(codes, failed, progress.signals[0], stopped, not_started)
+    return SweepResult(codes, failed, progress.signals[0], stopped, not_started, progress.left)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -604,18 +629,26 @@ def main(argv: Sequence[str] | None = None) -> int:
             "cluster": args.slurm_cluster,
         }
     result = run_sweep(runs, args.launcher, **options)
+    again = shlex.join(["resact-bench", "sweep", *(sys.argv[1:] if argv is None else argv)])
     for run in result.failed:
         print(
             f"[sweep] failed: {run.label} (exit {result.returncodes.get(run.label)}), log: {run.log_path}",
             file=sys.stderr,
         )
+    if result.left:
+        print(
+            f"[sweep] stopped waiting by {signal_name(result.signal)}: {len(result.returncodes) - len(result.failed)} "
+            f"ok, {len(result.failed)} failed, {len(result.left)} left to SLURM (above: their job ids, and the scancel "
+            "that stops them). Once they have ended, the same command resumes or starts whatever did not finish:\n  "
+            + again
+        )
+        return exit_status(result.signal)
     if result.signal is not None:
         ok = len(result.returncodes) - len(result.failed) - len(result.stopped)
         print(
             f"[sweep] stopped by {signal_name(result.signal)}: {ok} ok, {len(result.failed)} failed, "
             f"{len(result.stopped)} stopped with a checkpoint, {len(result.not_started)} not started. Rerun the same "
-            "command to resume the stopped runs and start the others:\n  "
-            + shlex.join(["resact-bench", "sweep", *(sys.argv[1:] if argv is None else argv)])
+            f"command to resume the stopped runs and start the others:\n  {again}"
         )
         return exit_status(result.signal)
     print(

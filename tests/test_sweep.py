@@ -307,7 +307,10 @@ STOPPABLE_AGENT = textwrap.dedent("""
     while "STOPPABLE_WAIT" in os.environ and not got and time.time() - t0 < 60 and not release.exists():
         time.sleep(0.02)
     if got:
-        time.sleep(1.0)  # a second signal, if one is sent, arrives here
+        t1 = time.time()  # the signals the test sends (STOPPABLE_WAIT of them) arrive here, and any extra one
+        while len(got) < int(os.environ["STOPPABLE_WAIT"]) and time.time() - t1 < 20:
+            time.sleep(0.02)
+        time.sleep(0.5)
         (d / "signals.json").write_text(json.dumps(got))
         (d / "evals.jsonl").write_text('{"env_steps": 0}\\n')
         (d / "checkpoint.pt").write_bytes(b"a checkpoint")  # what a stopped agent leaves: a resumable run
@@ -352,7 +355,7 @@ def test_a_stopped_sweep_passes_each_signal_on_once_and_starts_nothing_new(tmp_p
         stdout=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group, as a terminal gives a command
-        env={**os.environ, "STOPPABLE_WAIT": "1"},  # its runs wait to be stopped
+        env={**os.environ, "STOPPABLE_WAIT": str(len(signals))},  # its runs wait for the signals, however slow
     )
     dirs = [run_dir_for(out.resolve(), "stoppable", "dmc/finger_spin", seed) for seed in (1, 2, 3)]
     deadline = time.time() + 60

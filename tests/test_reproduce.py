@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import json
 import re
+import shlex
 
 import pytest
 
@@ -152,3 +153,18 @@ def test_a_tiny_reproduction_runs_skips_on_rerun_and_writes_its_leaderboard(caps
     capsys.readouterr()
     assert main(argv) == 0
     assert "1 finished (skipped)" in capsys.readouterr().out
+
+
+def test_a_stopped_reproduction_writes_no_leaderboard_and_names_the_command_that_goes_on(capsys, tmp_path, monkeypatch):
+    """Ctrl-C (or SIGTERM) stops the sweep with its runs resumable; reproduce then says how to go on, in its own
+    terms (the sweep's command would not write the leaderboard at the end), and passes the sweep's exit status on."""
+    from resact_bench.experiments import sweep
+
+    monkeypatch.setattr(sweep, "main", lambda argv: 130)  # what a sweep stopped by Ctrl-C returns
+    argv = ["table1", "--agents", "sac_pixel", "--tasks", "dmc/cartpole_swingup", "--seeds", "1", "--budget", "32"]
+    argv += ["--out-dir", str(tmp_path / "my runs"), *TINY]
+    assert main(argv) == 130
+    out = capsys.readouterr().out
+    assert "[reproduce] stopped before its runs were done" in out and "no leaderboard written" in out
+    assert out.splitlines()[-1].strip() == "resact-bench reproduce " + shlex.join(argv)  # a path with a space
+    assert not (tmp_path / "my runs" / "leaderboard.md").exists()

@@ -9,6 +9,7 @@ leaderboard reads every smaller budget from the same runs). Each cell's settings
 task tables' (action repeat, image size, frame stack, episode length, camera). The runs go through
 ``resact-bench sweep`` (``--launcher``, ``--jobs``, ``--gpus-per-run`` ... and any agent flag pass through to it, so a
 rerun skips finished runs and resumes unfinished ones); when they are done the leaderboard is written beside them.
+A sweep stopped by Ctrl-C or SIGTERM writes none and ends with the ``reproduce`` command that goes on.
 
 ``--dry-run`` prints the runs and an estimate of their cost: updates per run (one per agent step from the warm-up's
 end on, ``--learning-starts``, as a run counts them: ``training.budget.LearningStart``), times the seconds per update
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shlex
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,6 +31,7 @@ from resact_bench.agent_files import AGENTS
 from resact_bench.envs import registry as rb
 from resact_bench.errors import UnknownTaskError
 from resact_bench.training.budget import LearningStart
+from resact_bench.training.stopping import SIGNALS, exit_status
 
 __all__ = ["PaperTable", "TABLES", "plan", "Plan", "main"]
 
@@ -262,6 +265,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return sweep.main(sweep_argv)
     code = sweep.main(sweep_argv)
+    if code in {exit_status(signum) for signum in SIGNALS}:  # stopped: the runs are not done, the board can wait
+        print(
+            "[reproduce] stopped before its runs were done (the sweep's lines above say what became of each); no "
+            "leaderboard written. The same command resumes the stopped runs, starts the others, then writes it:\n  "
+            + shlex.join(["resact-bench", "reproduce", *(sys.argv[1:] if argv is None else argv)])
+        )
+        return code
     board = out_dir / "leaderboard.md"
     written = leaderboard_main([str(out_dir), "--out", str(board)])
     print(f"[reproduce] leaderboard: {board}" + ("" if written == 0 else " (with input problems, see above)"))

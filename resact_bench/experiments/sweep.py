@@ -80,8 +80,8 @@ class PlannedRun:
 
 @dataclass
 class SweepResult:
-    """What happened to each run: return codes by label, and the failures with their log paths; for a local or Ray sweep
-    stopped by a signal, the signal, the runs it stopped (resumable) and those it kept from starting."""
+    """What happened to each run: return codes by label, and the failures with their log paths; for a sweep stopped by
+    a signal, the signal, the runs it stopped (resumable), those it kept from starting and those left to SLURM."""
 
     returncodes: dict[str, int] = field(default_factory=dict)
     failed: list[PlannedRun] = field(default_factory=list)

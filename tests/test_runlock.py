@@ -17,7 +17,7 @@ from resact_bench.experiments.sweep import main as sweep_main
 from resact_bench.experiments.sweep import plan_sweep, run_sweep
 from resact_bench.training.checkpoint import resume_checkpoint
 from resact_bench.training.evaluate import EvalResult
-from resact_bench.training.runlock import LOCK_NAME, lock_run_dir, run_dir_holder
+from resact_bench.training.runlock import LOCK_NAME, lock_file_problem, lock_run_dir, run_dir_holder
 from resact_bench.training.runlog import RunLogger, read_evals, run_dir_for
 from tests.conftest import REPO
 
@@ -147,7 +147,6 @@ def test_one_process_shares_its_lock_and_releases_it_with_the_last_user(tmp_path
 
 def test_a_symlinked_lock_is_refused_and_its_target_untouched(tmp_path):
     from resact_bench.errors import UnsafeLockFileError
-    from resact_bench.training.runlock import lock_file_problem
 
     target = tmp_path / "precious.txt"
     target.write_text("the user's data\n")
@@ -165,7 +164,7 @@ def test_a_symlinked_lock_is_refused_and_its_target_untouched(tmp_path):
     assert target.read_text() == "the user's data\n"
 
 
-@pytest.mark.parametrize("kind", ["fifo", "hard link"])
+@pytest.mark.parametrize("kind", ["fifo", "hard link", "folder"])
 def test_a_lock_that_is_no_regular_file_of_its_own_is_refused_without_waiting(tmp_path, kind):
     from resact_bench.errors import UnsafeLockFileError
 
@@ -173,14 +172,21 @@ def test_a_lock_that_is_no_regular_file_of_its_own_is_refused_without_waiting(tm
     run_dir.mkdir()
     if kind == "fifo":
         os.mkfifo(run_dir / LOCK_NAME)  # a reader would wait forever for a writer
+    elif kind == "folder":
+        (run_dir / LOCK_NAME).mkdir()
     else:
         (tmp_path / "other.txt").write_text("keep\n")
         os.link(tmp_path / "other.txt", run_dir / LOCK_NAME)
-    what = "not a regular file (a FIFO, device or socket)" if kind == "fifo" else "a hard link to another file"
-    with pytest.raises(UnsafeLockFileError, match=re.escape(f"{run_dir / LOCK_NAME} is {what}")):
+    what = {
+        "fifo": "not a regular file (a FIFO, device or socket)",
+        "hard link": "a hard link to another file",
+        "folder": "a folder",
+    }[kind]
+    with pytest.raises(UnsafeLockFileError, match=re.escape(f"{run_dir / LOCK_NAME} is {what}, not the regular")):
         lock_run_dir(run_dir)
+    assert lock_file_problem(run_dir).startswith(f"{run_dir / LOCK_NAME} is {what}, not the regular")
     assert run_dir_holder(run_dir) is None
-    if kind != "fifo":
+    if kind == "hard link":
         assert (tmp_path / "other.txt").read_text() == "keep\n"
 
 

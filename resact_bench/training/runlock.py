@@ -64,15 +64,18 @@ def _open_lock(path: Path, flags: int) -> int:
     except OSError:
         if path.is_symlink():
             raise _unsafe(path, f"a symlink (to {os.readlink(path)})") from None
+        if path.is_dir():  # opened for writing: IsADirectoryError, which named neither the lock nor what to do
+            raise _unsafe(path, "a folder") from None
         raise
     info = os.fstat(fd)
     if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
         os.close(fd)
-        kind = (
-            "a hard link to another file"
-            if stat.S_ISREG(info.st_mode)
-            else "not a regular file (a FIFO, device or socket)"
-        )
+        if stat.S_ISREG(info.st_mode):
+            kind = "a hard link to another file"
+        elif stat.S_ISDIR(info.st_mode):
+            kind = "a folder"
+        else:
+            kind = "not a regular file (a FIFO, device or socket)"
         raise _unsafe(path, kind)
     return fd
 

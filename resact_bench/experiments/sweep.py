@@ -279,10 +279,11 @@ class _Progress:
             flush=True,
         )
 
-    def started(self, run: PlannedRun) -> None:
+    def started(self, run: PlannedRun, how: str = "started") -> None:
+        """A run handed to its launcher: ``how`` says in what way (Ray and SLURM queue it; it counts as running)."""
         with self._lock:
             self.running += 1
-            self._line(f"started {run.label}")
+            self._line(f"{how} {run.label}")
 
     def ended(self, run: PlannedRun, returncode: int) -> None:
         with self._lock:
@@ -446,7 +447,7 @@ def launch_ray(
         refs = {}
         for run in runs:
             refs[task.remote(run.command, str(run.log_path))] = run
-            progress.started(run)  # queued with Ray; it schedules them as resources free up
+            progress.started(run, "queued with Ray (it starts a run when its CPUs and GPUs are free):")
         codes: dict[str, int] = {}
         pending = list(refs)
         with _Signals() as signals:  # set after ray.init, whose own SIGTERM handler ends the driver at once
@@ -507,8 +508,8 @@ def launch_slurm(
         params["slurm_partition"] = partition
     executor.update_parameters(**params)
     jobs = executor.map_array(run_command, [list(r.command) for r in runs], [str(r.log_path) for r in runs])
-    for run in runs:
-        progress.started(run)
+    for run, job in zip(runs, jobs):
+        progress.started(run, f"submitted as job {job.job_id}:")
     codes: dict[str, int] = {}
     waiting = dict(zip(jobs, runs))
     with _Signals() as signals:  # the jobs are the cluster's: a signal to the sweep ends its wait, not the jobs

@@ -266,13 +266,15 @@ class _Progress:
         """The signals its runs got from it in turn: the same for a local sweep; SIGTERM for a Ray sweep's."""
         self.left: list[PlannedRun] = []
         """The runs a SLURM sweep stopped waiting for, which go on under SLURM."""
+        self.running_is = "running"
+        """What the runs handed over are: "queued or running" where Ray or SLURM queues them."""
         self._lock = threading.Lock()
         self._t0 = time.time()
 
     def _line(self, event: str) -> None:
         pending = self.total - self.running - self.done - self.failed - self.stopped
         print(
-            f"[sweep {time.time() - self._t0:7.0f}s] {self.done}/{self.total} done, {self.running} running, "
+            f"[sweep {time.time() - self._t0:7.0f}s] {self.done}/{self.total} done, {self.running} {self.running_is}, "
             f"{self.failed} failed, " + (f"{self.stopped} stopped, " if self.stopped else "") + f"{pending} pending "
             f"({self.skipped} skipped: finished earlier, running "
             f"elsewhere or broken) | {event}",
@@ -445,6 +447,7 @@ def launch_ray(
     try:
         task = ray.remote(run_command).options(num_cpus=cpus_per_run, num_gpus=gpus_per_run)
         refs = {}
+        progress.running_is = "queued or running"
         for run in runs:
             refs[task.remote(run.command, str(run.log_path))] = run
             progress.started(run, "queued with Ray (it starts a run when its CPUs and GPUs are free):")
@@ -508,6 +511,7 @@ def launch_slurm(
         params["slurm_partition"] = partition
     executor.update_parameters(**params)
     jobs = executor.map_array(run_command, [list(r.command) for r in runs], [str(r.log_path) for r in runs])
+    progress.running_is = "queued or running"
     for run, job in zip(runs, jobs):
         progress.started(run, f"submitted as job {job.job_id}:")
     codes: dict[str, int] = {}

@@ -261,7 +261,7 @@ class _Progress:
         self.total, self.skipped = len(runs), skipped
         self.running = self.done = self.failed = self.stopped = 0
         self.signals: list[int] = []
-        """The signals the sweep got (a local or a Ray sweep's)."""
+        """The signals the sweep got, whichever its launcher."""
         self.passed_on: list[int] = []
         """The signals its runs got from it in turn: the same for a local sweep; SIGTERM for a Ray sweep's."""
         self.left: list[PlannedRun] = []
@@ -359,7 +359,7 @@ class _Progress:
 
 
 class _Signals:
-    """SIGINT and SIGTERM, noted while a local sweep runs (and only in the main thread, where handlers can be set):
+    """SIGINT and SIGTERM, noted while a sweep waits for its runs (only in the main thread, where handlers can be set):
     the loop, not the handler, passes them on and prints, so a signal never lands in the middle of a print."""
 
     def __init__(self) -> None:
